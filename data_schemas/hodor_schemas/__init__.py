@@ -1,0 +1,21 @@
+"""The HODOR slot-tree cache schema: layout, versions and validation, shared by precompute and training."""
+
+from .errors import CacheError, HodorError
+from .layout import (
+    SCHEMA_VERSION,
+    CacheSpec,
+    CameraSpec,
+    FrameData,
+    camera_array_shapes,
+    create_cache,
+    episode_rows,
+    open_cache,
+    spec_from_cache,
+    to_jsonable,
+)
+from .tree import SlotTree, read_tree, write_tree
+
+__all__ = [
+    "SCHEMA_VERSION", "CacheError", "HodorError", "CacheSpec", "CameraSpec", "FrameData", "SlotTree", "camera_array_shapes",
+    "create_cache", "episode_rows", "open_cache", "read_tree", "spec_from_cache", "to_jsonable", "write_tree",
+]

@@ -1,0 +1,310 @@
+"""The Zarr v3 layout of a HODOR slot-tree cache: the contract between `hodor_pre` and `hodor_train`.
+
+```
+attrs   schema_version, cameras, entities, max_parts, mask_size, dataset{...}, models{...}, config{...},
+        preset, for_results, episode_tasks, feature_dims{camera: {scene, slot, dense_grid}}, layout_complete
+episodes/index (E,) int64    dataset episode index of each cached episode, in dataset order
+episodes/start (E,) int64    first row of the episode in frames/*
+episodes/length (E,) int64
+episodes/done (E,) bool      completion mark, written after all of the episode's slots
+frames/episode_index (T,) int64   frames/frame_index (T,) int64   frames/timestamp (T,) float32
+frames/action (T,A) float32       frames/state (T,S) float32  (S = 0 when the dataset has no state)
+stats/{action,state}/{mean,std,min,max} (A,) / (S,) float32
+cameras/<key>/scene/feature (T,Ds) float16    scene/box (T,4) float32
+cameras/<key>/objects/feature (T,K,D) float16 objects/box (T,K,4) float32  objects/valid (T,K) bool
+cameras/<key>/objects/mask (T,K,h,w) bool
+cameras/<key>/parts/feature (T,P,D) float16   parts/box (T,P,4) float32  parts/valid (T,P) bool
+cameras/<key>/parts/parent (T,P) int16 (-1 where invalid)   parts/mask (T,P,h,w) bool
+cameras/<key>/dense/feature (T,gh,gw,D) float16   (only with --store-dense)
+```
+T is every frame of the cached episodes in dataset order, K the number of entities, P = K x M part slots.
+Boxes are x0, y0, x1, y1 normalised to [0, 1]. Masks are stored at `mask_size` (h, w), nearest-neighbour
+resized from the camera's frames, for drawing only: features were pooled at full resolution.
+
+Per-camera arrays are chunked one frame along T so that chunks never straddle two episodes: writing an
+episode never rewrites a chunk of another, which is what makes an interrupted precompute resumable with a
+result identical to an uninterrupted one. Frame-level arrays (actions, state, indices, statistics) come from
+the dataset alone and are written once, when the cache is created.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import zarr
+
+from .errors import CacheError
+
+SCHEMA_VERSION = 1
+FEATURE_DTYPE = np.float16
+BOX_DTYPE = np.float32
+PARENT_DTYPE = np.int16
+
+# (level, array) pairs that every camera group holds; dense is optional.
+CAMERA_ARRAYS = (
+    ("scene", "feature"), ("scene", "box"),
+    ("objects", "feature"), ("objects", "box"), ("objects", "valid"), ("objects", "mask"),
+    ("parts", "feature"), ("parts", "box"), ("parts", "valid"), ("parts", "parent"), ("parts", "mask"),
+)
+
+
+@dataclass(frozen=True)
+class CameraSpec:
+    """What one camera's slot trees look like in the cache."""
+
+    key: str
+    """Dataset feature key, for example `observation.images.top`."""
+    scene_dim: int
+    """Ds: width of the scene feature (the backbone's global token)."""
+    slot_dim: int
+    """D: width of object and part features (pooled patch features)."""
+    image_size: tuple[int, int]
+    """(H, W) of the camera's frames."""
+    dense_grid: tuple[int, int] | None = None
+    """(gh, gw) of the stored patch grid, or None when dense features are not stored."""
+
+
+@dataclass(frozen=True)
+class CacheSpec:
+    """Everything that fixes the shapes of a cache."""
+
+    episodes: tuple[int, ...]
+    """Dataset episode indices, in dataset order."""
+    lengths: tuple[int, ...]
+    """Frames per episode, aligned with `episodes`."""
+    entities: tuple[str, ...]
+    """Object names in slot order (K of them)."""
+    max_parts: int
+    """M: part slots per object; P = K x M."""
+    cameras: tuple[CameraSpec, ...]
+    action_dim: int
+    state_dim: int
+    """0 when the dataset has no `observation.state`."""
+    mask_size: tuple[int, int] = (112, 112)
+    """(h, w) at which object and part masks are stored for drawing."""
+
+    def __post_init__(self) -> None:
+        if len(self.episodes) != len(self.lengths) or not self.episodes:
+            raise ValueError("episodes and lengths must be non-empty and of equal length")
+        if min(self.lengths) < 1:
+            raise ValueError("every episode needs at least one frame")
+        if not self.cameras:
+            raise ValueError("a cache needs at least one camera")
+        if self.max_parts < 0 or self.action_dim < 1 or self.state_dim < 0:
+            raise ValueError("max_parts >= 0, action_dim >= 1 and state_dim >= 0 are required")
+
+    @property
+    def num_frames(self) -> int:
+        return int(sum(self.lengths))
+
+    @property
+    def num_objects(self) -> int:
+        return len(self.entities)
+
+    @property
+    def num_parts(self) -> int:
+        return len(self.entities) * self.max_parts
+
+
+@dataclass
+class FrameData:
+    """Frame-level arrays read from the dataset, T rows in dataset order."""
+
+    episode_index: np.ndarray  # (T,) int64
+    frame_index: np.ndarray  # (T,) int64
+    timestamp: np.ndarray  # (T,) float32
+    action: np.ndarray  # (T, A) float32
+    state: np.ndarray  # (T, S) float32
+    extra: dict[str, np.ndarray] = field(default_factory=dict)
+    """Further per-frame arrays stored under frames/ (for example `next.success`)."""
+
+
+def _frame_chunk(shape: tuple[int, ...]) -> tuple[int, ...]:
+    # Frame-level arrays are written once; chunks of up to 4096 rows keep them few and fast to read.
+    return (min(shape[0], 4096), *shape[1:])
+
+
+def _per_frame_chunk(shape: tuple[int, ...]) -> tuple[int, ...]:
+    return (1, *shape[1:])
+
+
+def camera_array_shapes(spec: CacheSpec, cam: CameraSpec) -> dict[tuple[str, str], tuple[tuple[int, ...], Any]]:
+    """Shape and dtype of every per-camera array, keyed by (level, name)."""
+    T, K, P = spec.num_frames, spec.num_objects, spec.num_parts
+    h, w = spec.mask_size
+    shapes: dict[tuple[str, str], tuple[tuple[int, ...], Any]] = {
+        ("scene", "feature"): ((T, cam.scene_dim), FEATURE_DTYPE),
+        ("scene", "box"): ((T, 4), BOX_DTYPE),
+        ("objects", "feature"): ((T, K, cam.slot_dim), FEATURE_DTYPE),
+        ("objects", "box"): ((T, K, 4), BOX_DTYPE),
+        ("objects", "valid"): ((T, K), np.bool_),
+        ("objects", "mask"): ((T, K, h, w), np.bool_),
+        ("parts", "feature"): ((T, P, cam.slot_dim), FEATURE_DTYPE),
+        ("parts", "box"): ((T, P, 4), BOX_DTYPE),
+        ("parts", "valid"): ((T, P), np.bool_),
+        ("parts", "parent"): ((T, P), PARENT_DTYPE),
+        ("parts", "mask"): ((T, P, h, w), np.bool_),
+    }
+    if cam.dense_grid is not None:
+        gh, gw = cam.dense_grid
+        shapes[("dense", "feature")] = ((T, gh, gw, cam.slot_dim), FEATURE_DTYPE)
+    return shapes
+
+
+def _stats(x: np.ndarray) -> dict[str, np.ndarray]:
+    x = x.astype(np.float64)
+    if x.shape[1] == 0:
+        empty = np.zeros((0,), np.float32)
+        return {"mean": empty, "std": empty, "min": empty, "max": empty}
+    return {
+        "mean": x.mean(0).astype(np.float32),
+        "std": x.std(0).astype(np.float32),
+        "min": x.min(0).astype(np.float32),
+        "max": x.max(0).astype(np.float32),
+    }
+
+
+def create_cache(path: str | Path, spec: CacheSpec, frames: FrameData, attrs: dict[str, Any]) -> zarr.Group:
+    """Create a cache with every array preallocated and the frame-level arrays filled.
+
+    Per-camera arrays start as invalid slots (zero features, valid False, parent -1); `episodes/done` is
+    False everywhere. `attrs["layout_complete"]` is set last, so a cache whose creation was interrupted is
+    recognisable and can be created again.
+    """
+    T = spec.num_frames
+    for name in ("episode_index", "frame_index", "timestamp", "action", "state"):
+        if len(getattr(frames, name)) != T:
+            raise ValueError(f"frames.{name} has {len(getattr(frames, name))} rows, expected {T}")
+    root = zarr.open_group(str(path), mode="w", zarr_format=3)
+
+    def put(name: str, data: np.ndarray, chunks: tuple[int, ...] | None = None) -> None:
+        arr = root.create_array(name, shape=data.shape, dtype=data.dtype, chunks=chunks or _frame_chunk(data.shape))
+        arr[...] = data
+
+    starts = np.concatenate([[0], np.cumsum(spec.lengths)[:-1]]).astype(np.int64)
+    put("episodes/index", np.asarray(spec.episodes, np.int64))
+    put("episodes/start", starts)
+    put("episodes/length", np.asarray(spec.lengths, np.int64))
+    # One chunk per episode so marking one episode done never rewrites another's mark.
+    root.create_array("episodes/done", shape=(len(spec.episodes),), dtype=np.bool_, chunks=(1,), fill_value=False)
+
+    put("frames/episode_index", frames.episode_index.astype(np.int64))
+    put("frames/frame_index", frames.frame_index.astype(np.int64))
+    put("frames/timestamp", frames.timestamp.astype(np.float32))
+    put("frames/action", frames.action.astype(np.float32))
+    put("frames/state", frames.state.astype(np.float32).reshape(T, spec.state_dim))
+    for name, data in frames.extra.items():
+        put(f"frames/{name}", np.asarray(data))
+    for key, data in (("action", frames.action), ("state", frames.state.reshape(T, spec.state_dim))):
+        for stat, value in _stats(data).items():
+            put(f"stats/{key}/{stat}", value, chunks=(max(1, value.shape[0]),))
+
+    for cam in spec.cameras:
+        for (level, name), (shape, dtype) in camera_array_shapes(spec, cam).items():
+            fill = -1 if name == "parent" else 0
+            root.create_array(
+                f"cameras/{cam.key}/{level}/{name}", shape=shape, dtype=dtype,
+                chunks=_per_frame_chunk(shape), fill_value=np.array(fill, dtype=dtype).item(),
+            )
+
+    root.attrs.update(
+        {
+            **attrs,
+            "schema_version": SCHEMA_VERSION,
+            "cameras": [c.key for c in spec.cameras],
+            "entities": list(spec.entities),
+            "max_parts": spec.max_parts,
+            "mask_size": list(spec.mask_size),
+            "feature_dims": {
+                c.key: {
+                    "scene": c.scene_dim, "slot": c.slot_dim, "image_size": list(c.image_size),
+                    "dense_grid": list(c.dense_grid) if c.dense_grid else None,
+                }
+                for c in spec.cameras
+            },
+        }
+    )
+    root.attrs["layout_complete"] = True
+    return root
+
+
+def open_cache(path: str | Path, mode: str = "r", require_complete: bool = True) -> zarr.Group:
+    """Open a cache and check that this code can read it.
+
+    Raises CacheError with a one-line message naming the problem and the fix.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise CacheError(f"cache {path} does not exist: make one with `hodor precompute --dataset D --out {path}`")
+    try:
+        root = zarr.open_group(str(path), mode=mode)
+    except Exception as exc:  # zarr raises several types for a folder that is not a group
+        raise CacheError(f"{path} is not a Zarr cache ({type(exc).__name__}): point --cache at a hodor precompute output") from None
+    version = root.attrs.get("schema_version")
+    if version is None:
+        raise CacheError(f"{path} has no schema_version: it was not written by hodor precompute")
+    if version != SCHEMA_VERSION:
+        raise CacheError(
+            f"{path} has cache schema version {version!r}; this hodor reads version {SCHEMA_VERSION}: "
+            "re-run hodor precompute to rebuild it"
+        )
+    if not root.attrs.get("layout_complete", False):
+        raise CacheError(f"{path} was interrupted while being created: re-run the same hodor precompute command")
+    if require_complete:
+        done = root["episodes/done"][:]
+        if not done.all():
+            raise CacheError(
+                f"{path} is incomplete ({int(done.sum())} of {done.size} episodes done): "
+                "re-run the same hodor precompute command to finish it"
+            )
+    return root
+
+
+def episode_rows(root: zarr.Group, position: int) -> slice:
+    """Rows of frames/* and cameras/* that belong to the episode at `position` in episodes/index."""
+    start = int(root["episodes/start"][position])
+    return slice(start, start + int(root["episodes/length"][position]))
+
+
+def spec_from_cache(root: zarr.Group) -> CacheSpec:
+    """Rebuild the CacheSpec a cache was created with."""
+    dims = root.attrs["feature_dims"]
+    cameras = tuple(
+        CameraSpec(
+            key=key, scene_dim=d["scene"], slot_dim=d["slot"], image_size=tuple(d["image_size"]),
+            dense_grid=tuple(d["dense_grid"]) if d.get("dense_grid") else None,
+        )
+        for key, d in dims.items()
+    )
+    return CacheSpec(
+        episodes=tuple(int(e) for e in root["episodes/index"][:]),
+        lengths=tuple(int(n) for n in root["episodes/length"][:]),
+        entities=tuple(root.attrs["entities"]),
+        max_parts=int(root.attrs["max_parts"]),
+        cameras=cameras,
+        action_dim=int(root["frames/action"].shape[1]),
+        state_dim=int(root["frames/state"].shape[1]),
+        mask_size=tuple(root.attrs["mask_size"]),
+    )
+
+
+def to_jsonable(obj: Any) -> Any:
+    """Turn dataclasses, tuples, paths and numpy scalars into JSON types for Zarr attributes."""
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return {f.name: to_jsonable(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, dict):
+        return {str(k): to_jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [to_jsonable(v) for v in obj]
+    if isinstance(obj, Path):
+        return str(obj)
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return str(obj)
+    return obj
