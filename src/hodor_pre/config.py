@@ -1,0 +1,119 @@
+"""Precompute settings: one dataclass, filled from a preset and overridden field by field from the CLI.
+
+Presets:
+- `paper` (default): the paper's models, DINOv2 ViT-B/14, Grounding DINO tiny, SAM ViT-B, by hub id or
+  official checkpoint, with segment-anything's automatic-mask defaults.
+- `tiny-random`: small randomly initialised models of the same classes, built from configs; for smoke
+  tests and plumbing only. Caches made with it are stamped `for_results: false`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+from dataclasses import dataclass, field
+
+from hodor_schemas import HodorError, to_jsonable
+
+from .detection import TINY_OWLV2
+from .models import DINOV2_BASE, GROUNDING_DINO_TINY, TINY
+from .parts import PartRules
+from .segmentation import AutoMaskConfig
+from .tracking import TrackerConfig
+
+
+@dataclass
+class PrecomputeConfig:
+    """Everything that decides the content of a cache (and so its fingerprint)."""
+
+    preset: str = "paper"
+    backbone: str = DINOV2_BASE
+    """DINOv2 hub id or local directory, `mobilenet_v2-imagenet`, or `tiny-random`."""
+    input_size: tuple[int, int] = (224, 224)
+    """(h, w) the backbone sees; 224 gives DINOv2-B/14 a 16 x 16 patch grid."""
+    detector: str = GROUNDING_DINO_TINY
+    """Grounding DINO or OWLv2 hub id or local directory, `tiny-random` or `tiny-random-owlv2`."""
+    box_threshold: float = 0.35
+    """Minimum detector score for an entity to count as found (Grounding DINO's demo default)."""
+    sam: str = "vit_b"
+    """`vit_b` / `vit_l` / `vit_h` (official checkpoint, looked up in $HODOR_MODEL_DIR) or a checkpoint path."""
+    auto_masks: AutoMaskConfig = field(default_factory=AutoMaskConfig)
+    parts: PartRules = field(default_factory=PartRules)
+    tracker: TrackerConfig = field(default_factory=TrackerConfig)
+    redetect_every: int = 0
+    """Re-run the detector every k frames and replace tracked masks with its detections (0: never)."""
+    objects: str | None = None
+    """None: entities from each episode's task text; `all`: every object SAM proposes on the first frame
+    (no task conditioning); otherwise a comma-separated list of entity names."""
+    max_objects: int = 8
+    """K for `objects = all`."""
+    entity_model: str | None = None
+    """Instruction-tuned LLM (hub id or path) that names task-relevant objects; None: built-in rules."""
+    boxes_file: str | None = None
+    """JSON file of hand-annotated first-frame boxes (see boxes.py) used instead of the detector."""
+    mask_size: tuple[int, int] = (112, 112)
+    """(h, w) at which masks are stored for drawing."""
+    store_dense: bool = False
+    """Also store the backbone's patch grid (the paper's dense-feature baseline)."""
+    batch_size: int = 8
+    """Frames per backbone / SAM encoder call."""
+    device: str = "cpu"
+    seed: int = 0
+    """Seeds tiny-random model weights and any sampling."""
+    video_backend: str = "pyav"
+    """lerobot decoder; fixed so that a cache does not depend on which decoder a machine happens to have."""
+
+    def __post_init__(self) -> None:
+        if self.batch_size < 1:
+            raise HodorError("--batch-size must be at least 1")
+        if self.max_objects < 1:
+            raise HodorError("--max-objects must be at least 1")
+        if self.redetect_every < 0:
+            raise HodorError("--redetect-every must be 0 (never) or a positive number of frames")
+        if self.redetect_every and self.objects == "all":
+            raise HodorError("--redetect-every needs named entities: it cannot be used with --objects all")
+
+    @property
+    def for_results(self) -> bool:
+        """False when any model is randomly initialised."""
+        return not {self.backbone, self.detector, self.sam} & {TINY, TINY_OWLV2}
+
+    def to_dict(self) -> dict:
+        return to_jsonable(self)
+
+
+def fingerprint_of(identity: dict) -> str:
+    """Hash of everything that decides a cache's content (settings, dataset, episodes, cameras, entities)."""
+    return hashlib.sha256(json.dumps(to_jsonable(identity), sort_keys=True).encode()).hexdigest()[:16]
+
+
+PRESETS: dict[str, dict] = {
+    "paper": {},
+    "tiny-random": {
+        "backbone": TINY,
+        "detector": TINY,
+        "sam": TINY,
+        # Random SAM weights predict low IoU everywhere; without these filters they still propose masks,
+        # so the part machinery runs end to end. Four points per side keep a smoke run fast.
+        "auto_masks": AutoMaskConfig(points_per_side=4, pred_iou_thresh=0.0, stability_score_thresh=0.0),
+        "box_threshold": 0.0,
+    },
+}
+
+
+def resolve_config(preset: str, overrides: dict) -> PrecomputeConfig:
+    """The preset's settings with every non-None override applied (nested settings field by field)."""
+    if preset not in PRESETS:
+        raise HodorError(f"unknown preset {preset!r}: choose one of {', '.join(PRESETS)}")
+    values = {"preset": preset, **PRESETS[preset]}
+    try:
+        for key, value in overrides.items():
+            if isinstance(value, dict):
+                base = values.get(key) or PrecomputeConfig.__dataclass_fields__[key].default_factory()
+                values[key] = dataclasses.replace(base, **{k: v for k, v in value.items() if v is not None})
+            elif value is not None:
+                values[key] = value
+        return PrecomputeConfig(**values)
+    except ValueError as exc:
+        raise HodorError(f"invalid setting: {exc}") from None

@@ -1,0 +1,171 @@
+"""`SlotTreeEncoder`: frames in, HODOR slot trees out, the same way offline (precompute) and online (eval).
+
+Per frame: the backbone gives a scene feature and a patch grid; an object source gives one mask per
+entity (detected and segmented on the first frame, then tracked); part candidates (SAM's automatic masks)
+are assigned to objects by the part rules; every mask is turned into a slot by pooling the patch grid
+over it and taking its tightest box.
+
+Online use is `reset(first_frame, task)` then `step(frame)` per frame; `encode_episode` does the same for
+a whole episode with the backbone and the SAM image encoder batched over frames, so the slots agree with
+the online ones up to floating-point batching effects.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import defaultdict
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+import torch
+
+from hodor_schemas import SlotTree
+
+from .backbone import Backbone, BackboneOutput
+from .parts import PartRules, assign_parts
+from .pooling import masks_to_boxes, pool_masks, resize_masks
+
+
+@dataclass
+class EpisodeStart:
+    """What an object source needs to know about an episode before its first frame."""
+
+    task: str
+    active: np.ndarray
+    """(K,) bool: the entities this episode's task involves; the others stay invalid slots."""
+    boxes: np.ndarray | None = None
+    """(K, 4) pixel x0, y0, x1, y1 hand-annotated first-frame boxes (NaN rows: not annotated), or None to detect."""
+
+
+@dataclass
+class FrameInput:
+    """One frame and what comes with it."""
+
+    image: np.ndarray  # (H, W, 3) uint8 RGB
+    patches: torch.Tensor  # (gh, gw, D) backbone features of this frame
+    extras: dict[str, Any] = field(default_factory=dict)
+    """Source-specific data (for example the simulator state for simulator masks)."""
+
+
+class ObjectSource(Protocol):
+    """Produces the K object masks of every frame of an episode, and the frame's part candidates."""
+
+    def prepare(self, frames: np.ndarray) -> None:
+        """Called with each batch of frames before they are encoded one by one (batch model calls here)."""
+
+    def start(self, frame: FrameInput, episode: EpisodeStart) -> tuple[torch.Tensor, torch.Tensor]:
+        """First frame: (K, H, W) bool masks and (K,) bool validity."""
+
+    def follow(self, frame: FrameInput) -> tuple[torch.Tensor, torch.Tensor]:
+        """Every later frame, in order."""
+
+    def part_candidates(self, frame: FrameInput) -> torch.Tensor:
+        """(N, H, W) bool masks from which the parts of this frame's objects are chosen."""
+
+
+class StageTimer:
+    """Wall time per pipeline stage, for the end-of-run summary and the benchmark."""
+
+    def __init__(self) -> None:
+        self.seconds: dict[str, float] = defaultdict(float)
+
+    def __call__(self, stage: str):
+        timer = self
+
+        class _Span:
+            def __enter__(self):
+                self.start = time.perf_counter()
+
+            def __exit__(self, *exc):
+                timer.seconds[stage] += time.perf_counter() - self.start
+
+        return _Span()
+
+
+class SlotTreeEncoder:
+    def __init__(
+        self,
+        backbone: Backbone,
+        source: ObjectSource,
+        num_objects: int,
+        parts: PartRules,
+        mask_size: tuple[int, int],
+        store_dense: bool = False,
+        timer: StageTimer | None = None,
+    ):
+        self.backbone = backbone
+        self.source = source
+        self.num_objects = num_objects
+        self.parts = parts
+        self.mask_size = mask_size
+        self.store_dense = store_dense
+        self.timer = timer or StageTimer()
+        self._started = False
+
+    # -- online ---------------------------------------------------------------------------------------
+    def reset(self, first_frame: np.ndarray, episode: EpisodeStart, extras: dict | None = None) -> SlotTree:
+        """Start an episode on its first frame (H, W, 3) uint8 and return that frame's tree."""
+        (tree,) = self._encode_batch(first_frame[None], [extras or {}], episode)
+        return tree
+
+    def step(self, frame: np.ndarray, extras: dict | None = None) -> SlotTree:
+        """The next frame's tree; call after `reset`."""
+        if not self._started:
+            raise RuntimeError("call reset(first_frame, episode) before step(frame)")
+        (tree,) = self._encode_batch(frame[None], [extras or {}], None)
+        return tree
+
+    # -- offline --------------------------------------------------------------------------------------
+    def encode_episode(
+        self, frames: np.ndarray, episode: EpisodeStart, extras: list[dict] | None = None, batch_size: int = 8, progress=None
+    ) -> SlotTree:
+        """frames: (T, H, W, 3) uint8 -> the episode's trees with a leading T; `progress(n)` after each batch."""
+        extras = extras or [{} for _ in range(len(frames))]
+        trees: list[SlotTree] = []
+        for start in range(0, len(frames), batch_size):
+            stop = min(start + batch_size, len(frames))
+            trees += self._encode_batch(frames[start:stop], extras[start:stop], episode if start == 0 else None)
+            if progress is not None:
+                progress(stop - start)
+        return SlotTree.stack(trees)
+
+    # -- shared ---------------------------------------------------------------------------------------
+    def _encode_batch(self, frames: np.ndarray, extras: list[dict], episode: EpisodeStart | None) -> list[SlotTree]:
+        with self.timer("backbone"):
+            feats: BackboneOutput = self.backbone(frames)
+        self.source.prepare(frames)
+        trees = []
+        for i, frame in enumerate(frames):
+            inp = FrameInput(image=frame, patches=feats.patches[i], extras=extras[i])
+            if i == 0 and episode is not None:
+                obj_masks, obj_valid = self.source.start(inp, episode)
+                self._started = True
+            else:
+                obj_masks, obj_valid = self.source.follow(inp)
+            candidates = self.source.part_candidates(inp)
+            with self.timer("assign_parts"):
+                part = assign_parts(obj_masks, obj_valid, candidates, self.parts)
+            with self.timer("pool"):
+                trees.append(self._tree(feats.scene[i], feats.patches[i], obj_masks, obj_valid, part))
+        return trees
+
+    def _tree(self, scene, patches, obj_masks, obj_valid, part) -> SlotTree:
+        obj_feat, obj_nonempty = pool_masks(patches, obj_masks)  # (K, D), (K,)
+        obj_valid = obj_valid & obj_nonempty
+        part_feat, part_nonempty = pool_masks(patches, part.masks)  # (P, D), (P,)
+        part_valid = part.valid & part_nonempty
+        return SlotTree(
+            scene_feature=scene.numpy(),
+            scene_box=np.array([0.0, 0.0, 1.0, 1.0], np.float32),
+            object_feature=(obj_feat * obj_valid[:, None]).numpy(),
+            object_box=(masks_to_boxes(obj_masks) * obj_valid[:, None]).numpy(),
+            object_valid=obj_valid.numpy(),
+            part_feature=(part_feat * part_valid[:, None]).numpy(),
+            part_box=(masks_to_boxes(part.masks) * part_valid[:, None]).numpy(),
+            part_valid=part_valid.numpy(),
+            part_parent=torch.where(part_valid, part.parent, -1).numpy(),
+            object_mask=resize_masks(obj_masks & obj_valid[:, None, None], self.mask_size).numpy(),
+            part_mask=resize_masks(part.masks & part_valid[:, None, None], self.mask_size).numpy(),
+            dense_feature=patches.numpy() if self.store_dense else None,
+        )

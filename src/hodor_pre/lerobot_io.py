@@ -1,0 +1,182 @@
+"""Reading LeRobot datasets (format v3.0) with lerobot's own classes.
+
+Metadata and the frame table come from `LeRobotDataset`; a camera stored as video is decoded once per
+episode with lerobot's `decode_video_frames` (all of the episode's timestamps in one pass, not one
+`__getitem__` per frame); a camera stored as images is read from the frame table's PNG column.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from hodor_schemas import FrameData, HodorError
+
+CONVERTER = "python -m lerobot.scripts.convert_dataset_v21_to_v30"
+
+
+@dataclass
+class LeRobotSource:
+    """An opened dataset restricted to the selected episodes."""
+
+    dataset: object  # lerobot.datasets.lerobot_dataset.LeRobotDataset
+    repo_id: str
+    root: Path
+    episodes: list[int]
+    cameras: list[str]
+
+    @property
+    def meta(self):
+        return self.dataset.meta
+
+    @property
+    def fps(self) -> int:
+        return int(self.meta.fps)
+
+    def describe(self) -> dict:
+        return {"repo_id": self.repo_id, "root": str(self.root.resolve()), "fps": self.fps, "codebase_version": self.meta.info.codebase_version}
+
+
+def quiet_video_logs() -> None:
+    """Silence what lerobot's dependencies print on every episode, so progress bars and errors stay readable."""
+    import datasets
+
+    # lerobot logs a long traceback when torchcodec cannot load FFmpeg, then falls back to PyAV, which works.
+    logging.getLogger("lerobot.utils.import_utils").setLevel(logging.ERROR)
+    os.environ.setdefault("SVT_LOG", "1")  # the AV1 encoder prints its whole configuration per episode
+    datasets.disable_progress_bars()
+
+
+def _check_local(root: Path) -> None:
+    info_path = root / "meta" / "info.json"
+    if not info_path.is_file():
+        raise HodorError(f"{root} is not a LeRobot dataset (no meta/info.json): point --dataset at a dataset folder")
+    try:
+        version = json.loads(info_path.read_text())["codebase_version"]
+    except (json.JSONDecodeError, KeyError):
+        raise HodorError(f"{info_path} is not a valid LeRobot info.json (no codebase_version)") from None
+    if not str(version).startswith("v3"):
+        raise HodorError(
+            f"{root} is a LeRobot {version} dataset; hodor reads v3.0: convert it with "
+            f"`{CONVERTER} --repo-id <repo_id> --root {root}` (lerobot's converter)"
+        )
+
+
+def parse_episodes(spec: str | None) -> list[int] | None:
+    """'0,2,5-7' -> [0, 2, 5, 6, 7]; None -> None (all episodes)."""
+    if spec is None:
+        return None
+    out: list[int] = []
+    try:
+        for part in spec.split(","):
+            part = part.strip()
+            if "-" in part:
+                a, b = part.split("-")
+                out += list(range(int(a), int(b) + 1))
+            elif part:
+                out.append(int(part))
+    except ValueError:
+        raise HodorError(f"--episodes {spec!r} is not a list like 0,2,5-7") from None
+    return sorted(set(out))
+
+
+def open_lerobot(dataset: str, root: str | Path | None, episodes: list[int] | None, cameras: list[str] | None) -> LeRobotSource:
+    """Open a local dataset folder, or a hub repo id whose files are (or can be fetched) under `root`."""
+    quiet_video_logs()
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
+
+    path = Path(dataset)
+    if path.exists():
+        if not path.is_dir():
+            raise HodorError(f"{path} is a file, not a LeRobot dataset folder")
+        _check_local(path)
+        root_path, repo_id = path, f"local/{path.resolve().name}"
+    elif root is not None and "/" in dataset:
+        root_path, repo_id = Path(root), dataset
+        if (root_path / "meta" / "info.json").exists():
+            _check_local(root_path)
+    else:
+        raise HodorError(f"dataset {dataset!r} does not exist: pass a LeRobot dataset folder, or a hub repo id with --root DIR")
+    try:
+        meta = LeRobotDatasetMetadata(repo_id, root=root_path)
+    except HodorError:
+        raise
+    except Exception as exc:
+        raise HodorError(f"cannot open dataset {dataset!r} ({type(exc).__name__}: {str(exc).splitlines()[0][:150]})") from None
+
+    available = list(range(meta.total_episodes))
+    if episodes is None:
+        episodes = available
+    bad = sorted(set(episodes) - set(available))
+    if bad:
+        raise HodorError(f"episodes {bad} are not in {dataset} (it has episodes 0-{meta.total_episodes - 1})")
+    all_cameras = list(meta.camera_keys)
+    if not all_cameras:
+        raise HodorError(f"{dataset} has no camera features (observation.images.*)")
+    cameras = cameras or all_cameras
+    unknown = [c for c in cameras if c not in all_cameras]
+    if unknown:
+        raise HodorError(f"unknown camera {unknown[0]!r}: {dataset} has cameras {', '.join(all_cameras)}")
+    if "action" not in meta.features:
+        raise HodorError(f"{dataset} has no `action` feature: a behaviour-cloning cache needs actions")
+    ds = LeRobotDataset(repo_id, root=root_path, episodes=episodes, video_backend="pyav")
+    return LeRobotSource(dataset=ds, repo_id=repo_id, root=root_path, episodes=episodes, cameras=cameras)
+
+
+def episode_task(src: LeRobotSource, episode: int) -> str:
+    """The episode's task text ('' when it has none); several tasks are joined with '; '."""
+    tasks = src.meta.episodes[episode].get("tasks") or []
+    return "; ".join(t for t in tasks if t)
+
+
+def read_frame_table(src: LeRobotSource, extra: list[str] | None = None) -> FrameData:
+    """Frame-level arrays of the selected episodes, in dataset order."""
+    hf = src.dataset.hf_dataset
+    has_state = "observation.state" in hf.column_names
+    cols = ["episode_index", "frame_index", "timestamp", "action"] + (["observation.state"] if has_state else [])
+    extra = [c for c in (extra or []) if c in hf.column_names]
+    table = hf.select_columns(cols + extra).with_format("numpy")[:]
+    action = np.asarray(table["action"], np.float32).reshape(len(table["action"]), -1)
+    state = np.asarray(table["observation.state"], np.float32).reshape(len(action), -1) if has_state else np.zeros((len(action), 0), np.float32)
+    return FrameData(
+        episode_index=np.asarray(table["episode_index"], np.int64),
+        frame_index=np.asarray(table["frame_index"], np.int64),
+        timestamp=np.asarray(table["timestamp"], np.float32),
+        action=action,
+        state=state,
+        extra={c.replace("/", "_"): np.asarray(table[c]) for c in extra},
+    )
+
+
+def episode_rows(src: LeRobotSource, episode: int) -> tuple[int, int]:
+    """Row range of an episode in the (episode-filtered) frame table."""
+    ep = src.meta.episodes[episode]
+    lengths = {e: src.meta.episodes[e]["length"] for e in src.episodes}
+    start = sum(lengths[e] for e in src.episodes if e < episode)
+    return start, start + int(ep["length"])
+
+
+def decode_frames(src: LeRobotSource, episode: int, camera: str, timestamps: np.ndarray) -> np.ndarray:
+    """All frames of an episode for one camera: (T, H, W, 3) uint8."""
+    if camera in src.meta.video_keys:
+        from lerobot.datasets.video_utils import decode_video_frames
+
+        ep = src.meta.episodes[episode]
+        offset = ep[f"videos/{camera}/from_timestamp"]
+        path = src.root / src.meta.get_video_file_path(episode, camera)
+        try:
+            frames = decode_video_frames(path, [offset + float(t) for t in timestamps], src.dataset.tolerance_s, backend="pyav", return_uint8=True)
+        except Exception as exc:
+            raise HodorError(
+                f"the {camera} video of episode {episode} ({path.name}) cannot be decoded "
+                f"({type(exc).__name__}: {str(exc).splitlines()[0][:120]}): re-encode or re-record that episode"
+            ) from None
+        return frames.permute(0, 2, 3, 1).numpy()
+    start, stop = episode_rows(src, episode)
+    images = src.dataset.hf_dataset.select_columns([camera]).with_format("numpy")[start:stop][camera]
+    return np.asarray(images, np.uint8)

@@ -1,0 +1,66 @@
+"""Part discovery: which of a frame's SAM masks are parts of which task object.
+
+Rules (the paper's, with the tie and identity cases made explicit):
+- a candidate mask is a part of object i when more than `inside` (0.5) of the candidate's own area lies
+  inside object i's mask;
+- a candidate claimed by two objects goes to the one that holds more of it (the first on a tie);
+- a candidate whose IoU with its object exceeds `same_iou` (0.9) is the object itself, not a part;
+- each object keeps at most `max_parts` parts, largest first.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+
+@dataclass(frozen=True)
+class PartRules:
+    inside: float = 0.5
+    """Fraction of a candidate's area that must lie inside an object's mask."""
+    same_iou: float = 0.9
+    """IoU with the object above which a candidate is the object itself."""
+    max_parts: int = 4
+    """M: part slots per object."""
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.inside < 1 or not 0 < self.same_iou <= 1 or self.max_parts < 0:
+            raise ValueError("need 0 <= inside < 1, 0 < same_iou <= 1 and max_parts >= 0")
+
+
+@dataclass
+class PartSlots:
+    masks: torch.Tensor  # (K*M, H, W) bool; object i's parts sit in slots i*M .. i*M + M - 1
+    valid: torch.Tensor  # (K*M,) bool
+    parent: torch.Tensor  # (K*M,) int64, object index of a valid part, -1 where invalid
+
+
+def assign_parts(object_masks: torch.Tensor, object_valid: torch.Tensor, candidates: torch.Tensor, rules: PartRules) -> PartSlots:
+    """object_masks (K, H, W) bool, object_valid (K,) bool, candidates (N, H, W) bool -> PartSlots."""
+    k, h, w = object_masks.shape
+    m = rules.max_parts
+    slots = PartSlots(
+        masks=torch.zeros((k * m, h, w), dtype=torch.bool),
+        valid=torch.zeros(k * m, dtype=torch.bool),
+        parent=torch.full((k * m,), -1, dtype=torch.int64),
+    )
+    if candidates.shape[0] == 0 or k == 0 or m == 0:
+        return slots
+    cand = candidates.flatten(1).float()  # (N, HW)
+    objs = (object_masks & object_valid[:, None, None]).flatten(1).float()  # (K, HW)
+    inter = cand @ objs.T  # (N, K) pixel counts
+    area = cand.sum(1)  # (N,)
+    obj_area = objs.sum(1)  # (K,)
+    best = inter.argmax(1)  # (N,) first maximum on ties
+    held = inter.gather(1, best[:, None])[:, 0]
+    iou = held / (area + obj_area[best] - held).clamp_min(1)
+    accepted = (held > rules.inside * area) & (iou <= rules.same_iou) & (area > 0)
+    for i in range(k):  # K is the number of task objects: a handful
+        mine = torch.nonzero(accepted & (best == i))[:, 0]
+        mine = mine[torch.argsort(area[mine], descending=True, stable=True)][:m]
+        n = len(mine)
+        slots.masks[i * m : i * m + n] = candidates[mine]
+        slots.valid[i * m : i * m + n] = True
+        slots.parent[i * m : i * m + n] = i
+    return slots

@@ -1,0 +1,196 @@
+"""SAM through segment-anything: box-prompted object masks, and automatic masks (part candidates).
+
+One `SamPredictor` embeds each frame once; the same embedding answers the box prompts of the first frame
+and the point grid of the automatic mask generator.
+
+`PartProposer` is the library's `SamAutomaticMaskGenerator` for a single full-frame crop, batched and kept
+on tensors: the library encodes every surviving mask to RLE and concatenates Python lists, which costs
+more than the model on small images; the filters, thresholds and NMS here are the library's own
+functions, applied in the same order, and a test checks the masks equal the library's.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from hodor_schemas import HodorError
+
+from .models import TINY, Provenance, build_tiny, file_sha256, model_dir
+
+# Official segment-anything checkpoints (file name, download address).
+SAM_CHECKPOINTS = {
+    "vit_b": ("sam_vit_b_01ec64.pth", "https://dl.fbaipublicfiles.com/segment_anything/sam_vit_b_01ec64.pth"),
+    "vit_l": ("sam_vit_l_0b3195.pth", "https://dl.fbaipublicfiles.com/segment_anything/sam_vit_l_0b3195.pth"),
+    "vit_h": ("sam_vit_h_4b8939.pth", "https://dl.fbaipublicfiles.com/segment_anything/sam_vit_h_4b8939.pth"),
+}
+
+
+def resolve_sam_checkpoint(name: str) -> tuple[str, Path]:
+    """Map `vit_b` / `vit_l` / `vit_h` or a checkpoint path to (model type, checkpoint file)."""
+    if name in SAM_CHECKPOINTS:
+        filename, url = SAM_CHECKPOINTS[name]
+        path = model_dir() / filename
+        if not path.exists():
+            try:
+                path.parent.mkdir(parents=True, exist_ok=True)
+                torch.hub.download_url_to_file(url, str(path), progress=True)
+            except Exception:
+                raise HodorError(
+                    f"SAM checkpoint {filename} is not in {path.parent} and cannot be downloaded here: "
+                    f"fetch {url} and pass --sam PATH (or put it in $HODOR_MODEL_DIR)"
+                ) from None
+        return name, path
+    path = Path(name)
+    if not path.is_file():
+        raise HodorError(f"SAM checkpoint {name!r} not found: pass vit_b, vit_l, vit_h or the path of an official checkpoint")
+    for model_type in SAM_CHECKPOINTS:
+        if model_type in path.name:
+            return model_type, path
+    raise HodorError(f"cannot tell the SAM model type of {path.name}: keep the official file name (sam_vit_b_...)")
+
+
+def load_sam(name: str, device: str, seed: int = 0):
+    """A segment-anything `Sam` model and its provenance."""
+    from segment_anything import sam_model_registry
+    from segment_anything.modeling import ImageEncoderViT, MaskDecoder, PromptEncoder, Sam, TwoWayTransformer
+
+    if name == TINY:
+        def build():
+            # Same classes as the official models, at 256 px and width 32 instead of 1024 px and 768.
+            dim, size, patch = 32, 256, 16
+            return Sam(
+                image_encoder=ImageEncoderViT(
+                    img_size=size, patch_size=patch, embed_dim=dim, depth=2, num_heads=2, mlp_ratio=2.0,
+                    out_chans=dim, qkv_bias=True, use_rel_pos=True, global_attn_indexes=(1,), window_size=4,
+                ),
+                prompt_encoder=PromptEncoder(
+                    embed_dim=dim, image_embedding_size=(size // patch, size // patch),
+                    input_image_size=(size, size), mask_in_chans=8,
+                ),
+                mask_decoder=MaskDecoder(
+                    num_multimask_outputs=3,
+                    transformer=TwoWayTransformer(depth=1, embedding_dim=dim, mlp_dim=64, num_heads=2),
+                    transformer_dim=dim, iou_head_depth=2, iou_head_hidden_dim=32,
+                ),
+            )
+        return build_tiny(seed, build).to(device).eval(), Provenance(id=TINY, seed=seed)
+    model_type, path = resolve_sam_checkpoint(name)
+    # segment-anything's builder calls torch.load without map_location; build empty and load here instead.
+    sam = sam_model_registry[model_type](checkpoint=None)
+    sam.load_state_dict(torch.load(path, map_location="cpu", weights_only=True))
+    return sam.to(device).eval(), Provenance(id=f"sam-{model_type}", sha256=file_sha256(path))
+
+
+@dataclass(frozen=True)
+class AutoMaskConfig:
+    """Settings of the automatic mask generator (segment-anything's defaults unless stated)."""
+
+    points_per_side: int = 32
+    """Point grid density; the cost of part discovery grows with its square."""
+    points_per_batch: int = 64
+    pred_iou_thresh: float = 0.88
+    stability_score_thresh: float = 0.95
+    stability_score_offset: float = 1.0
+    box_nms_thresh: float = 0.7
+
+    def __post_init__(self) -> None:
+        if self.points_per_side < 1 or self.points_per_batch < 1:
+            raise ValueError("points_per_side and points_per_batch must be positive")
+
+
+@dataclass
+class FrameEmbeddings:
+    """SAM image embeddings of a batch of equally sized frames."""
+
+    features: torch.Tensor  # (B, C, h', w')
+    input_size: tuple[int, int]  # frame size after SAM's resize of the longest side
+    frame_size: tuple[int, int]  # (H, W)
+
+
+class FrameSegmenter:
+    """SAM over frames: `embed` a batch once, then `select` a frame and ask box prompts and one automatic pass."""
+
+    def __init__(self, sam, auto: AutoMaskConfig):
+        from segment_anything import SamPredictor
+        from segment_anything.utils.amg import build_point_grid
+
+        self.predictor = SamPredictor(sam)
+        self.auto = auto
+        self.point_grid = build_point_grid(auto.points_per_side)  # (P, 2) in [0, 1], x then y
+        self.frame_size: tuple[int, int] = (0, 0)
+
+    @torch.no_grad()
+    def embed(self, frames: np.ndarray) -> FrameEmbeddings:
+        """frames: (B, H, W, 3) uint8 RGB. SamPredictor.set_image for a whole batch in one encoder call."""
+        p = self.predictor
+        resized = np.stack([p.transform.apply_image(f) for f in frames])  # (B, h', w', 3)
+        x = torch.as_tensor(resized, device=p.device).permute(0, 3, 1, 2).contiguous()
+        with torch.autocast(p.device.type, dtype=torch.bfloat16, enabled=p.device.type == "cuda"):
+            features = p.model.image_encoder(p.model.preprocess(x))
+        return FrameEmbeddings(features.float(), tuple(x.shape[-2:]), tuple(frames.shape[1:3]))
+
+    def select(self, embeddings: FrameEmbeddings, index: int) -> None:
+        """Make frame `index` of a batch the predictor's current image."""
+        p = self.predictor
+        p.reset_image()
+        p.features = embeddings.features[index : index + 1]
+        p.original_size, p.input_size = embeddings.frame_size, embeddings.input_size
+        p.is_image_set = True
+        self.frame_size = embeddings.frame_size
+
+    @torch.no_grad()
+    def box_masks(self, boxes: np.ndarray) -> torch.Tensor:
+        """boxes: (K, 4) pixel x0, y0, x1, y1 -> (K, H, W) bool, one mask per box."""
+        h, w = self.frame_size
+        if len(boxes) == 0:
+            return torch.zeros((0, h, w), dtype=torch.bool)
+        b = torch.as_tensor(boxes, dtype=torch.float32, device=self.predictor.device)
+        b = self.predictor.transform.apply_boxes_torch(b, self.frame_size)
+        masks, _, _ = self.predictor.predict_torch(None, None, boxes=b, multimask_output=False)
+        return masks[:, 0].cpu()
+
+    @torch.no_grad()
+    def automatic_masks(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """All masks the point grid proposes: (N, H, W) bool and their predicted IoU (N,), in NMS order."""
+        from segment_anything.utils.amg import batched_mask_to_box, calculate_stability_score
+        from torchvision.ops.boxes import batched_nms
+
+        h, w = self.frame_size
+        cfg, predictor = self.auto, self.predictor
+        points = self.point_grid * np.array([[w, h]])
+        kept_masks, kept_iou = [], []
+        model = predictor.model
+        for start in range(0, len(points), cfg.points_per_batch):
+            batch = predictor.transform.apply_coords(points[start : start + cfg.points_per_batch], (h, w))
+            coords = torch.as_tensor(batch, dtype=torch.float32, device=predictor.device)[:, None, :]  # (B, 1, 2)
+            labels = torch.ones(coords.shape[:2], dtype=torch.int, device=predictor.device)  # (B, 1)
+            # predict_torch's body, with the predicted-IoU filter moved before upsampling: the IoU head does
+            # not depend on the upsampled masks, so the result is the same and most masks are never upsampled.
+            sparse, dense = model.prompt_encoder(points=(coords, labels), boxes=None, masks=None)
+            low_res, iou = model.mask_decoder(
+                image_embeddings=predictor.features, image_pe=model.prompt_encoder.get_dense_pe(),
+                sparse_prompt_embeddings=sparse, dense_prompt_embeddings=dense, multimask_output=True,
+            )
+            low_res, iou = low_res.flatten(0, 1)[:, None], iou.flatten(0, 1)  # (3B, 1, h', w'), (3B,)
+            if cfg.pred_iou_thresh > 0:  # the library skips a filter whose threshold is 0
+                keep = iou > cfg.pred_iou_thresh
+                low_res, iou = low_res[keep], iou[keep]
+            logits = model.postprocess_masks(low_res, predictor.input_size, predictor.original_size)[:, 0]  # (n, H, W)
+            if cfg.stability_score_thresh > 0:
+                stability = calculate_stability_score(logits, model.mask_threshold, cfg.stability_score_offset)
+                keep = stability >= cfg.stability_score_thresh
+                logits, iou = logits[keep], iou[keep]
+            kept_masks.append((logits > model.mask_threshold).cpu())
+            kept_iou.append(iou.cpu())
+        masks, iou = torch.cat(kept_masks), torch.cat(kept_iou)
+        if len(masks) == 0:
+            return masks, iou
+        # The library drops boxes that touch a crop's edge unless that edge is the frame's; with the
+        # whole frame as the only crop that filter keeps everything, so it is not repeated here.
+        boxes = batched_mask_to_box(masks).float()
+        keep = batched_nms(boxes, iou, torch.zeros(len(boxes)), iou_threshold=cfg.box_nms_thresh)
+        return masks[keep], iou[keep]
