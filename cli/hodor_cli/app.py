@@ -1,0 +1,36 @@
+"""Entry point of the `hodor` console script: runs the app and turns errors into one-line messages."""
+
+import sys
+import traceback
+
+import click
+
+from hodor_schemas.errors import HodorError
+
+from .base import app, state
+
+# Command modules register their commands on `app` when imported.
+from . import precompute_cmd  # noqa: E402,F401
+
+
+def main() -> None:
+    try:
+        app(standalone_mode=False)
+    except HodorError as exc:
+        _fail(f"error: {exc}", exc, code=2)
+    except click.exceptions.Exit as exc:
+        sys.exit(exc.exit_code)
+    except click.ClickException as exc:  # usage errors: unknown option, missing argument
+        exc.show()
+        sys.exit(exc.exit_code)
+    except (click.exceptions.Abort, KeyboardInterrupt) as exc:
+        _fail("interrupted: run the same command again to resume where it stopped", exc, code=130)
+    except Exception as exc:  # an unexpected failure still gets one line; --debug shows where
+        _fail(f"error: {type(exc).__name__}: {exc} (run with --debug for the traceback)", exc, code=1)
+
+
+def _fail(message: str, exc: BaseException, code: int) -> None:
+    if state["debug"] or "--debug" in sys.argv:
+        traceback.print_exception(exc)
+    print(message.splitlines()[0] if message else "error", file=sys.stderr)
+    sys.exit(code)

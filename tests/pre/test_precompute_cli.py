@@ -1,0 +1,241 @@
+"""`hodor precompute` end to end on a LeRobot dataset written with LeRobotDataset.create: the cache layout,
+equality with the dataset, resume after SIGKILL, and every bad input's one-line error."""
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zarr
+
+from hodor_pre.toy_dataset import ToyDatasetConfig, write_toy_dataset
+from hodor_schemas import open_cache
+
+TOP, WRIST = "observation.images.top", "observation.images.wrist"
+ARGS = ["--preset", "tiny-random", "--objects", "red block,blue bowl"]
+HODOR = str(Path(sys.executable).with_name("hodor"))
+
+
+@pytest.fixture(scope="module")
+def small_dataset(tmp_path_factory):
+    cfg = ToyDatasetConfig(episode_lengths=(6, 4, 5), image_size=48)
+    return write_toy_dataset(tmp_path_factory.mktemp("small") / "ds", cfg)
+
+
+@pytest.fixture(scope="module")
+def clean_cache(small_dataset, tmp_path_factory, cli):
+    out = tmp_path_factory.mktemp("clean") / "cache.zarr"
+    code, stdout, stderr = cli("precompute", "--dataset", small_dataset, "--out", out, *ARGS)
+    assert code == 0, stderr
+    return out
+
+
+def _arrays(path: Path) -> dict[str, np.ndarray]:
+    root = zarr.open_group(str(path), mode="r")
+    return {name: arr[...] for name, arr in root.arrays()} | {
+        f"{g}/{name}": arr[...] for g, _ in root.groups() for name, arr in _walk(root[g])
+    }
+
+
+def _walk(group, prefix=""):
+    for name, arr in group.arrays():
+        yield prefix + name, arr
+    for name, sub in group.groups():
+        yield from _walk(sub, f"{prefix}{name}/")
+
+
+def test_layout_and_dataset_equality(clean_cache, small_dataset):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    root = open_cache(clean_cache)
+    assert root.attrs["cameras"] == [TOP, WRIST]
+    assert root.attrs["entities"] == ["red block", "blue bowl"]
+    assert root.attrs["for_results"] is False and "not a result" in root.attrs["not_for_results"]
+    assert root.attrs["models"]["backbone"]["id"] == "tiny-random"
+    ds = LeRobotDataset("local/ds", root=small_dataset)
+    hf = ds.hf_dataset.with_format("numpy")[:]
+    T = 15
+    np.testing.assert_array_equal(root["frames/action"][:], hf["action"])
+    np.testing.assert_array_equal(root["frames/state"][:], hf["observation.state"])
+    np.testing.assert_array_equal(root["frames/frame_index"][:], hf["frame_index"])
+    np.testing.assert_array_equal(root["frames/episode_index"][:], hf["episode_index"])
+    assert root["frames/action"].dtype == np.float32 and root["frames/action"].shape == (T, 7)
+    assert root["episodes/length"][:].tolist() == [6, 4, 5] and root["episodes/done"][:].all()
+    np.testing.assert_allclose(root["stats/action/mean"][:], hf["action"].mean(0), rtol=1e-5, atol=1e-6)
+    m = root.attrs["max_parts"]
+    for cam in (TOP, WRIST):
+        g = root[f"cameras/{cam}"]
+        D = g["objects/feature"].shape[-1]
+        assert g["scene/feature"].shape[0] == T and g["scene/feature"].dtype == np.float16
+        assert g["scene/box"][:].tolist() == [[0, 0, 1, 1]] * T
+        assert g["objects/feature"].shape == (T, 2, D) and g["objects/box"].shape == (T, 2, 4)
+        assert g["objects/valid"].shape == (T, 2) and g["objects/valid"].dtype == bool
+        assert g["parts/feature"].shape == (T, 2 * m, D) and g["parts/parent"].shape == (T, 2 * m)
+        valid, parent = g["parts/valid"][:], g["parts/parent"][:]
+        assert (parent[~valid] == -1).all()
+        slot_owner = np.repeat(np.arange(2), m)[None].repeat(T, 0)
+        assert (parent[valid] == slot_owner[valid]).all()  # object i's parts sit in its own M slots
+        boxes = g["objects/box"][:]
+        assert ((boxes >= 0) & (boxes <= 1)).all()
+        ov = g["objects/valid"][:]
+        assert (g["objects/mask"][:].any((2, 3)) == ov).all()  # a valid slot has a mask, an invalid one none
+        assert (np.abs(g["objects/feature"][:][~ov]) == 0).all()
+
+
+def test_inspectable_summary_lines(small_dataset, tmp_path, cli):
+    code, out, err = cli("precompute", "--dataset", small_dataset, "--out", tmp_path / "c.zarr", *ARGS, "--episodes", "1", "--cameras", WRIST)
+    assert code == 0, err
+    assert "1 episodes (4 frames) encoded" in out and "time per stage" in out and "not a result" in out
+    root = open_cache(tmp_path / "c.zarr")
+    assert root.attrs["cameras"] == [WRIST] and root["episodes/index"][:].tolist() == [1]
+
+
+def test_rerun_skips_finished_and_keeps_arrays(clean_cache, tmp_path, small_dataset, cli):
+    copy = tmp_path / "again.zarr"
+    shutil.copytree(clean_cache, copy)
+    code, out, _ = cli("precompute", "--dataset", small_dataset, "--out", copy, *ARGS)
+    assert code == 0 and "3 already done" in out
+
+
+@pytest.mark.slow
+def test_sigkill_then_resume_equals_clean_run(clean_cache, small_dataset, tmp_path):
+    out = tmp_path / "killed.zarr"
+    cmd = [HODOR, "precompute", "--dataset", str(small_dataset), "--out", str(out), *ARGS]
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+    deadline = time.time() + 300
+    while time.time() < deadline:
+        try:
+            if zarr.open_group(str(out), mode="r")["episodes/done"][:].sum() >= 1:
+                break
+        except Exception:
+            pass
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    done = zarr.open_group(str(out), mode="r")["episodes/done"][:]
+    assert 1 <= done.sum() < 3, "the kill should land part-way"
+    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+    clean, resumed = _arrays(clean_cache), _arrays(out)
+    assert clean.keys() == resumed.keys()
+    for name in clean:
+        np.testing.assert_array_equal(resumed[name], clean[name], err_msg=name)
+
+
+# -- bad input ------------------------------------------------------------------------------------------
+
+def _one_line_error(code, err, *needles):
+    lines = [l for l in err.strip().splitlines() if l.startswith("error:")]
+    assert code != 0 and len(lines) == 1 and "Traceback" not in err, err
+    for needle in needles:
+        assert needle in lines[0], lines[0]
+
+
+def test_missing_path(cli, tmp_path):
+    code, _, err = cli("precompute", "--dataset", tmp_path / "nope", "--out", tmp_path / "c.zarr", *ARGS)
+    _one_line_error(code, err, "does not exist")
+    assert not (tmp_path / "c.zarr").exists()
+
+
+def test_not_a_dataset(cli, tmp_path):
+    (tmp_path / "folder").mkdir()
+    code, _, err = cli("precompute", "--dataset", tmp_path / "folder", "--out", tmp_path / "c.zarr", *ARGS)
+    _one_line_error(code, err, "not a LeRobot dataset", "meta/info.json")
+
+
+def test_old_format_names_the_converter(cli, tmp_path, small_dataset):
+    old = tmp_path / "old"
+    shutil.copytree(small_dataset, old)
+    info = json.loads((old / "meta/info.json").read_text())
+    info["codebase_version"] = "v2.1"
+    (old / "meta/info.json").write_text(json.dumps(info))
+    code, _, err = cli("precompute", "--dataset", old, "--out", tmp_path / "c.zarr", *ARGS)
+    _one_line_error(code, err, "v2.1", "convert_dataset_v21_to_v30")
+
+
+def test_unknown_camera_lists_cameras(cli, tmp_path, small_dataset):
+    code, _, err = cli("precompute", "--dataset", small_dataset, "--out", tmp_path / "c.zarr", *ARGS, "--cameras", "observation.images.side")
+    _one_line_error(code, err, "observation.images.side", TOP, WRIST)
+
+
+def test_truncated_video_names_the_episode(cli, tmp_path, small_dataset):
+    broken = tmp_path / "broken"
+    shutil.copytree(small_dataset, broken)
+    video = next((broken / "videos").rglob("*.mp4"))
+    video.write_bytes(video.read_bytes()[: video.stat().st_size // 3])
+    out = tmp_path / "c.zarr"
+    code, _, err = cli("precompute", "--dataset", broken, "--out", out, *ARGS, "--cameras", TOP)
+    _one_line_error(code, err, "episode", TOP)
+    assert not out.exists() or not open_cache(out, require_complete=False)["episodes/done"][:].all()
+
+
+def test_no_task_text_and_no_objects(cli, tmp_path):
+    ds = write_toy_dataset(tmp_path / "notask", ToyDatasetConfig(episode_lengths=(3, 2), image_size=32, tasks=(" ",)))
+    code, _, err = cli("precompute", "--dataset", ds, "--out", tmp_path / "c.zarr", "--preset", "tiny-random")
+    _one_line_error(code, err, "no task text", "--objects")
+
+
+def test_existing_cache_with_other_settings_is_left_byte_identical(cli, tmp_path, clean_cache, small_dataset):
+    copy = tmp_path / "other.zarr"
+    shutil.copytree(clean_cache, copy)
+    before = {p: p.read_bytes() for p in copy.rglob("*") if p.is_file()}
+    code, _, err = cli("precompute", "--dataset", small_dataset, "--out", copy, "--preset", "tiny-random", "--objects", "cup")
+    _one_line_error(code, err, "other settings", "--overwrite")
+    after = {p: p.read_bytes() for p in copy.rglob("*") if p.is_file()}
+    assert before == after
+
+
+def test_entity_not_found_is_a_warning_not_a_crash(cli, tmp_path, small_dataset):
+    code, out, err = cli(
+        "precompute", "--dataset", small_dataset, "--out", tmp_path / "c.zarr", "--preset", "tiny-random",
+        "--objects", "red block", "--box-threshold", "1.1", "--episodes", "0", "--cameras", WRIST,
+    )
+    assert code == 0, err
+    assert "warning: 'red block' not found on the first frame of episode 0" in err
+    assert not open_cache(tmp_path / "c.zarr")[f"cameras/{WRIST}/objects/valid"][:].any()
+
+
+def test_objects_all_is_the_untargeted_ablation(cli, tmp_path, small_dataset):
+    out = tmp_path / "all.zarr"
+    code, _, err = cli("precompute", "--dataset", small_dataset, "--out", out, "--preset", "tiny-random",
+                       "--objects", "all", "--max-objects", "3", "--episodes", "0", "--cameras", TOP)
+    assert code == 0, err
+    root = open_cache(out)
+    assert root.attrs["entities"] == ["object 1", "object 2", "object 3"] and root.attrs["objects_mode"] == "all"
+    assert "detector" not in root.attrs["models"]  # proposals come from SAM alone
+    masks = root[f"cameras/{TOP}/objects/mask"][0]  # first frame: proposals, largest first
+    areas = masks.sum((1, 2))
+    assert (np.diff(areas[areas > 0]) <= 0).all()
+
+
+def test_boxes_file_replaces_the_detector(cli, tmp_path, small_dataset):
+    boxes = tmp_path / "boxes.json"
+    boxes.write_text(json.dumps({"*": {"*": {"red block": [0.1, 0.1, 0.5, 0.5]}}}))
+    out = tmp_path / "boxes.zarr"
+    code, _, err = cli("precompute", "--dataset", small_dataset, "--out", out, *ARGS, "--boxes", boxes, "--episodes", "0", "--cameras", TOP)
+    assert code == 0, err
+    root = open_cache(out)
+    assert "detector" not in root.attrs["models"]
+    valid = root[f"cameras/{TOP}/objects/valid"][0]
+    assert valid.tolist() == [True, False]  # the bowl has no box: not found, an invalid slot
+    assert "'blue bowl' not found on the first frame" in err
+
+
+def test_bad_boxes_file(cli, tmp_path, small_dataset):
+    boxes = tmp_path / "boxes.json"
+    boxes.write_text(json.dumps({"*": {"*": {"red block": [0.5, 0.1, 0.2, 0.5]}}}))
+    code, _, err = cli("precompute", "--dataset", small_dataset, "--out", tmp_path / "c.zarr", *ARGS, "--boxes", boxes)
+    _one_line_error(code, err, "red block", "x0 < x1")
+
+
+def test_redetection_runs(cli, tmp_path, small_dataset):
+    code, _, err = cli("precompute", "--dataset", small_dataset, "--out", tmp_path / "r.zarr", *ARGS,
+                       "--redetect-every", "2", "--episodes", "1", "--cameras", WRIST)
+    assert code == 0, err
+    assert open_cache(tmp_path / "r.zarr").attrs["config"]["redetect_every"] == 2
