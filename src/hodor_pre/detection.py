@@ -100,23 +100,29 @@ class Owlv2Detector(Detector):
         return scores, boxes, (side, side)
 
 
-def _tiny_grounding_dino(seed: int):
-    from transformers import (
-        BertConfig, BertTokenizerFast, GroundingDinoConfig, GroundingDinoForObjectDetection,
-        GroundingDinoImageProcessor, GroundingDinoProcessor, SwinConfig,
-    )
+def char_wordpiece_tokenizer():
+    """A character-level WordPiece tokenizer: every lower-case word tokenises without a downloaded vocab."""
+    from transformers import BertTokenizerFast
 
     chars = list(string.ascii_lowercase + string.digits + ".,-'")
-    # A character-level WordPiece vocabulary: every lower-case word tokenises without a downloaded vocab.
     vocab = ["[PAD]", "[UNK]", "[CLS]", "[SEP]", "[MASK]"] + chars + [f"##{c}" for c in chars]
-    tokenizer = BertTokenizerFast(vocab={t: i for i, t in enumerate(vocab)}, do_lower_case=True)
+    return BertTokenizerFast(vocab={t: i for i, t in enumerate(vocab)}, do_lower_case=True)
+
+
+def _tiny_grounding_dino(seed: int):
+    from transformers import (
+        BertConfig, GroundingDinoConfig, GroundingDinoForObjectDetection, GroundingDinoImageProcessor,
+        GroundingDinoProcessor, SwinConfig,
+    )
+
+    tokenizer = char_wordpiece_tokenizer()
     config = GroundingDinoConfig(
         backbone_config=SwinConfig(
             embed_dim=16, depths=[1, 1, 1, 1], num_heads=[1, 1, 1, 1], window_size=7,
             out_features=["stage2", "stage3", "stage4"],
         ),
         text_config=BertConfig(
-            vocab_size=len(vocab), hidden_size=32, num_hidden_layers=1, num_attention_heads=2,
+            vocab_size=tokenizer.vocab_size, hidden_size=32, num_hidden_layers=1, num_attention_heads=2,
             intermediate_size=64, max_position_embeddings=256,
         ),
         d_model=32, encoder_layers=1, decoder_layers=2, encoder_ffn_dim=64, decoder_ffn_dim=64, num_queries=20,

@@ -44,7 +44,7 @@ class ToyDatasetConfig:
             raise ValueError("image_size must be at least 32")
 
 
-def _draw(size: int, block: np.ndarray, bowl: np.ndarray, colour: tuple[int, int, int], zoom: float) -> np.ndarray:
+def draw_scene(size: int, block: np.ndarray, bowl: np.ndarray, colour: tuple[int, int, int], zoom: float) -> np.ndarray:
     """One frame: table texture, a bowl (ellipse) and a block (square), positions in [0, 1]."""
     ys, xs = np.mgrid[0:size, 0:size]
     table = (120 + 25 * np.sin(xs / 3.0) * np.cos(ys / 5.0)).astype(np.uint8)
@@ -87,8 +87,8 @@ def write_toy_dataset(root: str | Path, config: ToyDatasetConfig = ToyDatasetCon
             action = np.concatenate([bowl - block, rng.normal(0, 0.05, 5)]).astype(np.float32)
             ds.add_frame(
                 {
-                    config.video_camera: _draw(s, block, bowl, colour, 1.0),
-                    config.image_camera: _draw(s, np.array([0.5, 0.5]) + (block - bowl) * 0.5, np.array([0.5, 0.5]), colour, 1.8),
+                    config.video_camera: draw_scene(s, block, bowl, colour, 1.0),
+                    config.image_camera: draw_scene(s, np.array([0.5, 0.5]) + (block - bowl) * 0.5, np.array([0.5, 0.5]), colour, 1.8),
                     "observation.state": state,
                     "action": action,
                     "task": task,

@@ -1,0 +1,63 @@
+"""The online path (reset, then step per frame) and the batched episode path give the same slot trees."""
+
+import numpy as np
+import pytest
+
+from hodor_pre.backbone import load_backbone
+from hodor_pre.detection import load_detector
+from hodor_pre.encoder import EpisodeStart, SlotTreeEncoder
+from hodor_pre.parts import PartRules
+from hodor_pre.segmentation import AutoMaskConfig, FrameSegmenter, load_sam
+from hodor_pre.sources import SamTrackSource
+from hodor_pre.toy_dataset import draw_scene
+from hodor_pre.tracking import TrackerConfig
+
+ENTITIES = ["red block", "blue bowl"]
+
+
+def _encoder(store_dense=False):
+    backbone = load_backbone("tiny-random", "cpu", (56, 56), seed=0)
+    sam, _ = load_sam("tiny-random", "cpu", seed=1)
+    detector = load_detector("tiny-random", "cpu", box_threshold=0.0, seed=2)
+    source = SamTrackSource(
+        FrameSegmenter(sam, AutoMaskConfig(points_per_side=4, pred_iou_thresh=0, stability_score_thresh=0)),
+        TrackerConfig(), ENTITIES, detector,
+    )
+    return SlotTreeEncoder(backbone, source, len(ENTITIES), PartRules(max_parts=3), (32, 32), store_dense=store_dense)
+
+
+def _frames(n=6, size=64):
+    return np.stack([draw_scene(size, np.array([0.25 + 0.5 * t / max(1, n - 1), 0.35]), np.array([0.7, 0.7]), (220, 40, 40), 1.0) for t in range(n)])
+
+
+def test_online_equals_batched():
+    frames = _frames()
+    episode = EpisodeStart(task="put the red block in the blue bowl", active=np.array([True, True]))
+    batched = _encoder().encode_episode(frames, episode, batch_size=4)
+    enc = _encoder()
+    online = [enc.reset(frames[0], episode)] + [enc.step(f) for f in frames[1:]]
+    for t, tree in enumerate(online):
+        ref = batched.frame(t)
+        np.testing.assert_array_equal(tree.object_valid, ref.object_valid)
+        np.testing.assert_array_equal(tree.object_mask, ref.object_mask)
+        np.testing.assert_array_equal(tree.part_valid, ref.part_valid)
+        np.testing.assert_array_equal(tree.part_parent, ref.part_parent)
+        np.testing.assert_allclose(tree.scene_feature, ref.scene_feature, atol=1e-4)
+        np.testing.assert_allclose(tree.object_feature, ref.object_feature, atol=1e-4)
+        np.testing.assert_allclose(tree.object_box, ref.object_box, atol=1e-6)
+
+
+def test_tree_shapes_and_invalid_entities():
+    frames = _frames(3)
+    enc = _encoder(store_dense=True)
+    tree = enc.encode_episode(frames, EpisodeStart(task="put the bowl away", active=np.array([False, True])))
+    assert tree.object_feature.shape == (3, 2, 32) and tree.part_feature.shape == (3, 6, 32)
+    assert tree.dense_feature.shape == (3, 4, 4, 32) and tree.object_mask.shape == (3, 2, 32, 32)
+    assert not tree.object_valid[:, 0].any()  # not in the task: never detected, an invalid slot
+    assert not tree.part_valid[:, :3].any()  # and so are its parts
+    assert (tree.part_parent[tree.part_valid] == 1).all()
+
+
+def test_step_before_reset_is_refused():
+    with pytest.raises(RuntimeError, match="reset"):
+        _encoder().step(_frames(1)[0])
