@@ -162,7 +162,7 @@ def episode_rows(src: LeRobotSource, episode: int) -> tuple[int, int]:
 
 
 def decode_frames(src: LeRobotSource, episode: int, camera: str, timestamps: np.ndarray) -> np.ndarray:
-    """All frames of an episode for one camera: (T, H, W, 3) uint8."""
+    """The episode's frames at `timestamps` (seconds from the episode's start) for one camera: (N, H, W, 3) uint8."""
     if camera in src.meta.video_keys:
         from lerobot.datasets.video_utils import decode_video_frames
 
@@ -178,5 +178,7 @@ def decode_frames(src: LeRobotSource, episode: int, camera: str, timestamps: np.
             ) from None
         return frames.permute(0, 2, 3, 1).numpy()
     start, stop = episode_rows(src, episode)
-    images = src.dataset.hf_dataset.select_columns([camera]).with_format("numpy")[start:stop][camera]
+    table = src.dataset.hf_dataset.select_columns(["timestamp"]).with_format("numpy")[start:stop]["timestamp"]
+    rows = np.abs(np.asarray(table)[None, :] - np.asarray(timestamps)[:, None]).argmin(1)  # nearest frame per query
+    images = src.dataset.hf_dataset.select_columns([camera]).with_format("numpy")[(start + rows).tolist()][camera]
     return np.asarray(images, np.uint8)
