@@ -3,14 +3,14 @@
 import sys
 import traceback
 
-import click
+import typer
 
 from hodor_schemas.errors import HodorError
 
 from .base import app, state
 
 # Command modules register their commands on `app` when imported.
-from . import inspect_cmd, precompute_cmd  # noqa: E402,F401
+from . import inspect_cmd, precompute_cmd, train_cmd  # noqa: E402,F401
 
 
 def main() -> None:
@@ -18,12 +18,13 @@ def main() -> None:
         app(standalone_mode=False)
     except HodorError as exc:
         _fail(f"error: {exc}", exc, code=2)
-    except click.exceptions.Exit as exc:
+    except typer.Exit as exc:
         sys.exit(exc.exit_code)
-    except click.ClickException as exc:  # usage errors: unknown option, missing argument
-        exc.show()
-        sys.exit(exc.exit_code)
-    except (click.exceptions.Abort, KeyboardInterrupt) as exc:
+    except typer.TyperException as exc:  # usage errors: unknown option, missing or malformed value
+        ctx = getattr(exc, "ctx", None)
+        hint = f" (see `{ctx.command_path} --help`)" if ctx is not None else ""
+        _fail(f"error: {exc.format_message()}{hint}", exc, code=exc.exit_code)
+    except (typer.Abort, KeyboardInterrupt) as exc:
         _fail("interrupted: run the same command again to resume where it stopped", exc, code=130)
     except Exception as exc:  # an unexpected failure still gets one line; --debug shows where
         _fail(f"error: {type(exc).__name__}: {exc} (run with --debug for the traceback)", exc, code=1)

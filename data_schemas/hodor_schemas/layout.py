@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -120,13 +120,12 @@ class FrameData:
     timestamp: np.ndarray  # (T,) float32
     action: np.ndarray  # (T, A) float32
     state: np.ndarray  # (T, S) float32
-    extra: dict[str, np.ndarray] = field(default_factory=dict)
-    """Further per-frame arrays stored under frames/ (for example `next.success`)."""
 
 
 def _frame_chunk(shape: tuple[int, ...]) -> tuple[int, ...]:
     # Frame-level arrays are written once; chunks of up to 4096 rows keep them few and fast to read.
-    return (min(shape[0], 4096), *shape[1:])
+    # Chunk sizes must be positive, also for an empty trailing dimension (state (T, 0) without state).
+    return (min(shape[0], 4096), *(max(1, n) for n in shape[1:]))
 
 
 def _per_frame_chunk(shape: tuple[int, ...]) -> tuple[int, ...]:
@@ -198,8 +197,6 @@ def create_cache(path: str | Path, spec: CacheSpec, frames: FrameData, attrs: di
     put("frames/timestamp", frames.timestamp.astype(np.float32))
     put("frames/action", frames.action.astype(np.float32))
     put("frames/state", frames.state.astype(np.float32).reshape(T, spec.state_dim))
-    for name, data in frames.extra.items():
-        put(f"frames/{name}", np.asarray(data))
     for key, data in (("action", frames.action), ("state", frames.state.reshape(T, spec.state_dim))):
         for stat, value in _stats(data).items():
             put(f"stats/{key}/{stat}", value, chunks=(max(1, value.shape[0]),))

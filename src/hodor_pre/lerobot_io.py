@@ -134,13 +134,12 @@ def episode_task(src: LeRobotSource, episode: int) -> str:
     return "; ".join(t for t in tasks if t)
 
 
-def read_frame_table(src: LeRobotSource, extra: list[str] | None = None) -> FrameData:
+def read_frame_table(src: LeRobotSource) -> FrameData:
     """Frame-level arrays of the selected episodes, in dataset order."""
     hf = src.dataset.hf_dataset
     has_state = "observation.state" in hf.column_names
     cols = ["episode_index", "frame_index", "timestamp", "action"] + (["observation.state"] if has_state else [])
-    extra = [c for c in (extra or []) if c in hf.column_names]
-    table = hf.select_columns(cols + extra).with_format("numpy")[:]
+    table = hf.select_columns(cols).with_format("numpy")[:]
     action = np.asarray(table["action"], np.float32).reshape(len(table["action"]), -1)
     state = np.asarray(table["observation.state"], np.float32).reshape(len(action), -1) if has_state else np.zeros((len(action), 0), np.float32)
     return FrameData(
@@ -149,8 +148,17 @@ def read_frame_table(src: LeRobotSource, extra: list[str] | None = None) -> Fram
         timestamp=np.asarray(table["timestamp"], np.float32),
         action=action,
         state=state,
-        extra={c.replace("/", "_"): np.asarray(table[c]) for c in extra},
     )
+
+
+def read_column(src: LeRobotSource, episode: int, column: str) -> np.ndarray:
+    """One episode's values of a numeric column at its stored precision: (T, ...) (float64 stays float64)."""
+    if column not in src.dataset.hf_dataset.column_names:
+        raise HodorError(f"{src.repo_id} has no {column!r} feature")
+    start, stop = episode_rows(src, episode)
+    dtype = np.dtype(src.meta.features[column]["dtype"])
+    # datasets' numpy formatter casts floats to float32 unless told otherwise.
+    return src.dataset.hf_dataset.select_columns([column]).with_format("numpy", dtype=dtype)[start:stop][column]
 
 
 def episode_rows(src: LeRobotSource, episode: int) -> tuple[int, int]:

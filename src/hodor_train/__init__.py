@@ -1,0 +1,8 @@
+"""Training of HODOR policies on slot-tree caches (`hodor train`); never imports `hodor_pre`.
+
+- `config`: PolicyConfig (what rebuilds a policy) and TrainConfig (how it is trained).
+- `data`: the cache as training and validation batches (in memory or streamed); `cache_io` reads it.
+- `normalize`: action and state normalisation, kept in the policy's buffers.
+- `policy`: HodorPolicy, the slot-token transformer, with `from_pretrained`, `reset` and `select_action`.
+- `train`: the training loop; `checkpoint`: the run folder and checkpoint files.
+"""

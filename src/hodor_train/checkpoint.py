@@ -1,0 +1,101 @@
+"""Checkpoint and run-folder files: where they live, how they are written, what resume reads back.
+
+```
+RUN/config.json                 resolved run config: train, policy, cache provenance, episode split, command line
+RUN/metrics.jsonl               one JSON object per logged step
+RUN/tb/                         TensorBoard event files
+RUN/NOT_A_RESULT.txt            only for runs trained from a cache that is not for results (tiny-random)
+RUN/checkpoints/step-N/         model.safetensors + config.json (see HodorPolicy.save_pretrained)
+RUN/checkpoints/last/           the latest checkpoint, plus training_state/ for --resume:
+    training_state/state.safetensors   optimizer moments (optimizer.<param>.<name>) and torch RNG states
+    training_state/state.json          step, loop state, optimizer param groups, Python and NumPy RNG states
+```
+Everything is safetensors or JSON: no pickles.
+"""
+
+from __future__ import annotations
+
+import json
+import random
+import shutil
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from safetensors.torch import load_file, save_file
+
+from hodor_schemas import HodorError
+
+MODEL_NAME = "model.safetensors"
+CONFIG_NAME = "config.json"
+TRAINING_STATE = "training_state"
+
+
+def resolve_checkpoint(path: str | Path) -> Path:
+    """A checkpoint folder, given either itself or a run folder (meaning the run's last checkpoint)."""
+    path = Path(path)
+    for candidate in (path, path / "checkpoints" / "last"):
+        if (candidate / MODEL_NAME).is_file() and (candidate / CONFIG_NAME).is_file():
+            return candidate
+    if not path.exists():
+        raise HodorError(f"checkpoint {path} does not exist: pass a run folder (hodor train --out) or one of its checkpoints/*")
+    raise HodorError(f"{path} holds no {MODEL_NAME} + {CONFIG_NAME}, nor checkpoints/last/: pass a run folder or a checkpoint folder")
+
+
+def write_json(path: Path, obj: Any) -> None:
+    path.write_text(json.dumps(obj, indent=2, sort_keys=False) + "\n")
+
+
+def replace_dir(tmp: Path, dest: Path) -> None:
+    """Move a fully written folder into place, so an interrupted save never leaves a half checkpoint."""
+    old = dest.with_name(dest.name + ".old")
+    if dest.exists():
+        dest.rename(old)
+    tmp.rename(dest)
+    if old.exists():
+        shutil.rmtree(old)
+
+
+def save_training_state(folder: Path, step: int, optimizer: torch.optim.Optimizer, loop: dict[str, Any]) -> None:
+    """Everything beyond the weights that makes a resumed run continue exactly: optimizer and RNG states,
+    and `loop`, the training loop's own JSON state (for example its unlogged loss sum)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    opt = optimizer.state_dict()
+    tensors = {f"optimizer.{i}.{name}": value.contiguous() for i, s in opt["state"].items() for name, value in s.items()}
+    tensors["rng.torch"] = torch.get_rng_state()
+    if torch.cuda.is_available():
+        tensors["rng.cuda"] = torch.stack(torch.cuda.get_rng_state_all())
+    save_file(tensors, str(folder / "state.safetensors"))
+    np_state = np.random.get_state()
+    write_json(folder / "state.json", {
+        "step": step,
+        "loop": loop,
+        "param_groups": opt["param_groups"],
+        "python_rng": [random.getstate()[0], list(random.getstate()[1]), random.getstate()[2]],
+        "numpy_rng": [np_state[0], np_state[1].tolist(), *np_state[2:]],
+    })
+
+
+def load_training_state(folder: Path, optimizer: torch.optim.Optimizer) -> tuple[int, dict[str, Any]]:
+    """Restore the optimizer and the RNGs saved by save_training_state; returns (step, loop state)."""
+    if not (folder / "state.json").is_file():
+        raise HodorError(f"{folder} is missing: the run cannot be resumed; start it again with --overwrite")
+    meta = json.loads((folder / "state.json").read_text())
+    tensors = load_file(str(folder / "state.safetensors"))
+    state: dict[int, dict[str, torch.Tensor]] = {}
+    for key, value in tensors.items():
+        kind, *rest = key.split(".")
+        if kind == "optimizer":
+            state.setdefault(int(rest[0]), {})[rest[1]] = value
+    groups = [{**g, "betas": tuple(g["betas"])} for g in meta["param_groups"]]
+    optimizer.load_state_dict({"state": state, "param_groups": groups})
+    torch.set_rng_state(tensors["rng.torch"])
+    if "rng.cuda" in tensors and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(list(tensors["rng.cuda"]))
+    version, internal, gauss = meta["python_rng"]
+    random.setstate((version, tuple(internal), gauss))
+    kind, keys, *rest = meta["numpy_rng"]
+    np.random.set_state((kind, np.asarray(keys, np.uint32), *rest))
+    return int(meta["step"]), meta["loop"]
+

@@ -1,0 +1,232 @@
+"""Configs of `hodor train`: one dataclass for the policy (what rebuilds the model) and one for training.
+
+Both validate themselves in `__post_init__`, raising `HodorError` with a one-line message, and round-trip
+through JSON (`to_dict` / `from_dict`), which is how runs and checkpoints store them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+from hodor_schemas import CacheSpec, HodorError
+
+LEVELS = ("scene", "objects", "parts", "dense")
+"""Slot-tree levels a camera can feed the policy. `dense` is the patch grid (the paper's dense baseline)."""
+
+LEVEL_FIELDS: dict[str, tuple[str, ...]] = {
+    "scene": ("scene_feature", "scene_box"),
+    "objects": ("object_feature", "object_box", "object_valid"),
+    "parts": ("part_feature", "part_box", "part_valid", "part_parent"),
+    "dense": ("dense_feature",),
+}
+"""The `SlotTree` fields each level reads."""
+
+HEAD_HIDDEN = {"concat": (512, 256, 128), "cls": (1024, 1024)}
+"""The paper's MLP head widths: concat of all tokens in simulation, CLS token on the real robot."""
+
+
+def parse_levels(text: str) -> tuple[str, ...]:
+    """'scene,objects' -> ('scene', 'objects'), in the canonical order of LEVELS."""
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    unknown = [n for n in names if n not in LEVELS]
+    if unknown or not names:
+        raise HodorError(f"unknown levels {text!r}: use a comma-separated subset of {','.join(LEVELS)}")
+    return tuple(level for level in LEVELS if level in names)
+
+
+@dataclass(frozen=True)
+class CameraInput:
+    """One camera as the policy reads it."""
+
+    key: str
+    """Dataset camera key, as in the cache and in the trees given to `select_action`."""
+    levels: tuple[str, ...]
+    """Levels of this camera that become tokens (subset of LEVELS)."""
+    scene_dim: int
+    """Ds, width of the scene feature."""
+    slot_dim: int
+    """D, width of object, part and dense features."""
+    dense_grid: tuple[int, int] | None = None
+    """(gh, gw) of the patch grid; needed when `dense` is among the levels."""
+
+    def __post_init__(self) -> None:
+        if not self.levels or any(level not in LEVELS for level in self.levels):
+            raise HodorError(f"camera {self.key}: levels {self.levels} must be a non-empty subset of {LEVELS}")
+        if "dense" in self.levels and self.dense_grid is None:
+            raise HodorError(f"camera {self.key}: the cache stores no dense patch grid; re-run hodor precompute with --store-dense")
+
+
+@dataclass(frozen=True)
+class PolicyConfig:
+    """Everything that rebuilds a `HodorPolicy`: its inputs (fixed by the cache) and its architecture."""
+
+    cameras: tuple[CameraInput, ...]
+    num_objects: int
+    """K, object slots per camera (the cache's entities)."""
+    action_dim: int
+    state_dim: int
+    """Width of the proprioceptive state token; 0 means no state token."""
+    width: int = 256
+    """Model width: every token is projected to it."""
+    layers: int = 1
+    """Self-attention layers (the paper uses one)."""
+    heads: int = 8
+    dropout: float = 0.1
+    """Dropout in the attention encoder (not in the head)."""
+    head: str = "concat"
+    """`concat`: MLP over all output tokens (paper, simulation); `cls`: MLP over the CLS output (paper, real robot)."""
+    head_hidden: tuple[int, ...] = ()
+    """Hidden widths of the MLP head; empty means the paper's widths for `head` (HEAD_HIDDEN)."""
+    horizon: int = 1
+    """H, actions predicted per step (action chunking; 1 is the paper's single-step policy)."""
+    n_action_steps: int = 0
+    """Predicted actions that `select_action` executes before predicting again; 0 means all H."""
+    normalization: str = "mean_std"
+    """How actions and state are normalised with the cache's statistics: `mean_std` or `min_max` (to [-1, 1])."""
+
+    def __post_init__(self) -> None:
+        if not self.head_hidden:
+            object.__setattr__(self, "head_hidden", HEAD_HIDDEN.get(self.head, ()))
+        if not self.n_action_steps:
+            object.__setattr__(self, "n_action_steps", self.horizon)
+        if not self.cameras:
+            raise HodorError("the policy needs at least one camera")
+        if self.head not in HEAD_HIDDEN:
+            raise HodorError(f"unknown head {self.head!r}: use concat or cls")
+        if self.width < 1 or self.heads < 1 or self.width % self.heads:
+            raise HodorError(f"width {self.width} must be a positive multiple of heads {self.heads}")
+        if self.layers < 1:
+            raise HodorError("layers must be at least 1")
+        if not 0 <= self.dropout < 1:
+            raise HodorError(f"dropout {self.dropout} must be in [0, 1)")
+        if any(h < 1 for h in self.head_hidden):
+            raise HodorError(f"head hidden widths {self.head_hidden} must be positive")
+        if self.horizon < 1 or not 1 <= self.n_action_steps <= self.horizon:
+            raise HodorError(f"need horizon >= 1 and 1 <= n-action-steps <= horizon (got {self.horizon}, {self.n_action_steps})")
+        if self.normalization not in ("mean_std", "min_max"):
+            raise HodorError(f"unknown normalization {self.normalization!r}: use mean_std or min_max")
+        if self.num_objects < 0 or self.action_dim < 1 or self.state_dim < 0:
+            raise HodorError("num_objects >= 0, action_dim >= 1 and state_dim >= 0 are required")
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "PolicyConfig":
+        cameras = tuple(
+            CameraInput(**{**c, "levels": tuple(c["levels"]), "dense_grid": tuple(c["dense_grid"]) if c.get("dense_grid") else None})
+            for c in d["cameras"]
+        )
+        return cls(**{**d, "cameras": cameras, "head_hidden": tuple(d.get("head_hidden", ()))})
+
+
+def policy_config_for_cache(
+    spec: CacheSpec,
+    levels: str = "scene,objects,parts",
+    camera_levels: dict[str, str] | None = None,
+    cameras: tuple[str, ...] = (),
+    use_state: bool = True,
+    **architecture: Any,
+) -> PolicyConfig:
+    """Resolve the user's choice of inputs against a cache.
+
+    `levels` applies to every camera not named in `camera_levels` (camera key -> levels); `cameras` keeps only
+    those cameras (all when empty). A camera may be named by its full key or by its last dot-separated part
+    (`wrist` for `observation.images.wrist`). `architecture` holds the remaining PolicyConfig fields.
+    """
+    keys = [c.key for c in spec.cameras]
+    chosen = [_camera_key(name, keys) for name in cameras] if cameras else keys
+    overrides = {_camera_key(name, keys): parse_levels(value) for name, value in (camera_levels or {}).items()}
+    dropped = [key for key in overrides if key not in chosen]
+    if dropped:
+        raise HodorError(f"--camera-levels names {dropped[0]}, which --cameras leaves out")
+    default = parse_levels(levels)
+    inputs = tuple(
+        CameraInput(key=c.key, levels=overrides.get(c.key, default), scene_dim=c.scene_dim, slot_dim=c.slot_dim, dense_grid=c.dense_grid)
+        for c in spec.cameras if c.key in chosen
+    )
+    return PolicyConfig(
+        cameras=inputs, num_objects=spec.num_objects, action_dim=spec.action_dim,
+        state_dim=spec.state_dim if use_state else 0, **architecture,
+    )
+
+
+def _camera_key(name: str, keys: list[str]) -> str:
+    matches = [k for k in keys if name in (k, k.rsplit(".", 1)[-1])]
+    if len(matches) != 1:
+        raise HodorError(f"camera {name!r} is {'ambiguous' if matches else 'not in the cache'}: the cache has {', '.join(keys)}")
+    return matches[0]
+
+
+@dataclass
+class TrainConfig:
+    """How a policy is trained: data, optimisation, logging. Stored resolved in the run's config.json."""
+
+    cache: str
+    """Path of the Zarr slot-tree cache made by `hodor precompute`."""
+    out: str
+    """Run folder."""
+    steps: int = 10_000
+    """Total optimisation steps. With --resume, a larger value extends the run (see `lr_at`)."""
+    batch_size: int = 64
+    lr: float = 3e-4
+    """Peak learning rate of AdamW."""
+    min_lr_ratio: float = 0.1
+    """The cosine decay ends at lr x min_lr_ratio."""
+    warmup_steps: int = -1
+    """Linear warm-up steps; -1 means 5% of `steps` (resolved when the run starts and kept on resume)."""
+    weight_decay: float = 0.01
+    """AdamW weight decay, applied to the weights of linear layers only (not biases, norms, embeddings)."""
+    grad_clip: float = 1.0
+    """Clip the gradient's global norm to this; 0 disables clipping."""
+    seed: int = 0
+    """Seeds Python, NumPy and torch, the train/validation split and the data order."""
+    val_fraction: float = 0.1
+    """Fraction of episodes held out for validation (at least one when the cache has two or more)."""
+    val_frames: int = 4096
+    """Validation frames used at most (evenly spaced over the held-out episodes)."""
+    log_every: int = 10
+    """Steps between rows of metrics.jsonl (their `loss` is the mean training loss since the previous row)."""
+    val_every: int = 500
+    """Steps between validations; the last step is always validated."""
+    save_every: int = 1000
+    """Steps between `checkpoints/step-N/`; the last step is always saved."""
+    device: str = "auto"
+    """`auto` (CUDA when available), `cpu`, `cuda` or `cuda:N`."""
+    amp: bool = True
+    """Mixed precision (bfloat16 autocast) on CUDA; ignored on the CPU."""
+    load: str = "auto"
+    """`memory`: read the cache into memory; `stream`: read it by blocks while training; `auto`: memory when it fits."""
+    block_frames: int = 256
+    """Consecutive frames read together when streaming; also the unit of the shuffle (see data.BatchOrder)."""
+    shuffle_blocks: int = 64
+    """Blocks whose frames are shuffled together: the shuffle buffer is block_frames x shuffle_blocks frames."""
+    read_workers: int = -1
+    """Processes that read the cache (into memory, or while streaming); 0 reads in this process; -1 means one
+    per core beyond two, at most 8."""
+
+    def __post_init__(self) -> None:
+        for name in ("steps", "batch_size", "log_every", "val_every", "save_every", "val_frames", "block_frames", "shuffle_blocks"):
+            if getattr(self, name) < 1:
+                raise HodorError(f"{name.replace('_', '-')} must be at least 1 (got {getattr(self, name)})")
+        if self.lr <= 0 or not 0 <= self.min_lr_ratio <= 1:
+            raise HodorError("lr must be positive and min-lr-ratio in [0, 1]")
+        if self.read_workers < -1:
+            raise HodorError("read-workers must be -1 (automatic), 0 or more")
+        if self.warmup_steps < -1 or self.weight_decay < 0 or self.grad_clip < 0:
+            raise HodorError("warmup-steps, weight-decay and grad-clip must be non-negative")
+        if not 0 <= self.val_fraction < 1:
+            raise HodorError(f"val-fraction {self.val_fraction} must be in [0, 1)")
+        if self.load not in ("auto", "memory", "stream"):
+            raise HodorError(f"unknown load mode {self.load!r}: use auto, memory or stream")
+        if self.warmup_steps == -1:
+            self.warmup_steps = self.steps // 20
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "TrainConfig":
+        return cls(**d)

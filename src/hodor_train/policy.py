@@ -1,0 +1,316 @@
+"""HodorPolicy: a transformer over the tokens of a slot tree, trained by behaviour cloning (paper, section 4).
+
+Every valid slot becomes one token: a projection of its feature plus a projection of its box, plus learned
+embeddings for its level (the scene; object i; the parts of object i) and its camera. The proprioceptive state
+is one more token, and a learned CLS token is prepended. A self-attention encoder runs over the token set,
+with invalid and padded slots masked out, and an MLP head maps the result to H future actions.
+
+A batch, as `forward` and `predict` read it (B frames; the fields of each camera are those of its levels,
+see config.LEVEL_FIELDS, with the shapes of `SlotTree` plus a leading B):
+
+    batch["trees"][camera_key]["object_feature"]  (B, K, D) ... as in SlotTree
+    batch["state"]           (B, S)       unnormalised, when the policy has a state token
+    batch["action"]          (B, H, A)    unnormalised targets (training only)
+    batch["action_is_pad"]   (B, H) bool  targets past the episode's end (training only)
+"""
+
+from __future__ import annotations
+
+import json
+from collections import deque
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from safetensors.torch import load_file, save_file
+from torch import nn
+
+from hodor_schemas import HodorError, SlotTree
+from hodor_schemas.layout import BOX_DTYPE, FEATURE_DTYPE
+
+from .checkpoint import CONFIG_NAME, MODEL_NAME, resolve_checkpoint, write_json
+from .config import LEVEL_FIELDS, PolicyConfig
+from .normalize import Normalizer
+
+Batch = dict[str, Any]
+
+
+class SelfAttention(nn.Module):
+    def __init__(self, width: int, heads: int, dropout: float) -> None:
+        super().__init__()
+        self.heads, self.dropout = heads, dropout
+        self.qkv = nn.Linear(width, 3 * width)
+        self.proj = nn.Linear(width, width)
+        self.resid_dropout = nn.Dropout(dropout)
+
+    def forward(self, x: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:  # x (B, N, W), keep (B, N) bool
+        B, N, W = x.shape
+        q, k, v = self.qkv(x).view(B, N, 3, self.heads, W // self.heads).permute(2, 0, 3, 1, 4)  # each (B, h, N, W/h)
+        # Masked keys get zero attention weight, so invalid slots contribute nothing to any token.
+        y = F.scaled_dot_product_attention(q, k, v, attn_mask=keep[:, None, None, :], dropout_p=self.dropout if self.training else 0.0)
+        return self.resid_dropout(self.proj(y.transpose(1, 2).reshape(B, N, W)))  # (B, N, W)
+
+
+class Block(nn.Module):
+    """Pre-norm transformer encoder layer."""
+
+    def __init__(self, width: int, heads: int, dropout: float) -> None:
+        super().__init__()
+        self.ln_1, self.ln_2 = nn.LayerNorm(width), nn.LayerNorm(width)
+        self.attn = SelfAttention(width, heads, dropout)
+        self.mlp = nn.Sequential(nn.Linear(width, 4 * width), nn.GELU(), nn.Linear(4 * width, width), nn.Dropout(dropout))
+
+    def forward(self, x: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:  # (B, N, W)
+        x = x + self.attn(self.ln_1(x), keep)
+        return x + self.mlp(self.ln_2(x))
+
+
+@dataclass
+class TokenGroup:
+    """A run of consecutive tokens of one kind, and how the concat head reads their outputs."""
+
+    tokens: torch.Tensor  # (B, n, W)
+    keep: torch.Tensor  # (B, n) bool: valid slots
+    parent: torch.Tensor | None = None  # (B, n) long, parts only: the object whose part each token is
+
+
+def masked_mse(pred: torch.Tensor, target: torch.Tensor, is_pad: torch.Tensor) -> torch.Tensor:
+    """Mean squared error over the (B, H, A) actions whose (B, H) targets are not padding."""
+    keep = (~is_pad).to(pred.dtype)  # (B, H)
+    return ((pred - target).pow(2).mean(-1) * keep).sum() / keep.sum().clamp(min=1)
+
+
+def _features(proj_in: int, width: int) -> nn.Sequential:
+    # Departure from the paper: features are layer-normalised before their projection, so that the token
+    # scale does not depend on the backbone (a CLS token and pooled patch features differ by orders of magnitude).
+    return nn.Sequential(nn.LayerNorm(proj_in), nn.Linear(proj_in, width))
+
+
+def _grid_boxes(gh: int, gw: int) -> torch.Tensor:
+    """(gh * gw, 4) normalised boxes of the cells of a patch grid, row-major."""
+    y, x = torch.meshgrid(torch.arange(gh), torch.arange(gw), indexing="ij")
+    return torch.stack([x / gw, y / gh, (x + 1) / gw, (y + 1) / gh], -1).reshape(-1, 4).float()
+
+
+class HodorPolicy(nn.Module):
+    """The slot-token policy. Training: `forward(batch) -> (loss, info)`. Online: `reset()`, then
+    `select_action(trees, state)` every step. Files: `save_pretrained(dir)`, `from_pretrained(dir)`."""
+
+    def __init__(self, config: PolicyConfig) -> None:
+        super().__init__()
+        self.config = c = config
+        W, K = c.width, c.num_objects
+        used = {level for cam in c.cameras for level in cam.levels}
+        self.cls_token = nn.Parameter(torch.zeros(1, 1, W))
+        self.camera_embed = nn.Parameter(torch.zeros(len(c.cameras), W))
+        # Level embeddings: one for the scene, one per object index, one per parent object shared by all of
+        # its parts (parts carry no index of their own: they are an unordered set), one for dense patches.
+        sizes = {"scene": 1, "objects": K, "parts": K, "dense": 1}
+        self.level_embed = nn.ParameterDict({level: nn.Parameter(torch.zeros(sizes[level], W)) for level in sizes if level in used})
+        self.box_proj = nn.Linear(4, W)
+        # Per camera, one projection for the scene feature (the global token, which may be of another width)
+        # and one shared by object, part and dense features (the same patch features, pooled differently).
+        self.scene_proj = nn.ModuleDict({str(i): _features(cam.scene_dim, W) for i, cam in enumerate(c.cameras) if "scene" in cam.levels})
+        self.slot_proj = nn.ModuleDict({
+            str(i): _features(cam.slot_dim, W) for i, cam in enumerate(c.cameras) if {"objects", "parts", "dense"} & set(cam.levels)
+        })
+        for i, cam in enumerate(c.cameras):
+            if "dense" in cam.levels:
+                self.register_buffer(f"grid_boxes_{i}", _grid_boxes(*cam.dense_grid), persistent=False)
+        self.state_proj = nn.Linear(c.state_dim, W) if c.state_dim else None
+        self.blocks = nn.ModuleList(Block(W, c.heads, c.dropout) for _ in range(c.layers))
+        self.ln_f = nn.LayerNorm(W)
+        dims = [W * (self.head_tokens() if c.head == "concat" else 1), *c.head_hidden]
+        self.head = nn.Sequential(*[m for a, b in zip(dims, dims[1:]) for m in (nn.Linear(a, b), nn.ReLU())],
+                                  nn.Linear(dims[-1], c.horizon * c.action_dim))
+        self.action_norm = Normalizer(c.action_dim)
+        self.state_norm = Normalizer(c.state_dim) if c.state_dim else None
+        self.apply(self._init_weights)
+        for p in (self.cls_token, self.camera_embed, *self.level_embed.values()):
+            nn.init.normal_(p, std=0.02)
+        self._queue: deque[np.ndarray] = deque()
+        self.metadata: dict[str, Any] = {}
+        """What `from_pretrained` read from config.json besides the policy config."""
+
+    @staticmethod
+    def _init_weights(module: nn.Module) -> None:
+        if isinstance(module, nn.Linear):
+            nn.init.normal_(module.weight, std=0.02)
+            nn.init.zeros_(module.bias)
+
+    def head_tokens(self) -> int:
+        """Token positions the concat head reads: CLS, state, and per camera its scene, dense patches,
+        K objects and K pooled part sets."""
+        c = self.config
+        per_level = {"scene": 1, "objects": c.num_objects, "parts": c.num_objects}
+        n = 1 + (c.state_dim > 0)
+        for cam in c.cameras:
+            n += sum(cam.dense_grid[0] * cam.dense_grid[1] if level == "dense" else per_level[level] for level in cam.levels)
+        return n
+
+    # ---- tokens -------------------------------------------------------------------------------------------
+
+    def token_groups(self, batch: Batch) -> list[TokenGroup]:
+        """The batch as token groups, in the fixed order CLS, state, then per camera scene, dense, objects, parts."""
+        c = self.config
+        any_tree = batch["trees"][c.cameras[0].key]
+        B = next(iter(any_tree.values())).shape[0]
+        device = self.cls_token.device
+        always = torch.ones(B, 1, dtype=torch.bool, device=device)
+        groups = [TokenGroup(self.cls_token.expand(B, -1, -1), always)]
+        if self.state_proj is not None:
+            state = self.state_norm(batch["state"].float())  # (B, S)
+            groups.append(TokenGroup(self.state_proj(state)[:, None], always))
+        for i, cam in enumerate(c.cameras):
+            tree, cam_embed = batch["trees"][cam.key], self.camera_embed[i]
+            if "scene" in cam.levels:
+                tok = self.scene_proj[str(i)](tree["scene_feature"].float()) + self.box_proj(tree["scene_box"].float())  # (B, W)
+                groups.append(TokenGroup((tok + self.level_embed["scene"][0] + cam_embed)[:, None], always))
+            if "dense" in cam.levels:
+                feature = tree["dense_feature"].float().flatten(1, 2)  # (B, gh*gw, D)
+                tok = self.slot_proj[str(i)](feature) + self.box_proj(getattr(self, f"grid_boxes_{i}"))  # (B, G, W)
+                groups.append(TokenGroup(tok + self.level_embed["dense"][0] + cam_embed, always.expand(B, feature.shape[1])))
+            if "objects" in cam.levels:
+                valid = tree["object_valid"].bool()  # (B, K)
+                tok = self._slot_tokens(i, tree["object_feature"], tree["object_box"], valid)  # (B, K, W)
+                groups.append(TokenGroup(tok + self.level_embed["objects"] + cam_embed, valid))
+            if "parts" in cam.levels:
+                parent = tree["part_parent"].long()  # (B, P)
+                valid = tree["part_valid"].bool() & (parent >= 0)  # (B, P)
+                parent = parent.clamp(min=0)
+                tok = self._slot_tokens(i, tree["part_feature"], tree["part_box"], valid)  # (B, P, W)
+                groups.append(TokenGroup(tok + self.level_embed["parts"][parent] + cam_embed, valid, parent))
+        return groups
+
+    def _slot_tokens(self, camera: int, feature: torch.Tensor, box: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        # Invalid slots are zeroed before anything reads them, so whatever they hold (even NaN) cannot reach
+        # the output or the gradients; attention masking and the head then ignore them.
+        keep = valid[..., None]
+        feature = torch.where(keep, feature.float(), 0.0)  # (B, n, D)
+        box = torch.where(keep, box.float(), 0.0)  # (B, n, 4)
+        return self.slot_proj[str(camera)](feature) + self.box_proj(box)  # (B, n, W)
+
+    # ---- model --------------------------------------------------------------------------------------------
+
+    def predict(self, batch: Batch) -> torch.Tensor:
+        """Normalised action chunk (B, H, A)."""
+        groups = self.token_groups(batch)
+        x = torch.cat([g.tokens for g in groups], 1)  # (B, N, W)
+        keep = torch.cat([g.keep for g in groups], 1)  # (B, N)
+        for block in self.blocks:
+            x = block(x, keep)
+        x = self.ln_f(x)  # (B, N, W)
+        if self.config.head == "cls":
+            head_in = x[:, 0]  # (B, W)
+        else:
+            head_in = torch.cat([p.flatten(1) for p in self._concat_pieces(x, groups)], 1)  # (B, head_tokens * W)
+        return self.head(head_in).view(-1, self.config.horizon, self.config.action_dim)  # (B, H, A)
+
+    def _concat_pieces(self, x: torch.Tensor, groups: list[TokenGroup]) -> list[torch.Tensor]:
+        """Output tokens in a fixed layout for the concat head, invalid positions zeroed.
+
+        Departure from a plain concatenation: a plain concat would make the head depend on the order of an
+        object's parts, which are an unordered set. Each object's part outputs are therefore reduced to their
+        masked mean before concatenation (zero for an object without valid parts), which keeps the head input
+        size fixed (K part vectors per camera, whatever the number of part slots) and permutation invariant.
+        """
+        pieces, start = [], 0
+        for g in groups:
+            out = x[:, start:start + g.keep.shape[1]]  # (B, n, W)
+            start += g.keep.shape[1]
+            if g.parent is None:
+                pieces.append(torch.where(g.keep[..., None], out, 0.0))  # (B, n, W)
+            else:
+                member = (g.parent[..., None] == torch.arange(self.config.num_objects, device=x.device)) & g.keep[..., None]  # (B, P, K)
+                member = member.to(out.dtype)
+                pieces.append(torch.einsum("bpk,bpw->bkw", member, out) / member.sum(1).clamp(min=1)[..., None])  # (B, K, W)
+        return pieces
+
+    def forward(self, batch: Batch) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """Training entry: behaviour-cloning loss (MSE on normalised actions, padding excluded) and logs."""
+        pred = self.predict(batch)  # (B, H, A)
+        loss = masked_mse(pred.float(), self.action_norm(batch["action"].float()), batch["action_is_pad"])
+        return loss, {"loss": loss.detach()}
+
+    @torch.no_grad()
+    def predict_action_chunk(self, batch: Batch) -> torch.Tensor:
+        """Unnormalised actions (B, H, A)."""
+        return self.action_norm.unnormalize(self.predict(batch).float())
+
+    # ---- online interface ---------------------------------------------------------------------------------
+
+    def reset(self) -> None:
+        """Forget queued actions; call at the start of every episode."""
+        self._queue.clear()
+
+    @torch.no_grad()
+    def select_action(self, trees: dict[str, SlotTree], state: np.ndarray | None = None) -> np.ndarray:
+        """One unnormalised action (A,) for the current frame.
+
+        `trees` maps each of the policy's cameras to that frame's slot tree, as the online encoder produces it
+        (no leading time dimension); `state` is the (S,) proprioceptive state, needed when the policy has a
+        state token. With action chunking, a chunk is predicted when the queue is empty and its first
+        `n_action_steps` actions are executed one call at a time.
+        """
+        if not self._queue:
+            chunk = self.predict_action_chunk(self.batch_from_trees(trees, state))[0]  # (H, A)
+            self._queue.extend(chunk[: self.config.n_action_steps].cpu().numpy())
+        return self._queue.popleft()
+
+    def batch_from_trees(self, trees: dict[str, SlotTree], state: np.ndarray | None = None) -> Batch:
+        """A batch of one frame from single-frame trees, with the dtypes the cache stores (so online features
+        are rounded exactly as training features were)."""
+        c, device = self.config, self.cls_token.device
+        batch: Batch = {"trees": {}}
+        for cam in c.cameras:
+            if cam.key not in trees:
+                raise HodorError(f"select_action got no tree for camera {cam.key}; the policy reads {', '.join(x.key for x in c.cameras)}")
+            tree = trees[cam.key]
+            if "objects" in cam.levels and tree.object_valid.shape != (c.num_objects,):
+                raise HodorError(f"camera {cam.key}: tree has object slots {tree.object_valid.shape}, the policy expects ({c.num_objects},)")
+            if "dense" in cam.levels and tree.dense_feature is None:
+                raise HodorError(f"camera {cam.key}: the policy reads dense features but the tree carries none (encoder without store_dense)")
+            fields = {}
+            for name in (n for level in cam.levels for n in LEVEL_FIELDS[level]):
+                value = np.asarray(getattr(tree, name))
+                if name.endswith("_feature"):
+                    value = value.astype(FEATURE_DTYPE)
+                elif name.endswith("_box"):
+                    value = value.astype(BOX_DTYPE)
+                fields[name] = torch.from_numpy(np.ascontiguousarray(value)[None]).to(device)
+            batch["trees"][cam.key] = fields
+        if c.state_dim:
+            if state is None:
+                raise HodorError(f"this policy reads a {c.state_dim}-d state: pass state to select_action")
+            batch["state"] = torch.as_tensor(np.asarray(state, np.float32).reshape(1, c.state_dim), device=device)
+        return batch
+
+    # ---- files --------------------------------------------------------------------------------------------
+
+    def save_pretrained(self, folder: str | Path, metadata: dict[str, Any] | None = None) -> None:
+        """Write `model.safetensors` (weights and normalisation buffers) and `config.json` (policy config plus
+        `metadata`, e.g. the encoder settings and provenance of the cache it was trained on)."""
+        folder = Path(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        metadata = metadata or {}
+        tensors = {k: v.detach().contiguous().cpu() for k, v in self.state_dict().items()}
+        save_file(tensors, str(folder / MODEL_NAME), metadata={"format": "pt", "for_results": str(metadata.get("for_results", True)).lower()})
+        write_json(folder / CONFIG_NAME, {"format": "hodor-policy", "format_version": 1, "policy": self.config.to_dict(), **metadata})
+
+    @classmethod
+    def from_pretrained(cls, path: str | Path, device: str | torch.device = "cpu") -> "HodorPolicy":
+        """Load a policy from a checkpoint folder or a run folder (its last checkpoint), in eval mode.
+
+        The rest of config.json (encoder settings, provenance, training step, ...) is kept in `.metadata`.
+        """
+        folder = resolve_checkpoint(path)
+        meta = json.loads((folder / CONFIG_NAME).read_text())
+        if meta.get("format") != "hodor-policy" or meta.get("format_version") != 1:
+            raise HodorError(f"{folder / CONFIG_NAME} is not a version-1 hodor policy config")
+        policy = cls(PolicyConfig.from_dict(meta.pop("policy")))
+        policy.load_state_dict(load_file(str(folder / MODEL_NAME)))
+        policy.metadata = {k: v for k, v in meta.items() if k not in ("format", "format_version")}
+        return policy.to(device).eval()

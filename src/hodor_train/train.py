@@ -1,0 +1,324 @@
+"""The training loop of `hodor train`: run folder, seeding, AdamW with warm-up and cosine decay, logging,
+validation against the mean-action baseline, checkpoints, and exact resume.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import random
+import shutil
+import signal
+import threading
+import time
+from pathlib import Path
+from typing import Any, Iterator
+
+import numpy as np
+import torch
+import zarr
+from safetensors.torch import load_file
+
+from hodor_schemas import HodorError, spec_from_cache, to_jsonable
+
+from .checkpoint import CONFIG_NAME, MODEL_NAME, TRAINING_STATE, load_training_state, replace_dir, save_training_state, write_json
+from .config import PolicyConfig, TrainConfig
+from .data import CacheData, batch_to, open_training_cache
+from .policy import HodorPolicy, masked_mse
+
+ENCODER_ATTRS = ("config", "models", "preset", "for_results", "dataset", "entities", "cameras", "feature_dims", "max_parts", "mask_size", "schema_version")
+"""Cache attributes copied into every checkpoint, so that evaluation can rebuild the exact encoder."""
+
+
+def lr_at(step: int, cfg: TrainConfig) -> float:
+    """Learning rate of (1-based) `step`: linear warm-up, then cosine decay to lr x min_lr_ratio at cfg.steps.
+
+    The schedule depends only on the step and on the config, so a resumed run follows it exactly. A run
+    extended with a larger --steps follows the longer schedule from where it stopped: the rate goes up to the
+    longer cosine's value at that step and decays to the minimum at the new end; warm-up is not repeated.
+    """
+    if step <= cfg.warmup_steps:
+        return cfg.lr * step / cfg.warmup_steps
+    progress = min(1.0, (step - cfg.warmup_steps) / max(1, cfg.steps - cfg.warmup_steps))
+    low = cfg.lr * cfg.min_lr_ratio
+    return low + 0.5 * (cfg.lr - low) * (1 + math.cos(math.pi * progress))
+
+
+def make_optimizer(policy: HodorPolicy, cfg: TrainConfig) -> torch.optim.AdamW:
+    """AdamW with weight decay on linear-layer weights only (as nanoGPT: not on biases, norms, embeddings)."""
+    decay = {id(m.weight) for m in policy.modules() if isinstance(m, torch.nn.Linear)}
+    params = list(policy.parameters())
+    groups = [
+        {"params": [p for p in params if id(p) in decay], "weight_decay": cfg.weight_decay},
+        {"params": [p for p in params if id(p) not in decay], "weight_decay": 0.0},
+    ]
+    return torch.optim.AdamW(groups, lr=cfg.lr, betas=(0.9, 0.95))
+
+
+def seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    device = torch.device(name)
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise HodorError(f"--device {name}: no CUDA device is available here; use --device cpu")
+    return device
+
+
+def provenance(root: zarr.Group, cache: str) -> dict[str, Any]:
+    """What a checkpoint records about its cache: the encoder settings and models, and whether it is a result."""
+    attrs = dict(root.attrs)
+    for_results = bool(attrs.get("for_results", False))
+    preset = attrs.get("preset")
+    return {
+        "for_results": for_results,
+        "not_a_result": None if for_results else (
+            f"trained from a cache made with the {preset!r} preset, which is for plumbing and smoke tests only: never report it"
+        ),
+        "encoder": {key: attrs.get(key) for key in ENCODER_ATTRS},
+        "cache": {"path": str(Path(cache).resolve()), "spec": to_jsonable(spec_from_cache(root))},
+    }
+
+
+def load_run(out: str | Path) -> tuple[TrainConfig, PolicyConfig]:
+    """The resolved configs a run was started with (from RUN/config.json)."""
+    path = Path(out) / CONFIG_NAME
+    if not path.is_file():
+        raise HodorError(f"{out} is not a hodor train run folder (no {CONFIG_NAME}): nothing to resume")
+    saved = json.loads(path.read_text())
+    return TrainConfig.from_dict(saved["train"]), PolicyConfig.from_dict(saved["policy"])
+
+
+def _is_run_folder(out: Path) -> bool:
+    return (out / CONFIG_NAME).is_file() or (out / "metrics.jsonl").is_file() or (out / "checkpoints").is_dir()
+
+
+def _prepare_run_folder(out: Path, resume: bool, overwrite: bool) -> None:
+    if resume and overwrite:
+        raise HodorError("--resume and --overwrite exclude each other: --resume continues the run, --overwrite deletes it")
+    exists = out.exists() and any(out.iterdir())
+    if resume:
+        if not (out / "checkpoints" / "last" / MODEL_NAME).is_file():
+            raise HodorError(f"{out} has no checkpoints/last/ to resume from: start the run again with --overwrite")
+        return
+    if exists and not overwrite:
+        raise HodorError(f"run folder {out} already exists: pass --resume to continue it or --overwrite to start again")
+    if exists:
+        if not _is_run_folder(out):
+            raise HodorError(f"{out} is not empty and not a hodor run folder: --overwrite only replaces run folders; choose another --out")
+        shutil.rmtree(out)
+    out.mkdir(parents=True, exist_ok=True)
+
+
+@contextlib.contextmanager
+def _deferred_interrupt() -> Iterator[threading.Event]:
+    """Turn the first Ctrl-C into a flag the loop checks between steps (so it can save a consistent
+    checkpoint); a second Ctrl-C interrupts at once."""
+    flag = threading.Event()
+    if threading.current_thread() is not threading.main_thread():
+        yield flag
+        return
+
+    def handler(signum: int, frame: Any) -> None:
+        if flag.is_set():
+            raise KeyboardInterrupt
+        flag.set()
+
+    previous = signal.signal(signal.SIGINT, handler)
+    try:
+        yield flag
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+class _Progress:
+    """A rich progress bar with loss and steps per second, or nothing."""
+
+    def __init__(self, enabled: bool, total: int, start: int) -> None:
+        self.bar = None
+        if enabled:
+            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+            self.bar = Progress(TextColumn("train"), BarColumn(), MofNCompleteColumn(), TextColumn("loss {task.fields[loss]}"),
+                                TextColumn("{task.fields[rate]} steps/s"), TimeRemainingColumn())
+            self.task = self.bar.add_task("train", total=total, completed=start, loss="-", rate="-")
+
+    def __enter__(self) -> "_Progress":
+        if self.bar:
+            self.bar.start()
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        if self.bar:
+            self.bar.stop()
+
+    def update(self, step: int, row: dict[str, Any] | None = None) -> None:
+        if self.bar:
+            fields = {"loss": f"{row['loss']:.4f}", "rate": f"{row['steps_per_s']:.1f}"} if row else {}
+            self.bar.update(self.task, completed=step, **fields)
+
+
+@torch.no_grad()
+def validate(policy: HodorPolicy, data: CacheData, device: torch.device, amp: contextlib.AbstractContextManager) -> dict[str, float]:
+    """Validation loss and, next to it, the loss of always predicting the training mean action."""
+    if not len(data.val_rows):
+        return {}
+    policy.eval()
+    mean = policy.action_norm(data.train_action_mean().to(device))  # (A,) normalised
+    total = baseline = weight = 0.0
+    for batch in data.val_batches():
+        batch = batch_to(batch, device)
+        with amp:
+            pred = policy.predict(batch).float()  # (B, H, A)
+        target, pad = policy.action_norm(batch["action"].float()), batch["action_is_pad"]
+        n = float((~pad).sum())
+        total += float(masked_mse(pred, target, pad)) * n
+        baseline += float(masked_mse(mean.expand_as(target), target, pad)) * n
+        weight += n
+    policy.train()
+    return {"val_loss": total / weight, "val_mean_action_loss": baseline / weight}
+
+
+def _save(out: Path, step: int, policy: HodorPolicy, optimizer: torch.optim.Optimizer, metadata: dict[str, Any],
+          loop: dict[str, Any], keep_step: bool) -> None:
+    """Write checkpoints/last/ (with training_state/) and, when keep_step, checkpoints/step-N/ (without)."""
+    folder = out / "checkpoints"
+    tmp = folder / ".last.tmp"
+    shutil.rmtree(tmp, ignore_errors=True)
+    policy.save_pretrained(tmp, {**metadata, "step": step})
+    if keep_step:
+        step_tmp = folder / f".step-{step}.tmp"
+        shutil.rmtree(step_tmp, ignore_errors=True)
+        shutil.copytree(tmp, step_tmp)
+        replace_dir(step_tmp, folder / f"step-{step}")
+    save_training_state(tmp / TRAINING_STATE, step, optimizer, loop)
+    replace_dir(tmp, folder / "last")
+
+
+def _write_row(out: Path, writer: Any, row: dict[str, Any]) -> None:
+    """One row of metrics.jsonl, and its scalars in TensorBoard (train/loss, val/loss, ...)."""
+    with open(out / "metrics.jsonl", "a") as f:
+        f.write(json.dumps(row) + "\n")
+    for key, value in row.items():
+        if key != "step":
+            writer.add_scalar(f"val/{key[4:]}" if key.startswith("val_") else f"train/{key}", value, row["step"])
+
+
+def _truncate_metrics(out: Path, step: int) -> None:
+    """Drop metric rows logged after `step` (a run interrupted after its last checkpoint)."""
+    path = out / "metrics.jsonl"
+    if path.is_file():
+        rows = [line for line in path.read_text().splitlines() if line and json.loads(line)["step"] <= step]
+        path.write_text("".join(r + "\n" for r in rows))
+
+
+def train(cfg: TrainConfig, policy_cfg: PolicyConfig, *, resume: bool = False, overwrite: bool = False,
+          progress: bool = True, command: list[str] | None = None, log: Any = print) -> Path:
+    """Train (or, with resume, continue training) a policy; returns the run folder.
+
+    On the CPU the same config gives the same weights, and a run resumed with the same total steps gives the
+    weights of an uninterrupted one. `log` receives one-line status messages.
+    """
+    out = Path(cfg.out)
+    root = open_training_cache(cfg.cache)
+    _prepare_run_folder(out, resume, overwrite)
+    meta = provenance(root, cfg.cache)
+    last = out / "checkpoints" / "last"
+    if resume:
+        saved = json.loads((out / CONFIG_NAME).read_text())
+        if saved["cache"]["spec"] != meta["cache"]["spec"] or saved["encoder"]["config"] != meta["encoder"]["config"]:
+            raise HodorError(f"cache {cfg.cache} is not the cache run {out} was trained on: pass --cache {saved['cache']['path']}")
+        done = json.loads((last / CONFIG_NAME).read_text())["step"]
+        if done >= cfg.steps:
+            raise HodorError(f"run {out} already reached step {done}: pass a larger --steps to extend it")
+    device = resolve_device(cfg.device)
+    amp = torch.autocast(device.type, dtype=torch.bfloat16, enabled=cfg.amp and device.type == "cuda")
+
+    seed_everything(cfg.seed)
+    policy = HodorPolicy(policy_cfg)
+    policy.action_norm.set_stats({k: root[f"stats/action/{k}"][:] for k in ("mean", "std", "min", "max")}, policy_cfg.normalization)
+    if policy.state_norm is not None:
+        policy.state_norm.set_stats({k: root[f"stats/state/{k}"][:] for k in ("mean", "std", "min", "max")}, policy_cfg.normalization)
+    policy.to(device).train()
+    optimizer = make_optimizer(policy, cfg)
+    data = CacheData(root, policy_cfg, cfg)  # closed in the `finally` below
+    log(f"cache {cfg.cache}: {len(data.train_episodes)} training and {len(data.val_episodes)} validation episodes, "
+        f"{data.bytes / 2**20:.0f} MiB of slots {'in memory' if data.in_memory else 'streamed'}; device {device}")
+
+    step, loss_sum, loss_count = 0, 0.0, 0
+    episodes = root["episodes/index"][:]
+    split = {"train": episodes[data.train_episodes].tolist(), "val": episodes[data.val_episodes].tolist()}
+    run_config = {"train": cfg.to_dict(), "policy": policy_cfg.to_dict(), **meta, "episodes": split, "command": command}
+    if resume:
+        policy.load_state_dict(load_file(str(last / MODEL_NAME)))
+        step, loop = load_training_state(last / TRAINING_STATE, optimizer)
+        loss_sum, loss_count = loop["loss_sum"], loop["loss_count"]
+        _truncate_metrics(out, step)
+        run_config["resumed"] = [*saved.get("resumed", []), {"from_step": step, "steps": cfg.steps, "command": command}]
+        run_config["command"] = saved.get("command")
+        log(f"resuming {out} at step {step} of {cfg.steps}")
+    write_json(out / CONFIG_NAME, run_config)
+    if not meta["for_results"]:
+        (out / "NOT_A_RESULT.txt").write_text(meta["not_a_result"] + "\n")
+        log(f"warning: this run is not a result: {meta['not_a_result']}")
+    metadata = {**meta, "train": cfg.to_dict()}
+
+    from torch.utils.tensorboard import SummaryWriter
+
+    writer = SummaryWriter(str(out / "tb"), purge_step=step + 1 if resume else None)
+    previous_determinism = (torch.are_deterministic_algorithms_enabled(), torch.is_deterministic_algorithms_warn_only_enabled())
+    if device.type == "cpu":  # cheap on the CPU; on CUDA it would need a cuBLAS workspace setting and cost speed
+        torch.use_deterministic_algorithms(True, warn_only=True)
+    # The loss since the last metrics row is summed on the device (no sync per step) and saved with checkpoints.
+    loss_sum = torch.tensor(loss_sum, device=device, dtype=torch.float64)
+    window_start, window_steps = time.perf_counter(), 0
+    try:
+        with data.train_batches(step) as batches, _Progress(progress, cfg.steps, step) as bar, _deferred_interrupt() as interrupted:
+            while step < cfg.steps:
+                batch = batch_to(next(batches), device)
+                lr = lr_at(step + 1, cfg)
+                for group in optimizer.param_groups:
+                    group["lr"] = lr
+                with amp:
+                    loss, info = policy(batch)
+                optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                grad_norm = torch.nn.utils.clip_grad_norm_(policy.parameters(), cfg.grad_clip if cfg.grad_clip else math.inf)
+                optimizer.step()
+                step += 1
+                loss_sum += info["loss"]
+                loss_count += 1
+                window_steps += 1
+
+                is_val = step % cfg.val_every == 0 or step == cfg.steps
+                row = None
+                if step == 1 or step % cfg.log_every == 0 or is_val:
+                    elapsed = time.perf_counter() - window_start
+                    row = {"step": step, "loss": float(loss_sum) / loss_count, "lr": lr, "grad_norm": float(grad_norm),
+                           "steps_per_s": window_steps / max(elapsed, 1e-9)}
+                    if is_val:
+                        row.update(validate(policy, data, device, amp))
+                    _write_row(out, writer, row)
+                    loss_sum.zero_()
+                    loss_count, window_start, window_steps = 0, time.perf_counter(), 0
+                bar.update(step, row)
+                if step % cfg.save_every == 0 or step == cfg.steps or interrupted.is_set():
+                    _save(out, step, policy, optimizer, metadata, {"loss_sum": float(loss_sum), "loss_count": loss_count},
+                          keep_step=step % cfg.save_every == 0 or step == cfg.steps)
+                if interrupted.is_set():
+                    log(f"interrupted at step {step}: continue with `hodor train --out {out} --resume`")
+                    raise KeyboardInterrupt
+    finally:
+        writer.close()
+        data.close()
+        torch.use_deterministic_algorithms(previous_determinism[0], warn_only=previous_determinism[1])
+    final = json.loads((out / "metrics.jsonl").read_text().splitlines()[-1])
+    summary = ", ".join(f"{k} {final[k]:.4f}" for k in ("loss", "val_loss", "val_mean_action_loss") if k in final)
+    log(f"step {step}: {summary}; checkpoint {last}")
+    return out

@@ -1,0 +1,65 @@
+"""`hodor train` on the command line: a run, its resume, and one-line errors for bad input."""
+
+import dataclasses
+import json
+
+import pytest
+import typer.main
+import zarr
+
+from hodor_cli import train_cmd
+from hodor_cli.base import app
+from hodor_schemas import HodorError
+from hodor_schemas.synthetic import make_synthetic_cache
+from hodor_train.config import PolicyConfig, TrainConfig
+
+TINY = ["--width", "32", "--heads", "2", "--hidden", "32", "--batch-size", "16", "--no-progress"]
+
+
+def hodor(*args):
+    app([str(a) for a in args], standalone_mode=False)
+
+
+def one_line_error(*args) -> str:
+    with pytest.raises(HodorError) as err:
+        hodor(*args)
+    assert "\n" not in str(err.value)
+    return str(err.value)
+
+
+def test_train_then_resume_from_the_command_line(small_cache, tmp_path):
+    run = tmp_path / "run"
+    hodor("train", "--cache", small_cache, "--out", run, "--steps", 8, "--seed", 0, "--levels", "scene,objects", *TINY)
+    assert (run / "checkpoints" / "last" / "model.safetensors").is_file() and (run / "checkpoints" / "last" / "config.json").is_file()
+    assert "already exists" in one_line_error("train", "--cache", small_cache, "--out", run, "--steps", 8)
+    assert "--lr cannot change" in one_line_error("train", "--out", run, "--steps", 12, "--lr", "0.1", "--resume")
+    hodor("train", "--cache", small_cache, "--out", run, "--steps", 12, "--resume", "--no-progress")
+    rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    assert rows[-1]["step"] == 12
+    config = json.loads((run / "config.json").read_text())
+    assert config["train"]["steps"] == 12 and config["policy"]["cameras"][0]["levels"] == ["scene", "objects"]
+
+
+def test_bad_input_gives_one_line_errors(tmp_path):
+    missing = tmp_path / "missing.zarr"
+    assert "does not exist" in one_line_error("train", "--cache", missing, "--out", tmp_path / "r")
+    cache = make_synthetic_cache(tmp_path / "c.zarr", lengths=(3, 2))
+    assert "unknown levels" in one_line_error("train", "--cache", cache, "--out", tmp_path / "r", "--levels", "scene,hands")
+    assert "no dense patch grid" in one_line_error("train", "--cache", cache, "--out", tmp_path / "r", "--levels", "dense")
+    assert "not in the cache" in one_line_error("train", "--cache", cache, "--out", tmp_path / "r", "--camera-levels", "side=scene")
+    assert "nothing to resume" in one_line_error("train", "--out", tmp_path / "r", "--resume")
+    root = zarr.open_group(str(cache), mode="r+")
+    root.attrs["schema_version"] = 7
+    assert "schema version 7" in one_line_error("train", "--cache", cache, "--out", tmp_path / "r")
+    root.attrs["schema_version"] = 1
+    del root["frames/action"]
+    assert "has no actions" in one_line_error("train", "--cache", cache, "--out", tmp_path / "r")
+
+
+def test_cli_defaults_are_the_config_defaults():
+    command = typer.main.get_command(app).commands["train"]
+    defaults = {p.name: p.default for p in command.params}
+    for cls in (TrainConfig, PolicyConfig):
+        for f in dataclasses.fields(cls):
+            if f.name in train_cmd.LOOP | train_cmd.ARCH:
+                assert defaults[f.name] == f.default, f.name

@@ -1,0 +1,159 @@
+"""The policy model: save/load, invariances, the online interface, config validation."""
+
+import numpy as np
+import pytest
+import torch
+
+from hodor_schemas import HodorError, SlotTree
+from hodor_train.config import CameraInput, PolicyConfig
+from hodor_train.policy import HodorPolicy
+
+CAMERAS = (
+    CameraInput("observation.images.top", ("scene", "objects", "parts"), scene_dim=12, slot_dim=8),
+    CameraInput("observation.images.wrist", ("scene", "objects", "parts"), scene_dim=12, slot_dim=8),
+)
+
+
+def make_policy(head="concat", seed=0, **kw):
+    torch.manual_seed(seed)
+    cfg = PolicyConfig(cameras=kw.pop("cameras", CAMERAS), num_objects=3, action_dim=7, state_dim=7, width=32, heads=2,
+                       head=head, head_hidden=(32,), dropout=0.0, **kw)
+    policy = HodorPolicy(cfg).eval()
+    rng = np.random.default_rng(seed)
+    stats = {"mean": rng.normal(size=7), "std": rng.uniform(0.5, 2, 7), "min": -np.ones(7), "max": np.ones(7)}
+    policy.action_norm.set_stats(stats, "mean_std")
+    policy.state_norm.set_stats(stats, "mean_std")
+    return policy
+
+
+def test_save_and_load_are_bit_exact(tmp_path, random_batch):
+    policy = make_policy()
+    batch = random_batch(policy.config)
+    policy.save_pretrained(tmp_path / "run" / "checkpoints" / "last", {"for_results": False, "encoder": {"preset": "tiny-random"}})
+    for path in (tmp_path / "run", tmp_path / "run" / "checkpoints" / "last"):
+        loaded = HodorPolicy.from_pretrained(path)
+        assert loaded.config == policy.config
+        assert loaded.metadata["encoder"] == {"preset": "tiny-random"}
+        for (name, a), (_, b) in zip(policy.state_dict().items(), loaded.state_dict().items()):
+            assert torch.equal(a, b), name
+        assert torch.equal(policy.predict_action_chunk(batch), loaded.predict_action_chunk(batch))
+
+
+def test_from_pretrained_rejects_a_folder_without_checkpoint(tmp_path):
+    with pytest.raises(HodorError, match="holds no model.safetensors"):
+        HodorPolicy.from_pretrained(tmp_path)
+
+
+def _permute_parts(batch, perm):
+    out = {**batch, "trees": {}}
+    for cam, tree in batch["trees"].items():
+        out["trees"][cam] = {k: v[:, perm] if k.startswith("part_") else v for k, v in tree.items()}
+    return out
+
+
+@pytest.mark.parametrize("head", ["concat", "cls"])
+def test_output_is_invariant_to_the_order_of_parts(head, random_batch):
+    policy = make_policy(head)
+    batch = random_batch(policy.config, B=6)
+    expected = policy.predict(batch)
+    P = batch["trees"][CAMERAS[0].key]["part_valid"].shape[1]
+    for seed in range(3):
+        perm = torch.from_numpy(np.random.default_rng(seed).permutation(P))
+        torch.testing.assert_close(policy.predict(_permute_parts(batch, perm)), expected, rtol=0, atol=1e-5)
+
+
+@pytest.mark.parametrize("head", ["concat", "cls"])
+def test_invalid_slots_change_nothing(head, random_batch):
+    policy = make_policy(head)
+    batch = random_batch(policy.config, B=6)
+    expected = policy.predict(batch)
+
+    g = torch.Generator().manual_seed(0)
+    noisy = {**batch, "trees": {}}
+    for cam, tree in batch["trees"].items():
+        t = dict(tree)
+        for level in ("object", "part"):
+            invalid = ~t[f"{level}_valid"]
+            t[f"{level}_feature"] = torch.where(invalid[..., None], 100 * torch.randn(t[f"{level}_feature"].shape, generator=g).half(), t[f"{level}_feature"])
+            t[f"{level}_box"] = torch.where(invalid[..., None], torch.rand(t[f"{level}_box"].shape, generator=g), t[f"{level}_box"])
+        # Five extra part slots, invalid, holding random features, boxes and even a parent index.
+        B, D = t["part_feature"].shape[0], t["part_feature"].shape[2]
+        t["part_feature"] = torch.cat([t["part_feature"], torch.randn(B, 5, D, generator=g).half()], 1)
+        t["part_box"] = torch.cat([t["part_box"], torch.rand(B, 5, 4, generator=g)], 1)
+        t["part_valid"] = torch.cat([t["part_valid"], torch.zeros(B, 5, dtype=torch.bool)], 1)
+        t["part_parent"] = torch.cat([t["part_parent"], torch.randint(0, 3, (B, 5), generator=g, dtype=torch.int16)], 1)
+        noisy["trees"][cam] = t
+    torch.testing.assert_close(policy.predict(noisy), expected, rtol=0, atol=1e-5)
+
+
+def test_every_level_and_the_state_reach_the_output(random_batch):
+    policy = make_policy()
+    batch = random_batch(policy.config, B=2)
+    expected = policy.predict(batch)
+    cam = CAMERAS[0].key
+    for name in ("scene_feature", "object_box", "part_feature"):
+        changed = {**batch, "trees": {**batch["trees"], cam: {**batch["trees"][cam], name: batch["trees"][cam][name] + 1}}}
+        assert not torch.allclose(policy.predict(changed), expected), name
+    assert not torch.allclose(policy.predict({**batch, "state": batch["state"] + 1}), expected)
+
+
+@pytest.mark.parametrize("levels,head", [(("scene",), "concat"), (("scene", "objects"), "cls"), (("dense",), "concat"), (("scene", "dense"), "cls")])
+def test_level_ablations_build_and_run(levels, head, random_batch):
+    cameras = tuple(CameraInput(c.key, levels, c.scene_dim, c.slot_dim, dense_grid=(2, 3)) for c in CAMERAS)
+    policy = make_policy(head, cameras=cameras)
+    assert policy.predict(random_batch(policy.config, B=3)).shape == (3, 1, 7)
+
+
+def _frame_trees(batch, b=0):
+    trees = {}
+    for cam, tree in batch["trees"].items():
+        trees[cam] = SlotTree(**{k: v[b].numpy() for k, v in tree.items()})
+    return trees
+
+
+def test_select_action_executes_a_chunk_then_predicts_again(random_batch):
+    policy = make_policy(horizon=4, n_action_steps=2)
+    batch = random_batch(policy.config, B=1)
+    chunk = policy.predict_action_chunk(batch)[0].numpy()  # (4, 7)
+    trees, state = _frame_trees(batch), batch["state"][0].numpy()
+    calls = []
+    original = policy.predict
+    policy.predict = lambda b: calls.append(1) or original(b)
+    first = [policy.select_action(trees, state) for _ in range(2)]
+    np.testing.assert_array_equal(np.stack(first), chunk[:2])
+    assert first[0].shape == (7,) and len(calls) == 1
+    policy.select_action(trees, state)
+    assert len(calls) == 2
+    policy.reset()
+    np.testing.assert_array_equal(policy.select_action(trees, state), chunk[0])
+    assert len(calls) == 3
+
+
+def test_select_action_reports_missing_inputs(random_batch):
+    policy = make_policy()
+    batch = random_batch(policy.config, B=1)
+    trees, state = _frame_trees(batch), batch["state"][0].numpy()
+    with pytest.raises(HodorError, match="pass state"):
+        policy.select_action(trees)
+    with pytest.raises(HodorError, match="no tree for camera observation.images.wrist"):
+        policy.select_action({CAMERAS[0].key: trees[CAMERAS[0].key]}, state)
+
+
+@pytest.mark.parametrize("change,message", [
+    ({"head": "mean"}, "unknown head"),
+    ({"width": 30, "heads": 4}, "multiple of heads"),
+    ({"horizon": 2, "n_action_steps": 3}, "n-action-steps"),
+    ({"normalization": "zscore"}, "unknown normalization"),
+])
+def test_policy_config_is_validated(change, message):
+    base = {"cameras": CAMERAS, "num_objects": 3, "action_dim": 7, "state_dim": 7}
+    with pytest.raises(HodorError, match=message):
+        PolicyConfig(**{**base, **change})
+
+
+def test_head_widths_default_to_the_paper():
+    base = {"cameras": CAMERAS, "num_objects": 3, "action_dim": 7, "state_dim": 0}
+    assert PolicyConfig(**base).head_hidden == (512, 256, 128)
+    assert PolicyConfig(**base, head="cls").head_hidden == (1024, 1024)
+    cfg = PolicyConfig(**base, horizon=5)
+    assert cfg.n_action_steps == 5 and PolicyConfig.from_dict(cfg.to_dict()) == cfg

@@ -1,0 +1,158 @@
+"""The training loop: run folder, determinism, resume, ablations, learning."""
+
+import json
+import os
+import signal
+
+import pytest
+import torch
+from safetensors.torch import load_file
+
+from hodor_schemas import HodorError
+from hodor_schemas.synthetic import make_synthetic_cache
+from hodor_train.policy import HodorPolicy
+from hodor_train.train import lr_at, train
+
+quiet = {"progress": False, "log": lambda message: None}
+
+
+def weights(run, checkpoint="last"):
+    return load_file(str(run / "checkpoints" / checkpoint / "model.safetensors"))
+
+
+def metrics(run):
+    return [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+
+
+def assert_same_weights(a, b):
+    assert a.keys() == b.keys()
+    for key in a:
+        assert torch.equal(a[key], b[key]), key
+
+
+def test_run_folder_holds_metrics_checkpoints_and_provenance(small_cache, tmp_path, configs):
+    run = train(*configs(small_cache, tmp_path / "run"), **quiet)
+    rows = metrics(run)
+    assert [r["step"] for r in rows] == [1, 5, 10, 15, 20] and all("loss" in r for r in rows)
+    assert {"val_loss", "val_mean_action_loss"} <= rows[-1].keys() and "val_loss" in rows[2]
+    for folder in ("last", "step-10", "step-20"):
+        assert {p.name for p in (run / "checkpoints" / folder).iterdir()} >= {"model.safetensors", "config.json"}
+    assert (run / "checkpoints" / "last" / "training_state" / "state.safetensors").is_file()
+    assert any((run / "tb").iterdir())
+    config = json.loads((run / "checkpoints" / "last" / "config.json").read_text())
+    assert config["step"] == 20 and config["for_results"] is False and "not a result" not in config["not_a_result"]
+    assert config["encoder"]["config"]["synthetic"]["seed"] == 0 and config["encoder"]["models"]["backbone"]["id"] == "synthetic"
+    assert config["encoder"]["entities"] == ["eggplant", "pot", "spoon"]
+    assert (run / "NOT_A_RESULT.txt").is_file()
+    policy = HodorPolicy.from_pretrained(run)
+    assert policy.metadata["step"] == 20 and policy.metadata["for_results"] is False
+    assert_same_weights(policy.state_dict(), weights(run))
+
+
+def test_same_seed_same_weights_and_resume_matches_an_uninterrupted_run(small_cache, tmp_path, monkeypatch, configs):
+    full = train(*configs(small_cache, tmp_path / "full"), **quiet)
+    again = train(*configs(small_cache, tmp_path / "again"), **quiet)
+    assert_same_weights(weights(full), weights(again))
+
+    # Press Ctrl-C during step 13 (mid-epoch, off the save grid): the run saves after that step and stops.
+    def interrupt_at_13(step, cfg):
+        if step == 13:
+            os.kill(os.getpid(), signal.SIGINT)
+        return lr_at(step, cfg)
+
+    cfg, policy_cfg = configs(small_cache, tmp_path / "split")
+    with monkeypatch.context() as patch:
+        patch.setattr("hodor_train.train.lr_at", interrupt_at_13)
+        with pytest.raises(KeyboardInterrupt):
+            train(cfg, policy_cfg, **quiet)
+    assert metrics(tmp_path / "split")[-1]["step"] == 10 and json.loads((tmp_path / "split" / "checkpoints" / "last" / "config.json").read_text())["step"] == 13
+    train(cfg, policy_cfg, resume=True, **quiet)
+    assert_same_weights(weights(full), weights(tmp_path / "split"))
+    assert metrics(full) == [{**r, "steps_per_s": f["steps_per_s"]} for r, f in zip(metrics(tmp_path / "split"), metrics(full))]
+
+
+def test_resume_extends_a_finished_run_and_refuses_a_finished_one(small_cache, tmp_path, configs):
+    cfg, policy_cfg = configs(small_cache, tmp_path / "run")
+    train(cfg, policy_cfg, **quiet)
+    with pytest.raises(HodorError, match="already reached step 20"):
+        train(cfg, policy_cfg, resume=True, **quiet)
+    cfg.steps = 25
+    train(cfg, policy_cfg, resume=True, **quiet)
+    assert metrics(tmp_path / "run")[-1]["step"] == 25
+    assert json.loads((tmp_path / "run" / "config.json").read_text())["resumed"][0]["from_step"] == 20
+
+
+def test_lr_schedule_warms_up_then_decays_to_the_minimum(small_cache, tmp_path, configs):
+    cfg, _ = configs(small_cache, tmp_path, steps=100, warmup_steps=10, lr=1e-3, min_lr_ratio=0.1)
+    assert lr_at(5, cfg) == pytest.approx(5e-4) and lr_at(10, cfg) == pytest.approx(1e-3)
+    assert lr_at(100, cfg) == pytest.approx(1e-4) and lr_at(55, cfg) == pytest.approx(5.5e-4)
+
+
+def test_existing_run_folder_needs_resume_or_overwrite(small_cache, tmp_path, configs):
+    cfg, policy_cfg = configs(small_cache, tmp_path / "run", steps=2)
+    train(cfg, policy_cfg, **quiet)
+    with pytest.raises(HodorError, match="already exists: pass --resume"):
+        train(cfg, policy_cfg, **quiet)
+    train(cfg, policy_cfg, overwrite=True, **quiet)
+    assert [r["step"] for r in metrics(tmp_path / "run")] == [1, 2]
+    other = tmp_path / "notes"
+    other.mkdir()
+    (other / "todo.txt").write_text("keep me")
+    cfg.out = str(other)
+    with pytest.raises(HodorError, match="not a hodor run folder"):
+        train(cfg, policy_cfg, overwrite=True, **quiet)
+    assert (other / "todo.txt").is_file()
+    cfg.out = str(tmp_path / "nothing")
+    with pytest.raises(HodorError, match="no checkpoints/last/ to resume from"):
+        train(cfg, policy_cfg, resume=True, **quiet)
+
+
+@pytest.mark.parametrize("levels,policy", [
+    ("scene", {}),
+    ("scene,objects", {"head": "cls", "head_hidden": (32,)}),
+    ("dense", {"use_state": False}),
+    ("scene,objects,parts", {"camera_levels": {"wrist": "scene"}, "horizon": 3, "n_action_steps": 2}),
+])
+def test_ablations_train_from_the_same_cache(small_cache, tmp_path, levels, policy, configs):
+    run = train(*configs(small_cache, tmp_path / "run", levels=levels, policy=policy, steps=3), **quiet)
+    loaded = HodorPolicy.from_pretrained(run)
+    assert {c.key: c.levels for c in loaded.config.cameras}["observation.images.wrist"] == (("scene",) if "camera_levels" in policy else tuple(levels.split(",")))
+
+
+def test_streamed_cache_trains_the_same_weights(small_cache, tmp_path, configs):
+    memory = train(*configs(small_cache, tmp_path / "memory", steps=6, block_frames=4, shuffle_blocks=3), **quiet)
+    stream = train(*configs(small_cache, tmp_path / "stream", steps=6, block_frames=4, shuffle_blocks=3, load="stream"), **quiet)
+    assert_same_weights(weights(memory), weights(stream))
+
+
+@pytest.mark.slow
+def test_learns_the_object_box_and_the_scene_alone_cannot(box_cache, tmp_path, configs):
+    results = {}
+    for levels in ("scene,objects,parts", "scene"):
+        run = train(*configs(box_cache, tmp_path / levels, levels=levels, policy={"use_state": False, "dropout": 0.0},
+                             steps=300, batch_size=32, lr=1e-3, val_fraction=0.3, val_every=300, log_every=50), **quiet)
+        results[levels] = metrics(run)[-1]
+    full, scene = results["scene,objects,parts"], results["scene"]
+    assert full["val_loss"] < 0.5 * full["val_mean_action_loss"]
+    assert scene["val_loss"] > 0.8 * scene["val_mean_action_loss"] and scene["val_loss"] > 2 * full["val_loss"]
+
+
+@pytest.mark.slow
+def test_the_scene_alone_fits_when_the_scene_feature_carries_the_box(tmp_path, configs):
+    cache = make_synthetic_cache(tmp_path / "scene-box.zarr", scene_carries_box=True)
+    run = train(*configs(cache, tmp_path / "run", levels="scene", policy={"use_state": False, "dropout": 0.0},
+                         steps=300, batch_size=32, lr=1e-3, val_fraction=0.3, val_every=300, log_every=50), **quiet)
+    last = metrics(run)[-1]
+    assert last["val_loss"] < 0.5 * last["val_mean_action_loss"]
+
+
+def test_a_cache_without_state_trains_and_acts_without_it(tmp_path, configs):
+    cache = make_synthetic_cache(tmp_path / "stateless.zarr", lengths=(6, 5, 7), state_dim=0)
+    run = train(*configs(cache, tmp_path / "run", steps=3), **quiet)
+    policy = HodorPolicy.from_pretrained(run)
+    assert policy.config.state_dim == 0 and policy.state_proj is None
+    from hodor_schemas import open_cache, read_tree
+
+    root = open_cache(cache)
+    trees = {key: read_tree(root, key, slice(0, 1)).frame(0) for key in root.attrs["cameras"]}
+    assert policy.select_action(trees).shape == (7,)
