@@ -1,0 +1,324 @@
+"""FrankaKitchen-v1 for one task, with seeded noise and one fixed camera.
+
+`KitchenEnv` wraps `gymnasium.make("FrankaKitchen-v1", tasks_to_complete=[task])`. It adds
+  * initial-state noise on the arm's joints, written into the env's initial joint positions
+    before its reset (the env then starts from them exactly as it would from its own),
+  * action noise added inside `step`, from a generator seeded with the episode seed,
+  * observations `{"state": (9,) float32, "image": (H, W, 3) uint8}` rendered from one free
+    camera that sees all five task objects,
+  * the full physics state (`sim_state`) and `restore_state`, so that another module can put a
+    model into a recorded state and re-render it (for example segmentation masks).
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import asdict, dataclass, field
+
+# Headless default: without a display MuJoCo's default GLFW backend cannot render. The
+# variable is read when mujoco is first imported; an explicit MUJOCO_GL (egl) wins.
+os.environ.setdefault("MUJOCO_GL", "osmesa")
+
+import gymnasium as gym  # noqa: E402
+import gymnasium_robotics  # noqa: E402
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+from gymnasium_robotics.envs.franka_kitchen.kitchen_env import (  # noqa: E402
+    BONUS_THRESH,
+    OBS_ELEMENT_GOALS,
+    OBS_ELEMENT_INDICES,
+)
+
+gym.register_envs(gymnasium_robotics)
+
+TASKS = ("microwave", "slide cabinet", "hinge cabinet", "light switch", "bottom burner")
+
+ARM_DOF = 7
+STATE_DIM = 9  # 7 arm joint positions + 2 finger positions
+ACTION_DIM = 9  # joint velocities in [-1, 1], arm then fingers
+ACTION_LOW, ACTION_HIGH = -1.0, 1.0
+
+# The physics state: qpos, qvel and actuator activations; enough to re-render exactly.
+STATE_SPEC = mujoco.mjtState.mjSTATE_PHYSICS
+
+# Step caps per task: about 1.5 times the longest expert episode measured over 40 seeds
+# with action noise 0.1 (scripts/expert_check.py: 132, 72, 166, 54 and 103 steps), so that
+# a policy may be somewhat slower than its demonstrations.
+DEFAULT_MAX_STEPS = {
+    "microwave": 200,
+    "slide cabinet": 120,
+    "hinge cabinet": 250,
+    "light switch": 100,
+    "bottom burner": 150,
+}
+
+
+@dataclass
+class CameraConfig:
+    """A MuJoCo free camera, stored as plain data so it can go into dataset metadata.
+
+    The default frames the microwave, both upper cabinets, the light switch and the burner
+    knobs, closed and open, with the robot. The env's own view (distance 2.2, elevation -35,
+    look-at (-0.2, 0.5, 2.0)) cuts off the cabinets' tops and much of the slide cabinet;
+    this one looks 0.2 m higher, from 0.1 m further back and 5 deg less steeply. At 224x224
+    the burner knob covers about 100 pixels and the light switch's lever about 45.
+
+    Attributes:
+        distance: distance from the look-at point, metres.
+        azimuth: rotation about the world z axis, degrees.
+        elevation: pitch, degrees (negative looks down).
+        lookat: world point the camera looks at, metres.
+    """
+
+    distance: float = 2.3
+    azimuth: float = 70.0
+    elevation: float = -30.0
+    lookat: tuple[float, float, float] = (-0.25, 0.5, 2.2)
+
+    def to_mjv(self) -> mujoco.MjvCamera:
+        camera = mujoco.MjvCamera()
+        camera.type = mujoco.mjtCamera.mjCAMERA_FREE
+        camera.distance = self.distance
+        camera.azimuth = self.azimuth
+        camera.elevation = self.elevation
+        camera.lookat[:] = self.lookat
+        return camera
+
+    def as_dict(self) -> dict:
+        return {**asdict(self), "lookat": list(self.lookat), "type": "free"}
+
+
+@dataclass
+class KitchenConfig:
+    """Settings of one `KitchenEnv`.
+
+    Attributes:
+        task: one of `TASKS` (the env's own task names).
+        image_size: side of the square rendered image, pixels.
+        camera: the fixed camera all images are rendered from.
+        render: render an image on every observation; off for fast expert checks.
+        init_noise: half-width (rad) of the uniform noise added to the 7 arm joints'
+            initial positions. 0.05 is the value used both for recording and evaluation.
+        action_noise: standard deviation of Gaussian noise added to every action inside
+            `step` (action units, clipped to [-1, 1] afterwards). Recording uses 0.05-0.1 to
+            vary demonstrations; evaluation uses 0.
+        max_steps: step cap of an episode; None picks `DEFAULT_MAX_STEPS[task]`.
+        seed: base seed; `reset(None)` uses seed, seed + 1, ... for successive episodes.
+        robot_noise_ratio: the env's own observation noise on the robot joints (its default;
+            the env also builds its position-servo targets from these observations).
+    """
+
+    task: str = "microwave"
+    image_size: int = 224
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    render: bool = True
+    init_noise: float = 0.05
+    action_noise: float = 0.0
+    max_steps: int | None = None
+    seed: int = 0
+    robot_noise_ratio: float = 0.01
+
+    def as_dict(self) -> dict:
+        """Plain data for dataset metadata."""
+        return {**asdict(self), "camera": self.camera.as_dict()}
+
+    def __post_init__(self) -> None:
+        if self.task not in TASKS:
+            raise ValueError(f"unknown task {self.task!r}; valid tasks: {', '.join(TASKS)}")
+        if isinstance(self.camera, dict):
+            self.camera = CameraConfig(**self.camera)
+        self.camera.lookat = tuple(float(v) for v in self.camera.lookat)
+        if self.image_size <= 0:
+            raise ValueError(f"image_size must be positive, got {self.image_size}")
+        if self.init_noise < 0 or self.action_noise < 0 or self.robot_noise_ratio < 0:
+            raise ValueError("noise levels must be non-negative")
+        if self.max_steps is None:
+            self.max_steps = DEFAULT_MAX_STEPS[self.task]
+        if self.max_steps <= 0:
+            raise ValueError(f"max_steps must be positive, got {self.max_steps}")
+
+
+def task_success(task: str, data: mujoco.MjData) -> bool:
+    """The env's completion test: the task's joints within BONUS_THRESH (norm) of the goal."""
+    achieved = data.qpos[OBS_ELEMENT_INDICES[task]]
+    return bool(np.linalg.norm(achieved - OBS_ELEMENT_GOALS[task]) < BONUS_THRESH)
+
+
+def get_state(model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
+    """The physics state of `data` as a float64 vector (layout `STATE_SPEC`)."""
+    state = np.empty(mujoco.mj_stateSize(model, STATE_SPEC), dtype=np.float64)
+    mujoco.mj_getState(model, data, state, STATE_SPEC)
+    return state
+
+
+def restore_state(model: mujoco.MjModel, data: mujoco.MjData, state: np.ndarray) -> None:
+    """Put `data` into a state from `get_state`/`KitchenEnv.sim_state` and recompute kinematics."""
+    state = np.asarray(state, dtype=np.float64)
+    expected = mujoco.mj_stateSize(model, STATE_SPEC)
+    if state.shape != (expected,):
+        raise ValueError(f"state must have shape ({expected},), got {state.shape}")
+    mujoco.mj_setState(model, data, state, STATE_SPEC)
+    mujoco.mj_forward(model, data)
+
+
+def make_renderer(model: mujoco.MjModel, image_size: int) -> mujoco.Renderer:
+    """A `mujoco.Renderer` with the kitchen's slow defaults switched off.
+
+    The kitchen asks for 4096^2 shadow maps, 8x multisampling and a 2560x1920 offscreen
+    buffer, which renders at 1-2 fps on a CPU. Shadows, multisampling and reflections off and a
+    buffer of the render size bring it to about 30 fps at 224x224. This edits `model`'s
+    visual settings, which only rendering reads.
+    """
+    model.light_castshadow[:] = 0
+    model.vis.quality.shadowsize = 0
+    model.vis.quality.offsamples = 0
+    model.vis.global_.offwidth = image_size
+    model.vis.global_.offheight = image_size
+    renderer = mujoco.Renderer(model, image_size, image_size)
+    renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
+    return renderer
+
+
+class KitchenEnv:
+    """One FrankaKitchen-v1 task with seeded initial-state and action noise.
+
+    `reset(seed)` returns an observation, `step(action)` returns
+    `(obs, reward, success, info)`; `info["truncated"]` turns true at `config.max_steps`.
+    """
+
+    def __init__(self, config: KitchenConfig | None = None, **overrides) -> None:
+        if config is None:
+            config = KitchenConfig(**overrides)
+        elif overrides:
+            raise TypeError("pass either a KitchenConfig or keyword overrides, not both")
+        self.config = config
+        # The env's own termination and time limit are off: success and the step cap are
+        # decided here so that an episode can be judged and cut the same way everywhere.
+        self._env = gym.make(
+            "FrankaKitchen-v1",
+            tasks_to_complete=[config.task],
+            terminate_on_tasks_completed=False,
+            remove_task_when_completed=False,
+            robot_noise_ratio=config.robot_noise_ratio,
+            max_episode_steps=config.max_steps,
+            disable_env_checker=True,
+        )
+        self._robot = self._env.unwrapped.robot_env
+        self._nominal_qpos = self._robot.init_qpos.copy()
+        # Noisy start poses are clipped to the joint ranges, widened to include the nominal
+        # pose: the env's own start has joint 2 slightly beyond its range.
+        lo, hi = self.model.jnt_range[:ARM_DOF].T
+        self._init_low = np.minimum(lo, self._nominal_qpos[:ARM_DOF])
+        self._init_high = np.maximum(hi, self._nominal_qpos[:ARM_DOF])
+        self._renderer = make_renderer(self.model, config.image_size) if config.render else None
+        # Frames are drawn from a copy of the state put through restore_state: after a step
+        # the env's own kinematics lag its joint positions by one substep, and a frame must
+        # match what re-rendering the stored state gives. Recomputing them in the env's own
+        # data instead would perturb the simulation (the solver's warm start).
+        self._render_data = mujoco.MjData(self.model)
+        self._camera = config.camera.to_mjv()
+        self._action_rng = np.random.default_rng(config.seed)
+        self._episodes = 0
+        self.steps = 0
+        self.episode_seed: int | None = None
+
+    @property
+    def task(self) -> str:
+        return self.config.task
+
+    @property
+    def model(self) -> mujoco.MjModel:
+        return self._env.unwrapped.model
+
+    @property
+    def data(self) -> mujoco.MjData:
+        return self._env.unwrapped.data
+
+    @property
+    def dt(self) -> float:
+        """Seconds of simulation per step (the env's frame skip times the timestep)."""
+        return float(self._robot.dt)
+
+    @property
+    def success(self) -> bool:
+        return task_success(self.task, self.data)
+
+    @property
+    def joint_bounds(self) -> np.ndarray:
+        """(9, 2) position bounds the env clips its servo targets to."""
+        return self._robot.robot_pos_bound[:STATE_DIM].copy()
+
+    def reset(self, seed: int | None = None) -> dict:
+        """Start an episode. The seed fixes the initial-state noise, the action noise and the
+        env's observation noise; None takes `config.seed` plus the number of resets so far."""
+        if seed is None:
+            seed = self.config.seed + self._episodes
+        self._episodes += 1
+        self.episode_seed = int(seed)
+        init_rng, action_rng = (
+            np.random.default_rng(s) for s in np.random.SeedSequence(self.episode_seed).spawn(2)
+        )
+        self._action_rng = action_rng
+        qpos = self._nominal_qpos.copy()
+        noise = init_rng.uniform(-1.0, 1.0, ARM_DOF) * self.config.init_noise
+        qpos[:ARM_DOF] = np.clip(qpos[:ARM_DOF] + noise, self._init_low, self._init_high)
+        # The env's reset copies init_qpos into the simulation; writing it here, before the
+        # reset, makes the noisy pose the env's own starting state.
+        self._robot.init_qpos[:] = qpos
+        env_obs, _ = self._env.reset(seed=self.episode_seed)
+        self.steps = 0
+        return self._observation(env_obs)
+
+    def step(self, action: np.ndarray) -> tuple[dict, float, bool, dict]:
+        """Apply a (9,) action in [-1, 1] (plus the configured action noise) for one env step.
+
+        Returns the observation, the env's reward (1 while the task is complete), whether the
+        task is complete, and the env's info with `steps`, `truncated` and `applied_action`
+        (the action after noise and clipping).
+        """
+        action = np.asarray(action, dtype=np.float64).reshape(ACTION_DIM)
+        if self.config.action_noise > 0:
+            action = action + self._action_rng.normal(0.0, self.config.action_noise, ACTION_DIM)
+        action = np.clip(action, ACTION_LOW, ACTION_HIGH)
+        env_obs, reward, _, _, env_info = self._env.step(action)
+        self.steps += 1
+        success = self.success
+        info = {
+            **env_info,
+            "steps": self.steps,
+            "truncated": self.steps >= self.config.max_steps,
+            "applied_action": action.astype(np.float32),
+        }
+        return self._observation(env_obs), float(reward), success, info
+
+    def sim_state(self) -> np.ndarray:
+        """The full physics state (float64, layout `STATE_SPEC`); see `restore_state`."""
+        return get_state(self.model, self.data)
+
+    def render(self) -> np.ndarray:
+        """(H, W, 3) uint8 image of the current state from the configured camera."""
+        if self._renderer is None:
+            raise RuntimeError("rendering is off (KitchenConfig.render=False)")
+        restore_state(self.model, self._render_data, self.sim_state())
+        self._renderer.update_scene(self._render_data, self._camera)
+        return self._renderer.render().copy()
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+        self._env.close()
+
+    def __enter__(self) -> KitchenEnv:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def _observation(self, env_obs: dict) -> dict:
+        # The env's robot observation (joint positions with its small observation noise)
+        # is the proprioceptive state a policy sees.
+        obs = {"state": np.asarray(env_obs["observation"][:STATE_DIM], dtype=np.float32)}
+        if self._renderer is not None:
+            obs["image"] = self.render()
+        return obs

@@ -1,0 +1,164 @@
+"""KitchenEnv (noise, determinism, observations, state restore) and the scripted experts."""
+
+import os
+
+import numpy as np
+import pytest
+
+# Rendering needs a headless GL backend, chosen when mujoco is first imported.
+os.environ.setdefault("MUJOCO_GL", "osmesa")
+pytest.importorskip("gymnasium_robotics")
+
+from hodor_sim.experts import make_expert  # noqa: E402
+from hodor_sim.kitchen import (  # noqa: E402
+    ACTION_DIM,
+    ARM_DOF,
+    STATE_DIM,
+    TASKS,
+    KitchenConfig,
+    KitchenEnv,
+    make_renderer,
+    restore_state,
+)
+
+import mujoco  # noqa: E402  (after hodor_sim.kitchen, which picks the GL backend)
+
+IMAGE = 64  # small frames keep the rendering tests fast
+
+
+@pytest.fixture(scope="module")
+def env():
+    with KitchenEnv(KitchenConfig(task="microwave", render=False)) as kitchen:
+        yield kitchen
+
+
+def rollout(env: KitchenEnv, seed: int, steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """Sim states and applied actions of `steps` steps of the env's expert."""
+    env.reset(seed)
+    expert = make_expert(env.task, env)
+    states, actions = [env.sim_state()], []
+    for _ in range(steps):
+        _, _, _, info = env.step(expert.act())
+        states.append(env.sim_state())
+        actions.append(info["applied_action"])
+    return np.array(states), np.array(actions)
+
+
+def test_config_rejects_unknown_task():
+    with pytest.raises(ValueError, match="slide cabinet"):
+        KitchenConfig(task="kettle")
+
+
+def test_config_defaults():
+    config = KitchenConfig(task="hinge cabinet")
+    assert config.image_size == 224
+    assert config.max_steps > 0
+    assert set(config.camera.as_dict()) >= {"distance", "azimuth", "elevation", "lookat"}
+
+
+def test_reset_is_deterministic_for_a_seed(env):
+    first = env.reset(7)["state"]
+    state = env.sim_state()
+    second = env.reset(7)["state"]
+    np.testing.assert_array_equal(first, second)
+    np.testing.assert_array_equal(state, env.sim_state())
+    env.reset(8)
+    assert not np.array_equal(state, env.sim_state())
+
+
+def test_init_noise_moves_the_initial_arm_pose():
+    poses = {}
+    for noise in (0.0, 0.05):
+        config = KitchenConfig(task="light switch", render=False, init_noise=noise)
+        with KitchenEnv(config) as kitchen:
+            kitchen.reset(3)
+            poses[noise] = kitchen.data.qpos[:ARM_DOF].copy()
+    change = np.abs(poses[0.05] - poses[0.0])
+    assert change.max() > 1e-3
+    assert change.max() <= 0.05 + 1e-9
+
+
+def test_observation_shapes_and_types():
+    config = KitchenConfig(task="slide cabinet", image_size=IMAGE)
+    with KitchenEnv(config) as kitchen:
+        obs = kitchen.reset(0)
+        assert obs["state"].shape == (STATE_DIM,) and obs["state"].dtype == np.float32
+        assert obs["image"].shape == (IMAGE, IMAGE, 3) and obs["image"].dtype == np.uint8
+        obs, reward, success, info = kitchen.step(np.zeros(ACTION_DIM, dtype=np.float32))
+        assert obs["image"].shape == (IMAGE, IMAGE, 3)
+        assert obs["image"].std() > 0  # not a blank frame
+        assert reward == 0.0 and not success and info["steps"] == 1
+        assert kitchen.sim_state().dtype == np.float64
+
+
+def test_restore_state_renders_identical_pixels():
+    with KitchenEnv(KitchenConfig(task="microwave", image_size=IMAGE)) as kitchen:
+        kitchen.reset(2)
+        expert = make_expert("microwave", kitchen)
+        for _ in range(15):
+            obs, *_ = kitchen.step(expert.act())
+        state = kitchen.sim_state()
+        model = kitchen.model
+        data = mujoco.MjData(model)
+        restore_state(model, data, state)
+        renderer = make_renderer(model, IMAGE)
+        renderer.update_scene(data, kitchen.config.camera.to_mjv())
+        np.testing.assert_array_equal(renderer.render(), obs["image"])
+        renderer.close()
+
+
+def test_success_matches_the_env_goal(env):
+    env.reset(0)
+    assert not env.success
+    env.data.qpos[22] = -0.7  # microwave door near its goal of -0.75
+    assert env.success
+
+
+def test_same_seed_gives_same_expert_trajectory():
+    config = KitchenConfig(task="hinge cabinet", render=False, action_noise=0.1)
+    with KitchenEnv(config) as kitchen:
+        states, actions = rollout(kitchen, seed=4, steps=30)
+        again_states, again_actions = rollout(kitchen, seed=4, steps=30)
+        other_states, _ = rollout(kitchen, seed=5, steps=30)
+    np.testing.assert_array_equal(actions, again_actions)
+    np.testing.assert_array_equal(states, again_states)
+    assert not np.array_equal(states, other_states)
+
+
+def test_expert_actions_lie_in_the_action_bounds(env):
+    env.reset(1)
+    expert = make_expert(env.task, env)
+    for _ in range(20):
+        action = expert.act()
+        assert action.shape == (ACTION_DIM,) and action.dtype == np.float32
+        assert np.all(np.abs(action) <= 1.0)
+        env.step(action)
+
+
+def test_expert_refuses_another_task(env):
+    with pytest.raises(ValueError):
+        make_expert("slide cabinet", env)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("task", TASKS)
+def test_expert_succeeds(task):
+    with KitchenEnv(KitchenConfig(task=task, render=False)) as kitchen:
+        expert = make_expert(task, kitchen)
+        for seed in (5, 6, 7):
+            kitchen.reset(seed)
+            expert.reset()
+            for _ in range(kitchen.config.max_steps):
+                _, _, success, _ = kitchen.step(expert.act())
+                if success:
+                    break
+            assert success, f"{task} expert failed on seed {seed}"
+
+
+def test_rendering_does_not_change_the_trajectory():
+    trajectories = []
+    for render in (False, True):
+        config = KitchenConfig(task="bottom burner", render=render, image_size=IMAGE)
+        with KitchenEnv(config) as kitchen:
+            trajectories.append(rollout(kitchen, seed=2, steps=10)[0])
+    np.testing.assert_array_equal(*trajectories)
