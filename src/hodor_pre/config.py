@@ -5,6 +5,10 @@ Presets:
   official checkpoint, with segment-anything's automatic-mask defaults.
 - `tiny-random`: small randomly initialised models of the same classes, built from configs; for smoke
   tests and plumbing only. Caches made with it are stamped `for_results: false`.
+- `offline`: for datasets recorded by `hodor sim record`: exact object and part masks from the simulator's
+  segmentation rendering, features from MobileNetV2 with ImageNet weights (the one real pretrained backbone
+  that installs offline), at 448 px input so that its stride-16 grid puts 8 x 8-pixel cells on a 224 px
+  frame: a burner knob (about 100 pixels) then covers one to two cells instead of a fraction of one.
 """
 
 from __future__ import annotations
@@ -17,7 +21,7 @@ from dataclasses import dataclass, field
 from hodor_schemas import HodorError, to_jsonable
 
 from .detection import TINY_OWLV2
-from .models import DINOV2_BASE, GROUNDING_DINO_TINY, TINY
+from .models import DINOV2_BASE, GROUNDING_DINO_TINY, MOBILENET_V2, TINY
 from .parts import PartRules
 from .segmentation import AutoMaskConfig
 from .tracking import TrackerConfig
@@ -28,6 +32,9 @@ class PrecomputeConfig:
     """Everything that decides the content of a cache (and so its fingerprint)."""
 
     preset: str = "paper"
+    masks: str = "sam"
+    """`sam`: detector (or boxes, or proposals) + SAM on the first frame, tracked, SAM automatic masks as
+    part candidates; `simulator`: masks re-rendered from the simulator state each frame stores."""
     backbone: str = DINOV2_BASE
     """DINOv2 hub id or local directory, `mobilenet_v2-imagenet`, or `tiny-random`."""
     input_size: tuple[int, int] = (224, 224)
@@ -65,6 +72,8 @@ class PrecomputeConfig:
     """lerobot decoder; fixed so that a cache does not depend on which decoder a machine happens to have."""
 
     def __post_init__(self) -> None:
+        if self.masks not in ("sam", "simulator"):
+            raise HodorError(f"masks must be 'sam' or 'simulator', not {self.masks!r}")
         if self.batch_size < 1:
             raise HodorError("--batch-size must be at least 1")
         if self.max_objects < 1:
@@ -76,8 +85,9 @@ class PrecomputeConfig:
 
     @property
     def for_results(self) -> bool:
-        """False when any model is randomly initialised."""
-        return not {self.backbone, self.detector, self.sam} & {TINY, TINY_OWLV2}
+        """False when any model that shapes the cache is randomly initialised."""
+        used = {self.backbone} | ({self.detector, self.sam} if self.masks == "sam" else set())
+        return not used & {TINY, TINY_OWLV2}
 
     def to_dict(self) -> dict:
         return to_jsonable(self)
@@ -99,6 +109,7 @@ PRESETS: dict[str, dict] = {
         "auto_masks": AutoMaskConfig(points_per_side=4, pred_iou_thresh=0.0, stability_score_thresh=0.0),
         "box_threshold": 0.0,
     },
+    "offline": {"masks": "simulator", "backbone": MOBILENET_V2, "input_size": (448, 448)},
 }
 
 

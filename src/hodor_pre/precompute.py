@@ -28,6 +28,7 @@ from .detection import load_detector
 from .encoder import EpisodeStart, SlotTreeEncoder, StageTimer
 from .entities import LLMEntityExtractor, dataset_entities, extract_entities, slot_validity
 from .segmentation import FrameSegmenter, load_sam
+from .sim_source import SIM_STATE, SimulatorSource
 from .sources import SamTrackSource
 
 ALL_OBJECTS = "all"
@@ -57,6 +58,11 @@ class Summary:
 
 
 def plan_entities(src: lerobot_io.LeRobotSource, cfg: PrecomputeConfig) -> EntityPlan:
+    if cfg.objects == ALL_OBJECTS and cfg.masks == "simulator":
+        from hodor_sim.objects import KITCHEN_OBJECTS
+
+        entities = list(KITCHEN_OBJECTS)  # every simulator object, in its fixed order
+        return EntityPlan(entities, {ep: np.ones(len(entities), bool) for ep in src.episodes})
     if cfg.objects == ALL_OBJECTS:
         entities = [f"object {i + 1}" for i in range(cfg.max_objects)]
         return EntityPlan(entities, {ep: np.ones(len(entities), bool) for ep in src.episodes}, propose=True)
@@ -85,29 +91,45 @@ def _frame_size(src: lerobot_io.LeRobotSource, camera: str) -> tuple[int, int]:
 
 
 class Pipeline:
-    """The models, loaded once, and one encoder per camera built on them."""
+    """The models, loaded once, and the encoder built on them."""
 
-    def __init__(self, cfg: PrecomputeConfig, plan: EntityPlan):
+    def __init__(self, cfg: PrecomputeConfig, plan: EntityPlan, src: lerobot_io.LeRobotSource):
         torch.manual_seed(cfg.seed)
         self.timer = StageTimer()
+        self.models: dict[str, dict] = {}
         with self.timer("load_models"):
             self.backbone = load_backbone(cfg.backbone, cfg.device, cfg.input_size, seed=cfg.seed)
-            sam, self.sam_provenance = load_sam(cfg.sam, cfg.device, seed=cfg.seed + 1)
-            needs_detector = not plan.propose and (cfg.boxes_file is None or cfg.redetect_every)
-            self.detector = load_detector(cfg.detector, cfg.device, cfg.box_threshold, seed=cfg.seed + 2) if needs_detector else None
-        self.source = SamTrackSource(
-            FrameSegmenter(sam, cfg.auto_masks), cfg.tracker, plan.entities, self.detector,
-            propose=plan.propose, redetect_every=cfg.redetect_every, proposal_inside=cfg.parts.inside, timer=self.timer,
-        )
+            self.models["backbone"] = self.backbone.provenance.as_dict()
+            self.source = self._simulator_source(src, plan) if cfg.masks == "simulator" else self._sam_source(cfg, plan)
         self.encoder = SlotTreeEncoder(
             self.backbone, self.source, len(plan.entities), cfg.parts, cfg.mask_size, cfg.store_dense, timer=self.timer
         )
+        self.needs_sim_state = cfg.masks == "simulator"
 
-    def provenance(self) -> dict:
-        models = {"backbone": self.backbone.provenance.as_dict(), "sam": self.sam_provenance.as_dict()}
-        if self.detector is not None:
-            models["detector"] = self.detector.provenance.as_dict()
-        return models
+    def _sam_source(self, cfg: PrecomputeConfig, plan: EntityPlan) -> SamTrackSource:
+        sam, provenance = load_sam(cfg.sam, cfg.device, seed=cfg.seed + 1)
+        self.models["sam"] = provenance.as_dict()
+        detector = None
+        if not plan.propose and (cfg.boxes_file is None or cfg.redetect_every):
+            detector = load_detector(cfg.detector, cfg.device, cfg.box_threshold, seed=cfg.seed + 2)
+            self.models["detector"] = detector.provenance.as_dict()
+        return SamTrackSource(
+            FrameSegmenter(sam, cfg.auto_masks), cfg.tracker, plan.entities, detector,
+            propose=plan.propose, redetect_every=cfg.redetect_every, proposal_inside=cfg.parts.inside, timer=self.timer,
+        )
+
+    def _simulator_source(self, src: lerobot_io.LeRobotSource, plan: EntityPlan) -> SimulatorSource:
+        from hodor_sim.kitchen import CameraConfig, KitchenEnv
+        from hodor_sim.objects import KitchenMasks
+        from hodor_sim.record import read_sim_meta
+
+        meta = read_sim_meta(src.root)
+        if src.cameras != [meta["camera_key"]]:
+            raise HodorError(f"simulator masks exist for camera {meta['camera_key']} only: pass --cameras {meta['camera_key']}")
+        env = KitchenEnv(task=meta["task"], render=False)  # only its model is needed, to render states
+        camera = CameraConfig(**{k: v for k, v in meta["camera"].items() if k != "type"})
+        self.models["masks"] = {"id": "mujoco-segmentation", "env": meta["env"], **meta["versions"]}
+        return SimulatorSource(KitchenMasks(env.model, plan.entities, camera, meta["image_size"]), timer=self.timer)
 
 
 def _open_existing(out: Path, fingerprint: str, overwrite: bool) -> zarr.Group | None:
@@ -149,7 +171,7 @@ def run_precompute(
     fingerprint = fingerprint_of(identity)
     root_group = _open_existing(out, fingerprint, overwrite)
 
-    pipeline = Pipeline(cfg, plan)
+    pipeline = Pipeline(cfg, plan, src)
     if root_group is None:
         spec = CacheSpec(
             episodes=tuple(src.episodes), lengths=tuple(lengths), entities=tuple(plan.entities), max_parts=cfg.parts.max_parts,
@@ -164,7 +186,7 @@ def run_precompute(
         )
         attrs = {
             "fingerprint": fingerprint, "config": cfg.to_dict(), "preset": cfg.preset, "for_results": cfg.for_results,
-            "models": pipeline.provenance(), "dataset": src.describe(),
+            "models": pipeline.models, "dataset": src.describe(),
             "episode_tasks": [lerobot_io.episode_task(src, ep) for ep in src.episodes],
             "episode_active": {str(ep): plan.active[ep].tolist() for ep in src.episodes},
             "objects_mode": "all" if plan.propose else ("named" if cfg.objects else "task"),
@@ -203,8 +225,11 @@ def _encode_all(src, root_group, pipeline: Pipeline, plan: EntityPlan, boxes, cf
                     task=lerobot_io.episode_task(src, ep), active=plan.active[ep],
                     boxes=boxes.boxes(ep, cam, plan.entities, images.shape[1:3]) if boxes else None,
                 )
+                extras = None
+                if pipeline.needs_sim_state:
+                    extras = [{SIM_STATE: s} for s in lerobot_io.read_column(src, ep, SIM_STATE)]
                 torch.manual_seed(cfg.seed + ep)
-                tree = pipeline.encoder.encode_episode(images, episode, batch_size=cfg.batch_size, progress=bar.update)
+                tree = pipeline.encoder.encode_episode(images, episode, extras, batch_size=cfg.batch_size, progress=bar.update)
                 for name in pipeline.source.missing:
                     summary.warnings.append(f"{name!r} not found on the first frame of episode {ep} ({cam}): its slots are invalid")
                 with pipeline.timer("write"):

@@ -1,0 +1,56 @@
+"""`hodor sim ...`: simulator commands (recording scripted demonstrations)."""
+
+from pathlib import Path
+
+import typer
+
+from hodor_schemas.errors import HodorError
+
+from .base import app
+
+sim_app = typer.Typer(help="Simulated benchmarks: record scripted demonstrations as LeRobot datasets.", no_args_is_help=True)
+app.add_typer(sim_app, name="sim")
+
+ENVS = ("kitchen",)
+
+
+def check_env(env: str) -> None:
+    if env not in ENVS:
+        raise HodorError(f"unknown env {env!r}: the simulated benchmark is {', '.join(ENVS)}")
+
+
+@sim_app.command("record")
+def record_cmd(
+    env: str = typer.Option("kitchen", help="Simulated benchmark (kitchen: Franka Kitchen)."),
+    task: str = typer.Option(..., help="microwave, slide cabinet, hinge cabinet, light switch or bottom burner."),
+    episodes: int = typer.Option(..., help="Successful demonstrations to keep."),
+    seed: int = typer.Option(0, help="Attempt k starts from seed + k."),
+    out: Path = typer.Option(..., help="LeRobot dataset folder to create."),
+    image_size: int = typer.Option(224, help="Square camera frames, pixels."),
+    init_noise: float = typer.Option(0.05, help="Uniform noise half-width on the arm's initial joints (rad)."),
+    action_noise: float = typer.Option(0.05, help="Gaussian noise on executed actions (the labels stay clean)."),
+    max_attempts: int = typer.Option(None, help="Give up after this many attempts (default 3 x episodes + 5)."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing folder at --out."),
+) -> None:
+    """Record scripted-expert demonstrations; only successful attempts are kept."""
+    check_env(env)
+    from tqdm import tqdm
+
+    from hodor_sim.kitchen import TASKS
+    from hodor_sim.record import RecordConfig, record
+
+    if task not in TASKS:
+        raise HodorError(f"unknown task {task!r}: choose one of {', '.join(TASKS)}")
+    cfg = RecordConfig(task=task, episodes=episodes, seed=seed, image_size=image_size, init_noise=init_noise,
+                       action_noise=action_noise, max_attempts=max_attempts)
+    with tqdm(total=episodes, unit="episode", desc=f"record {task}", dynamic_ncols=True) as bar:
+        def progress(summary):
+            bar.n = summary.kept
+            bar.set_postfix(attempts=summary.attempts)
+            bar.refresh()
+
+        summary = record(cfg, out, overwrite=overwrite, progress=progress)
+    typer.echo(
+        f"dataset {out}: kept {summary.kept} of {summary.attempts} attempts (seeds {summary.seeds[0]}..{summary.seeds[-1]}), "
+        f"{sum(summary.steps)} frames, {min(summary.steps)}-{max(summary.steps)} steps per episode"
+    )

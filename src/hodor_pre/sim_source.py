@@ -1,0 +1,47 @@
+"""Object and part masks from the simulator (the `offline` preset), for datasets `hodor sim record` wrote.
+
+Every frame of such a dataset stores the full MuJoCo physics state (`sim.state`); re-rendering it with
+segmentation on gives exact object and part masks, where the paper's simulated experiments used
+hand-annotated object locations. The object of a task is its body subtree, its parts the object's geoms
+grouped by body and material (see hodor_sim.objects); the part rules then choose among them as they
+choose among SAM's masks. Nothing is tracked: a frame's masks depend on that frame's state alone, so an
+object out of view or hidden is an invalid slot on exactly the frames where it cannot be seen.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from .encoder import EpisodeStart, FrameInput, StageTimer
+
+SIM_STATE = "sim.state"
+
+
+class SimulatorSource:
+    def __init__(self, masks, timer: StageTimer | None = None):
+        """masks: a hodor_sim.objects.KitchenMasks over the cache's entities, same camera and size as the frames."""
+        self.masks = masks
+        self.timer = timer or StageTimer()
+        self.missing: list[str] = []
+        self._active = torch.zeros(masks.num_objects, dtype=torch.bool)
+        self._parts = torch.zeros((0, 1, 1), dtype=torch.bool)
+
+    def prepare(self, frames: np.ndarray) -> None:
+        pass
+
+    def start(self, frame: FrameInput, episode: EpisodeStart):
+        self._active = torch.as_tensor(episode.active, dtype=torch.bool)
+        masks, valid = self.follow(frame)
+        self.missing = [name for name, a, v in zip(self.masks.objects, episode.active, valid.tolist()) if a and not v]
+        return masks, valid
+
+    def follow(self, frame: FrameInput):
+        with self.timer("sim_masks"):
+            objects, parts = self.masks.render(frame.extras[SIM_STATE])
+        objects = torch.from_numpy(objects) & self._active[:, None, None]
+        self._parts = torch.from_numpy(parts)
+        return objects, objects.flatten(1).any(1)
+
+    def part_candidates(self, frame: FrameInput) -> torch.Tensor:
+        return self._parts

@@ -1,0 +1,176 @@
+"""`hodor sim record`: scripted kitchen demonstrations written as a LeRobot dataset.
+
+Attempt k starts from seed `seed + k` (initial-state noise and action noise both follow from it); only
+successful attempts are kept, until `episodes` are kept or `max_attempts` is reached. The expert's own
+action is the label (`action`); the environment executes it with action noise added, which is how the
+demonstrations vary (the executed action is kept as `sim.applied_action`).
+
+Besides what any LeRobot dataset has (video frames, 9-d state, actions, rewards, success, the task), every
+frame stores the full MuJoCo physics state as float64 (`sim.state`, not a camera), from which the offline
+preset re-renders exact segmentation masks. Seeds, noise levels, the camera and versions are written to
+`meta/hodor_sim.json`.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from hodor_schemas import HodorError
+
+from .kitchen import ACTION_DIM, STATE_DIM, CameraConfig, KitchenConfig, KitchenEnv
+from .objects import TASK_TEXT
+
+CAMERA_KEY = "observation.images.scene"
+SIM_META = "meta/hodor_sim.json"
+KITCHEN_FPS = 12
+"""LeRobot wants an integer frame rate; the kitchen steps every 0.08 s (12.5 Hz)."""
+
+
+@dataclass
+class RecordConfig:
+    task: str
+    episodes: int
+    """Successful episodes to keep."""
+    seed: int = 0
+    image_size: int = 224
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    init_noise: float = 0.05
+    """Half-width (rad) of the uniform noise on the arm's initial joint positions."""
+    action_noise: float = 0.05
+    """Standard deviation of the Gaussian noise added to executed actions."""
+    max_attempts: int | None = None
+    """Give up after this many attempts (default: 3 x episodes + 5)."""
+    video_crf: int = 20
+    """AV1 quality; lower than lerobot's default 30 so the frames a policy is trained on stay close to the
+    raw renders it sees online."""
+
+    def __post_init__(self) -> None:
+        if self.episodes < 1:
+            raise HodorError("--episodes must be at least 1")
+        if self.max_attempts is None:
+            self.max_attempts = 3 * self.episodes + 5
+
+
+@dataclass
+class RecordSummary:
+    kept: int
+    attempts: int
+    seeds: list[int]
+    steps: list[int]
+
+
+def _features(image_size: int, state_size: int) -> dict:
+    return {
+        CAMERA_KEY: {"dtype": "video", "shape": (image_size, image_size, 3), "names": ["height", "width", "channels"]},
+        "observation.state": {"dtype": "float32", "shape": (STATE_DIM,), "names": [f"q{i}" for i in range(STATE_DIM)]},
+        "action": {"dtype": "float32", "shape": (ACTION_DIM,), "names": [f"dq{i}" for i in range(ACTION_DIM)]},
+        "next.reward": {"dtype": "float32", "shape": (1,), "names": None},
+        "next.success": {"dtype": "bool", "shape": (1,), "names": None},
+        "sim.applied_action": {"dtype": "float32", "shape": (ACTION_DIM,), "names": None},
+        "sim.state": {"dtype": "float64", "shape": (state_size,), "names": None},
+    }
+
+
+def record(cfg: RecordConfig, out: str | Path, overwrite: bool = False, progress=None) -> RecordSummary:
+    """Record `cfg.episodes` successful demonstrations into a new LeRobot dataset at `out`."""
+    from lerobot.configs.video import RGBEncoderConfig
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from hodor_pre.lerobot_io import quiet_video_logs
+
+    from .experts import make_expert
+
+    out = Path(out)
+    if out.exists():
+        if not overwrite:
+            raise HodorError(f"{out} already exists: choose another --out or pass --overwrite")
+        shutil.rmtree(out)
+    quiet_video_logs()
+    env = KitchenEnv(KitchenConfig(
+        task=cfg.task, image_size=cfg.image_size, camera=cfg.camera, init_noise=cfg.init_noise,
+        action_noise=cfg.action_noise, seed=cfg.seed,
+    ))
+    expert = make_expert(cfg.task, env)
+    # Episodes are written to a scratch folder and moved into place at the end, so an interrupted
+    # recording never leaves a dataset that looks complete.
+    scratch = out.with_name(out.name + ".partial")
+    shutil.rmtree(scratch, ignore_errors=True)
+    dataset = LeRobotDataset.create(
+        f"hodor/kitchen-{cfg.task.replace(' ', '-')}", fps=KITCHEN_FPS, features=_features(cfg.image_size, env.sim_state().size),
+        root=scratch, use_videos=True, rgb_encoder=RGBEncoderConfig(crf=cfg.video_crf),
+    )
+    summary = RecordSummary(kept=0, attempts=0, seeds=[], steps=[])
+    try:
+        while summary.kept < cfg.episodes and summary.attempts < cfg.max_attempts:
+            seed = cfg.seed + summary.attempts
+            summary.attempts += 1
+            frames = _rollout(env, expert, seed)
+            if frames is not None:
+                for frame in frames:
+                    dataset.add_frame({**frame, "task": TASK_TEXT[cfg.task]})
+                dataset.save_episode()
+                summary.kept += 1
+                summary.seeds.append(seed)
+                summary.steps.append(len(frames))
+            if progress is not None:
+                progress(summary)
+        dataset.finalize()
+    finally:
+        env.close()
+    if summary.kept < cfg.episodes:
+        shutil.rmtree(scratch, ignore_errors=True)
+        raise HodorError(
+            f"the {cfg.task} expert succeeded in {summary.kept} of {summary.attempts} attempts, fewer than the "
+            f"{cfg.episodes} episodes asked for: lower --action-noise or raise --max-attempts"
+        )
+    meta = {
+        "env": "FrankaKitchen-v1", "task": cfg.task, "task_text": TASK_TEXT[cfg.task], "camera_key": CAMERA_KEY,
+        "camera": cfg.camera.as_dict(), "image_size": cfg.image_size, "seed": cfg.seed, "init_noise": cfg.init_noise,
+        "action_noise": cfg.action_noise, "video_crf": cfg.video_crf, "episode_seeds": summary.seeds,
+        "episode_steps": summary.steps, "attempts": summary.attempts, "state_spec": "mjSTATE_PHYSICS",
+        "fps": KITCHEN_FPS, "env_dt": env.dt, "versions": _versions(),
+    }
+    (scratch / SIM_META).write_text(json.dumps(meta, indent=2))
+    scratch.rename(out)
+    return summary
+
+
+def _rollout(env: KitchenEnv, expert, seed: int) -> list[dict] | None:
+    """One attempt; its frames if the task succeeded within the step cap, else None."""
+    obs = env.reset(seed=seed)
+    expert.reset()
+    frames = []
+    while True:
+        state = env.sim_state()
+        action = expert.act(obs).astype(np.float32)
+        next_obs, reward, success, info = env.step(action)
+        frames.append({
+            CAMERA_KEY: obs["image"], "observation.state": obs["state"], "action": action,
+            "next.reward": np.array([reward], np.float32), "next.success": np.array([success]),
+            "sim.applied_action": info["applied_action"], "sim.state": state,
+        })
+        if success:
+            return frames
+        if info["truncated"]:
+            return None
+        obs = next_obs
+
+
+def _versions() -> dict:
+    from importlib.metadata import version
+
+    return {pkg: version(pkg) for pkg in ("mujoco", "gymnasium-robotics", "lerobot")}
+
+
+def read_sim_meta(root: str | Path) -> dict:
+    """The recording's metadata, or a one-line error for a dataset the simulator did not record."""
+    path = Path(root) / SIM_META
+    if not path.is_file():
+        raise HodorError(f"{root} was not recorded by `hodor sim record` (no {SIM_META}): the offline preset needs simulator datasets")
+    return json.loads(path.read_text())
+
