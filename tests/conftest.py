@@ -3,11 +3,15 @@ a generated LeRobot dataset, and a way to run the `hodor` CLI in-process."""
 
 import contextlib
 import io
+import os
 import sys
 from pathlib import Path
 
-import pytest
-import torch
+# Headless rendering; MuJoCo reads this when first imported, which a test module may do before hodor_sim.
+os.environ.setdefault("MUJOCO_GL", "osmesa")
+
+import pytest  # noqa: E402
+import torch  # noqa: E402
 
 torch.set_num_threads(1)
 

@@ -92,6 +92,16 @@ class PrecomputeConfig:
     def to_dict(self) -> dict:
         return to_jsonable(self)
 
+    @classmethod
+    def from_dict(cls, values: dict) -> "PrecomputeConfig":
+        """Rebuild the config a cache or checkpoint recorded (`to_dict`'s inverse)."""
+        nested = {"auto_masks": AutoMaskConfig, "parts": PartRules, "tracker": TrackerConfig}
+        tuples = ("input_size", "mask_size")
+        return cls(**{
+            k: nested[k](**v) if k in nested else tuple(v) if k in tuples else v
+            for k, v in values.items()
+        })
+
 
 def fingerprint_of(identity: dict) -> str:
     """Hash of everything that decides a cache's content (settings, dataset, episodes, cameras, entities)."""

@@ -40,8 +40,9 @@ class EntityPlan:
 
     entities: list[str]
     active: dict[int, np.ndarray]  # episode -> (K,) bool
-    propose: bool = False
-    """True for `--objects all`: slots are filled by SAM's proposals instead of named entities."""
+    mode: str = "task"
+    """`task` (named from each task's text), `named` (--objects a,b) or `all` (no task conditioning: every
+    simulator object, or with SAM masks every object SAM proposes on the first frame)."""
 
 
 @dataclass
@@ -57,26 +58,30 @@ class Summary:
     warnings: list[str] = field(default_factory=list)
 
 
+def make_extractor(cfg: PrecomputeConfig):
+    """The entity extractor the settings name: the built-in rules, or an LLM with the paper's prompt."""
+    return LLMEntityExtractor.from_pretrained(cfg.entity_model, device=cfg.device) if cfg.entity_model else extract_entities
+
+
 def plan_entities(src: lerobot_io.LeRobotSource, cfg: PrecomputeConfig) -> EntityPlan:
     if cfg.objects == ALL_OBJECTS and cfg.masks == "simulator":
         from hodor_sim.objects import KITCHEN_OBJECTS
 
         entities = list(KITCHEN_OBJECTS)  # every simulator object, in its fixed order
-        return EntityPlan(entities, {ep: np.ones(len(entities), bool) for ep in src.episodes})
+        return EntityPlan(entities, {ep: np.ones(len(entities), bool) for ep in src.episodes}, mode="all")
     if cfg.objects == ALL_OBJECTS:
         entities = [f"object {i + 1}" for i in range(cfg.max_objects)]
-        return EntityPlan(entities, {ep: np.ones(len(entities), bool) for ep in src.episodes}, propose=True)
+        return EntityPlan(entities, {ep: np.ones(len(entities), bool) for ep in src.episodes}, mode="all")
     if cfg.objects:
         entities = list(dict.fromkeys(n.strip().lower() for n in cfg.objects.split(",") if n.strip()))
         if not entities:
             raise HodorError("--objects is empty: name objects like --objects 'red block,blue bowl' or use --objects all")
-        return EntityPlan(entities, {ep: np.ones(len(entities), bool) for ep in src.episodes})
+        return EntityPlan(entities, {ep: np.ones(len(entities), bool) for ep in src.episodes}, mode="named")
     tasks = {ep: lerobot_io.episode_task(src, ep) for ep in src.episodes}
     missing = [ep for ep, task in tasks.items() if not task.strip()]
     if missing:
         raise HodorError(f"episode {missing[0]} has no task text to name objects from: pass --objects 'a,b' (or --objects all)")
-    extract = LLMEntityExtractor.from_pretrained(cfg.entity_model, device=cfg.device) if cfg.entity_model else extract_entities
-    entities, per_task = dataset_entities(list(dict.fromkeys(tasks.values())), extract)
+    entities, per_task = dataset_entities(list(dict.fromkeys(tasks.values())), make_extractor(cfg))
     if not entities:
         raise HodorError("no objects could be named from the task texts: pass --objects 'a,b'")
     return EntityPlan(entities, {ep: slot_validity(entities, per_task[tasks[ep]]) for ep in src.episodes})
@@ -93,14 +98,15 @@ def _frame_size(src: lerobot_io.LeRobotSource, camera: str) -> tuple[int, int]:
 class Pipeline:
     """The models, loaded once, and the encoder built on them."""
 
-    def __init__(self, cfg: PrecomputeConfig, plan: EntityPlan, src: lerobot_io.LeRobotSource):
+    def __init__(self, cfg: PrecomputeConfig, plan: EntityPlan, sim_meta: dict | None = None):
+        """sim_meta: the recording's metadata (camera, image size), needed for simulator masks."""
         torch.manual_seed(cfg.seed)
         self.timer = StageTimer()
         self.models: dict[str, dict] = {}
         with self.timer("load_models"):
             self.backbone = load_backbone(cfg.backbone, cfg.device, cfg.input_size, seed=cfg.seed)
             self.models["backbone"] = self.backbone.provenance.as_dict()
-            self.source = self._simulator_source(src, plan) if cfg.masks == "simulator" else self._sam_source(cfg, plan)
+            self.source = self._simulator_source(sim_meta, plan) if cfg.masks == "simulator" else self._sam_source(cfg, plan)
         self.encoder = SlotTreeEncoder(
             self.backbone, self.source, len(plan.entities), cfg.parts, cfg.mask_size, cfg.store_dense, timer=self.timer
         )
@@ -110,48 +116,57 @@ class Pipeline:
         sam, provenance = load_sam(cfg.sam, cfg.device, seed=cfg.seed + 1)
         self.models["sam"] = provenance.as_dict()
         detector = None
-        if not plan.propose and (cfg.boxes_file is None or cfg.redetect_every):
+        propose = plan.mode == "all"  # SAM's first-frame proposals fill the slots
+        if not propose and (cfg.boxes_file is None or cfg.redetect_every):
             detector = load_detector(cfg.detector, cfg.device, cfg.box_threshold, seed=cfg.seed + 2)
             self.models["detector"] = detector.provenance.as_dict()
         return SamTrackSource(
             FrameSegmenter(sam, cfg.auto_masks), cfg.tracker, plan.entities, detector,
-            propose=plan.propose, redetect_every=cfg.redetect_every, proposal_inside=cfg.parts.inside, timer=self.timer,
+            propose=propose, redetect_every=cfg.redetect_every, proposal_inside=cfg.parts.inside, timer=self.timer,
         )
 
-    def _simulator_source(self, src: lerobot_io.LeRobotSource, plan: EntityPlan) -> SimulatorSource:
+    def _simulator_source(self, meta: dict, plan: EntityPlan) -> SimulatorSource:
         from hodor_sim.kitchen import CameraConfig, KitchenEnv
         from hodor_sim.objects import KitchenMasks
-        from hodor_sim.record import read_sim_meta
 
-        meta = read_sim_meta(src.root)
-        if src.cameras != [meta["camera_key"]]:
-            raise HodorError(f"simulator masks exist for camera {meta['camera_key']} only: pass --cameras {meta['camera_key']}")
         env = KitchenEnv(task=meta["task"], render=False)  # only its model is needed, to render states
         camera = CameraConfig(**{k: v for k, v in meta["camera"].items() if k != "type"})
         self.models["masks"] = {"id": "mujoco-segmentation", "env": meta["env"], **meta["versions"]}
         return SimulatorSource(KitchenMasks(env.model, plan.entities, camera, meta["image_size"]), timer=self.timer)
 
 
-def _open_existing(out: Path, fingerprint: str, overwrite: bool) -> zarr.Group | None:
-    """The cache to resume, or None to create one. Refuses, untouched, a cache made otherwise."""
-    if not out.exists():
+def _simulator_meta(src: lerobot_io.LeRobotSource, required: bool) -> dict | None:
+    """The recording's metadata when `hodor sim record` made the dataset (camera, image size, task), else None;
+    simulator masks require it."""
+    from hodor_sim import SIM_META
+
+    if not required and not (src.root / SIM_META).is_file():
         return None
-    if overwrite:
-        shutil.rmtree(out) if out.is_dir() else out.unlink()
-        return None
+    from hodor_sim.record import read_sim_meta
+
+    meta = read_sim_meta(src.root)
+    if required and src.cameras != [meta["camera_key"]]:
+        raise HodorError(f"simulator masks exist for camera {meta['camera_key']} only: pass --cameras {meta['camera_key']}")
+    return meta
+
+
+def _resumable(out: Path, fingerprint: str, overwrite: bool) -> bool:
+    """Whether `out` holds this very cache, unfinished or finished, to resume. Refuses (untouched) a cache made
+    otherwise and anything that is not a cache, unless --overwrite; touches nothing either way."""
+    if not out.exists() or overwrite:
+        return False
     try:
-        root = open_cache(out, mode="r+", require_complete=False)
+        root = open_cache(out, require_complete=False)
     except CacheError as exc:
         if "interrupted while being created" in str(exc):
-            shutil.rmtree(out)  # nothing in it was finished
-            return None
+            return False  # nothing in it was finished: it is made again
         raise HodorError(f"{out} exists and is not a resumable hodor cache: choose another --out or pass --overwrite") from None
     if root.attrs.get("fingerprint") != fingerprint:
         raise HodorError(
             f"{out} holds a cache made with other settings (or another dataset, episodes or cameras): "
             "pass --overwrite to replace it, or choose another --out"
         )
-    return root
+    return True
 
 
 def run_precompute(
@@ -169,10 +184,15 @@ def run_precompute(
         "config": cfg.to_dict(), "dataset": src.describe(), "episodes": src.episodes, "cameras": src.cameras, "entities": plan.entities,
     }
     fingerprint = fingerprint_of(identity)
-    root_group = _open_existing(out, fingerprint, overwrite)
-
-    pipeline = Pipeline(cfg, plan, src)
-    if root_group is None:
+    resume = _resumable(out, fingerprint, overwrite)
+    sim_meta = _simulator_meta(src, required=cfg.masks == "simulator")
+    # Models load before anything is written, so a model that cannot load leaves the output as it was.
+    pipeline = Pipeline(cfg, plan, sim_meta)
+    if resume:
+        root_group = zarr.open_group(str(out), mode="r+")
+    else:
+        if out.exists():
+            shutil.rmtree(out) if out.is_dir() else out.unlink()
         spec = CacheSpec(
             episodes=tuple(src.episodes), lengths=tuple(lengths), entities=tuple(plan.entities), max_parts=cfg.parts.max_parts,
             cameras=tuple(
@@ -189,9 +209,11 @@ def run_precompute(
             "models": pipeline.models, "dataset": src.describe(),
             "episode_tasks": [lerobot_io.episode_task(src, ep) for ep in src.episodes],
             "episode_active": {str(ep): plan.active[ep].tolist() for ep in src.episodes},
-            "objects_mode": "all" if plan.propose else ("named" if cfg.objects else "task"),
+            "objects_mode": plan.mode,
             "created_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         }
+        if sim_meta is not None:
+            attrs["simulator"] = sim_meta  # camera and image size, so that evaluation renders what training saw
         if not cfg.for_results:
             attrs["not_for_results"] = "made with randomly initialised models (tiny-random): plumbing only, not a result"
         root_group = create_cache(out, spec, frames, attrs)

@@ -7,27 +7,30 @@
   * observations `{"state": (9,) float32, "image": (H, W, 3) uint8}` rendered from one free
     camera that sees all five task objects,
   * the full physics state (`sim_state`) and `restore_state`, so that another module can put a
-    model into a recorded state and re-render it (for example segmentation masks).
+    model into a recorded state and re-render it (for example segmentation masks),
+  * a scene (`KitchenConfig.scene`): `ind`, the default kitchen, or one of the out-of-distribution
+    variants of `hodor_sim.scenes` that change only what the task does not need.
 """
 
 from __future__ import annotations
 
-import os
+import atexit
+import weakref
 from dataclasses import asdict, dataclass, field
 
-# Headless default: without a display MuJoCo's default GLFW backend cannot render. The
-# variable is read when mujoco is first imported; an explicit MUJOCO_GL (egl) wins.
-os.environ.setdefault("MUJOCO_GL", "osmesa")
+import farama_notifications
+import gymnasium as gym
 
-import gymnasium as gym  # noqa: E402
+# gymnasium-robotics prints a notice about the Adroit hand environments' rewards on import; this project
+# uses only the kitchen, so the notice is dropped before the import that would print it.
+farama_notifications.notifications.pop("gymnasium_robotics", None)
+
 import gymnasium_robotics  # noqa: E402
-import mujoco  # noqa: E402
-import numpy as np  # noqa: E402
-from gymnasium_robotics.envs.franka_kitchen.kitchen_env import (  # noqa: E402
-    BONUS_THRESH,
-    OBS_ELEMENT_GOALS,
-    OBS_ELEMENT_INDICES,
-)
+import mujoco
+import numpy as np
+from gymnasium_robotics.envs.franka_kitchen.kitchen_env import BONUS_THRESH, OBS_ELEMENT_GOALS, OBS_ELEMENT_INDICES
+
+from .scenes import apply_scene, check_scene
 
 gym.register_envs(gymnasium_robotics)
 
@@ -106,6 +109,8 @@ class KitchenConfig:
         seed: base seed; `reset(None)` uses seed, seed + 1, ... for successive episodes.
         robot_noise_ratio: the env's own observation noise on the robot joints (its default;
             the env also builds its position-servo targets from these observations).
+        scene: `ind` (the default kitchen, used for recording) or an out-of-distribution
+            variant of `hodor_sim.scenes.SCENES`; the task object is the same in all of them.
     """
 
     task: str = "microwave"
@@ -117,6 +122,7 @@ class KitchenConfig:
     max_steps: int | None = None
     seed: int = 0
     robot_noise_ratio: float = 0.01
+    scene: str = "ind"
 
     def as_dict(self) -> dict:
         """Plain data for dataset metadata."""
@@ -125,6 +131,7 @@ class KitchenConfig:
     def __post_init__(self) -> None:
         if self.task not in TASKS:
             raise ValueError(f"unknown task {self.task!r}; valid tasks: {', '.join(TASKS)}")
+        check_scene(self.scene)
         if isinstance(self.camera, dict):
             self.camera = CameraConfig(**self.camera)
         self.camera.lookat = tuple(float(v) for v in self.camera.lookat)
@@ -161,6 +168,40 @@ def restore_state(model: mujoco.MjModel, data: mujoco.MjData, state: np.ndarray)
     mujoco.mj_forward(model, data)
 
 
+class Renderer(mujoco.Renderer):
+    """`mujoco.Renderer` that frees its GL objects in its own context, and before the interpreter exits.
+
+    MuJoCo 3.3's `close` (also run by `__del__`) frees the GL context first and the render context after,
+    so the render context is freed in whichever context is current: another renderer's, whose buffers
+    it then destroys (its next frames come out garbled). Evaluation keeps several renderers alive (the
+    camera's and the segmentation's), so each one frees its own objects here. Renderers still open at
+    exit are closed by an atexit hook, while the GL bindings they need still exist.
+    """
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        _OPEN_RENDERERS.add(self)
+
+    def close(self) -> None:
+        if getattr(self, "_mjr_context", None) is not None:
+            if self._gl_context:
+                self._gl_context.make_current()
+            self._mjr_context.free()
+            self._mjr_context = None
+        if getattr(self, "_gl_context", None):
+            self._gl_context.free()
+            self._gl_context = None
+
+
+_OPEN_RENDERERS: weakref.WeakSet[Renderer] = weakref.WeakSet()
+
+
+@atexit.register
+def _close_open_renderers() -> None:
+    for renderer in list(_OPEN_RENDERERS):
+        renderer.close()
+
+
 def make_renderer(model: mujoco.MjModel, image_size: int) -> mujoco.Renderer:
     """A `mujoco.Renderer` with the kitchen's slow defaults switched off.
 
@@ -174,7 +215,7 @@ def make_renderer(model: mujoco.MjModel, image_size: int) -> mujoco.Renderer:
     model.vis.quality.offsamples = 0
     model.vis.global_.offwidth = image_size
     model.vis.global_.offheight = image_size
-    renderer = mujoco.Renderer(model, image_size, image_size)
+    renderer = Renderer(model, image_size, image_size)
     renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
     return renderer
 
@@ -204,7 +245,9 @@ class KitchenEnv:
             disable_env_checker=True,
         )
         self._robot = self._env.unwrapped.robot_env
-        self._nominal_qpos = self._robot.init_qpos.copy()
+        # The scene's object poses join the env's initial joint positions, which every reset
+        # starts from; its colours go into this env's own model (`ind` changes neither).
+        self._nominal_qpos = apply_scene(config.scene, config.task, self.model, self._robot.init_qpos)
         # Noisy start poses are clipped to the joint ranges, widened to include the nominal
         # pose: the env's own start has joint 2 slightly beyond its range.
         lo, hi = self.model.jnt_range[:ARM_DOF].T

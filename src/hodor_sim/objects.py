@@ -114,7 +114,8 @@ class KitchenMasks:
         restore_state(self.model, self.data, state)
         self.renderer.update_scene(self.data, self.camera)
         seg = self.renderer.render()  # (H, W, 2): object id and object type per pixel
-        geom = np.where(seg[..., 1] == mujoco.mjtObj.mjOBJ_GEOM, seg[..., 0], -1)  # (H, W)
+        # int(): comparing an array with the pybind enum itself runs a Python comparison per pixel.
+        geom = np.where(seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM), seg[..., 0], -1)  # (H, W)
         obj = np.where(geom >= 0, self.table.geom_object[geom], -1)
         part = np.where(geom >= 0, self.table.geom_part[geom], -1)
         objects = obj[None] == np.arange(self.num_objects)[:, None, None]

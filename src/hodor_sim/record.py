@@ -22,11 +22,11 @@ import numpy as np
 
 from hodor_schemas import HodorError
 
+from . import SIM_META
 from .kitchen import ACTION_DIM, STATE_DIM, CameraConfig, KitchenConfig, KitchenEnv
 from .objects import TASK_TEXT
 
 CAMERA_KEY = "observation.images.scene"
-SIM_META = "meta/hodor_sim.json"
 KITCHEN_FPS = 12
 """LeRobot wants an integer frame rate; the kitchen steps every 0.08 s (12.5 Hz)."""
 

@@ -1,16 +1,11 @@
 """KitchenEnv (noise, determinism, observations, state restore) and the scripted experts."""
 
-import os
-
+import mujoco
 import numpy as np
 import pytest
 
-# Rendering needs a headless GL backend, chosen when mujoco is first imported.
-os.environ.setdefault("MUJOCO_GL", "osmesa")
-pytest.importorskip("gymnasium_robotics")
-
-from hodor_sim.experts import make_expert  # noqa: E402
-from hodor_sim.kitchen import (  # noqa: E402
+from hodor_sim.experts import make_expert
+from hodor_sim.kitchen import (
     ACTION_DIM,
     ARM_DOF,
     STATE_DIM,
@@ -20,8 +15,6 @@ from hodor_sim.kitchen import (  # noqa: E402
     make_renderer,
     restore_state,
 )
-
-import mujoco  # noqa: E402  (after hodor_sim.kitchen, which picks the GL backend)
 
 IMAGE = 64  # small frames keep the rendering tests fast
 
@@ -162,3 +155,17 @@ def test_rendering_does_not_change_the_trajectory():
         with KitchenEnv(config) as kitchen:
             trajectories.append(rollout(kitchen, seed=2, steps=10)[0])
     np.testing.assert_array_equal(*trajectories)
+
+
+def test_closing_one_renderer_leaves_another_intact():
+    # MuJoCo's own Renderer.close frees its render context in whichever GL context is current, which
+    # destroyed the buffers of other live renderers; evaluation keeps several alive.
+    a = KitchenEnv(task="microwave", image_size=48)
+    a.reset(seed=0)
+    before = a.render()
+    b = KitchenEnv(task="microwave", image_size=48)
+    b.reset(seed=0)
+    b.render()
+    b.close()
+    assert np.array_equal(a.render(), before)
+    a.close()

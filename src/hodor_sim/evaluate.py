@@ -1,0 +1,144 @@
+"""Closed-loop evaluation in the kitchen: a policy (through the online encoder) or the scripted expert.
+
+Episode i starts from seed `seed + i`, so a policy and the expert evaluated with the same seed start from
+the same initial states. No action noise is added. An episode ends at the task's first success or at its
+step cap: `CAP_FACTOR` times the expert's mean episode length on that task (measured with
+scripts/expert_check.py, seeds 5-14, no action noise), so a policy gets twice the time the expert needs.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+
+from .kitchen import KitchenConfig, KitchenEnv
+
+EXPERT_STEPS = {"microwave": 82, "slide cabinet": 57, "hinge cabinet": 93, "light switch": 41, "bottom burner": 75}
+"""Mean expert episode length per task (steps, no action noise)."""
+CAP_FACTOR = 2.0
+
+
+def step_cap(task: str) -> int:
+    return math.ceil(CAP_FACTOR * EXPERT_STEPS[task])
+
+
+class Agent(Protocol):
+    def reset(self, obs: dict, env: KitchenEnv) -> None: ...
+
+    def act(self, obs: dict, env: KitchenEnv) -> np.ndarray: ...
+
+
+class ExpertAgent:
+    def __init__(self, env: KitchenEnv):
+        from .experts import make_expert
+
+        self.expert = make_expert(env.task, env)
+
+    def reset(self, obs, env):
+        self.expert.reset()
+
+    def act(self, obs, env):
+        return self.expert.act(obs)
+
+
+class PolicyAgent:
+    """A HodorPolicy reading the slot trees the online encoder builds from each rendered frame."""
+
+    def __init__(self, policy, encoder, task_text: str):
+        self.policy, self.encoder, self.task_text = policy, encoder, task_text
+        self.trees = None
+
+    def _extras(self, env: KitchenEnv) -> dict:
+        from hodor_pre.sim_source import SIM_STATE
+
+        return {SIM_STATE: env.sim_state()}
+
+    def reset(self, obs, env):
+        self.policy.reset()
+        self.trees = self.encoder.reset(obs["image"], self.task_text, self._extras(env))
+
+    def act(self, obs, env):
+        if self.trees is None:
+            self.trees = self.encoder.step(obs["image"], self._extras(env))
+        action = self.policy.select_action(self.trees, obs["state"])
+        self.trees = None  # the next call encodes the next frame
+        return action
+
+
+@dataclass
+class EpisodeResult:
+    seed: int
+    success: bool
+    steps: int
+
+
+@dataclass
+class EvalResult:
+    task: str
+    scene: str
+    seed: int
+    episodes: int
+    successes: int
+    success_rate: float
+    max_steps: int
+    per_episode: list[EpisodeResult] = field(default_factory=list)
+    wall_time_s: float = 0.0
+
+    def as_dict(self) -> dict:
+        out = {k: v for k, v in self.__dict__.items() if k != "per_episode"}
+        out["per_episode"] = [e.__dict__ for e in self.per_episode]
+        return out
+
+
+def evaluate(
+    make_agent, env_config: KitchenConfig, episodes: int, seed: int, max_steps: int | None = None,
+    video_dir: str | Path | None = None, progress=None,
+) -> EvalResult:
+    """Run `episodes` episodes; `make_agent(env)` builds the agent once the env exists."""
+    cap = max_steps or step_cap(env_config.task)
+    env = KitchenEnv(env_config)
+    agent = make_agent(env)
+    result = EvalResult(task=env_config.task, scene=env_config.scene, seed=seed, episodes=episodes, successes=0,
+                        success_rate=0.0, max_steps=cap)
+    start = time.perf_counter()
+    try:
+        for i in range(episodes):
+            obs = env.reset(seed=seed + i)
+            agent.reset(obs, env)
+            frames = [obs["image"]] if video_dir else None
+            success, steps = False, 0
+            while not success and steps < cap:
+                obs, _, success, _ = env.step(agent.act(obs, env))
+                steps += 1
+                if frames is not None:
+                    frames.append(obs["image"])
+            result.per_episode.append(EpisodeResult(seed=seed + i, success=bool(success), steps=steps))
+            result.successes += int(success)
+            if frames is not None:
+                write_video(Path(video_dir) / f"episode-{i:03d}-seed-{seed + i}-{'success' if success else 'failure'}.mp4", frames)
+            if progress is not None:
+                progress(result)
+    finally:
+        env.close()
+    result.success_rate = result.successes / episodes
+    result.wall_time_s = time.perf_counter() - start
+    return result
+
+
+def write_video(path: Path, frames: list[np.ndarray], fps: int = 12) -> None:
+    """An mp4 of RGB frames, written to a temporary name first so a failed run leaves no partial file."""
+    import cv2
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.stem + ".partial.mp4")
+    h, w = frames[0].shape[:2]
+    writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
+    for frame in frames:
+        writer.write(np.ascontiguousarray(frame[..., ::-1]))
+    writer.release()
+    tmp.replace(path)

@@ -1,0 +1,88 @@
+"""Online encoding equals precompute's, and `hodor eval` for the expert and for a trained policy."""
+
+import json
+
+import numpy as np
+import pytest
+
+TASK = "light switch"
+
+
+def _offline_meta(tmp_path, cli, image_size=96):
+    """A recorded dataset's cache attributes, as a checkpoint would carry them."""
+    from hodor_schemas import open_cache
+
+    ds, cache = tmp_path / "ds", tmp_path / "c.zarr"
+    code, _, err = cli("sim", "record", "--task", TASK, "--episodes", "1", "--seed", "7", "--out", ds, "--image-size", str(image_size))
+    assert code == 0, err
+    code, _, err = cli("precompute", "--dataset", ds, "--out", cache, "--preset", "offline", "--input-size", "224", "--mask-size", "48")
+    assert code == 0, err
+    return ds, cache, dict(open_cache(cache).attrs)
+
+
+def test_online_encoder_gives_precompute_slots_on_fresh_frames(tmp_path, cli):
+    from hodor_pre.encoder import EpisodeStart
+    from hodor_pre.online import OnlineEncoder
+    from hodor_pre.sim_source import SIM_STATE
+    from hodor_sim.experts import make_expert
+    from hodor_sim.kitchen import CameraConfig, KitchenEnv
+
+    _, _, attrs = _offline_meta(tmp_path, cli)
+    sim = attrs["simulator"]
+    camera = CameraConfig(**{k: v for k, v in sim["camera"].items() if k != "type"})
+    env = KitchenEnv(task=TASK, image_size=sim["image_size"], camera=camera)
+    expert = make_expert(TASK, env)
+    obs = env.reset(seed=123)  # a start no recording used
+    expert.reset()
+    frames, states = [], []
+    for _ in range(12):
+        frames.append(obs["image"])
+        states.append(env.sim_state())
+        obs, *_ = env.step(expert.act(obs))
+    extras = [{SIM_STATE: s} for s in states]
+
+    online = OnlineEncoder(attrs)
+    trees = [online.reset(frames[0], "turn on the light switch", extras[0])] + [online.step(f, e) for f, e in zip(frames[1:], extras[1:])]
+    cam = attrs["cameras"][0]
+    # The precompute path: the same pipeline, batched over the episode.
+    batched = OnlineEncoder(attrs).pipeline.encoder.encode_episode(
+        np.stack(frames), EpisodeStart(task="turn on the light switch", active=np.array([True])), extras, batch_size=8
+    )
+    for t, tree in enumerate(trees):
+        ref, got = batched.frame(t), tree[cam]
+        np.testing.assert_array_equal(got.object_mask, ref.object_mask)
+        np.testing.assert_array_equal(got.part_valid, ref.part_valid)
+        np.testing.assert_allclose(got.object_feature, ref.object_feature, rtol=1e-4, atol=1e-4)
+        np.testing.assert_allclose(got.scene_feature, ref.scene_feature, rtol=1e-4, atol=1e-4)
+    assert trees[0][cam].object_valid.all()
+
+
+def test_expert_eval_json(cli, tmp_path):
+    out = tmp_path / "e.json"
+    code, stdout, err = cli("eval", "--expert", "--env", "kitchen", "--task", TASK, "--episodes", "3", "--seed", "5", "--out", out)
+    assert code == 0, err
+    report = json.loads(out.read_text())
+    assert report["episodes"] == 3 and report["success_rate"] == 1.0 and report["agent"] == "expert"
+    assert [e["seed"] for e in report["per_episode"]] == [5, 6, 7]
+    assert all(0 < e["steps"] <= report["max_steps"] for e in report["per_episode"])
+
+
+def test_eval_needs_one_agent(cli, tmp_path):
+    code, _, err = cli("eval", "--task", TASK, "--out", tmp_path / "e.json")
+    assert code != 0 and "--checkpoint" in err and "--expert" in err
+
+
+@pytest.mark.slow
+def test_policy_eval_end_to_end(tmp_path, cli):
+    _, cache, _ = _offline_meta(tmp_path, cli)
+    run = tmp_path / "run"
+    code, _, err = cli("train", "--cache", cache, "--out", run, "--steps", "20", "--val-fraction", "0", "--no-progress")
+    assert code == 0, err
+    out = tmp_path / "e.json"
+    code, _, err = cli("eval", "--checkpoint", run, "--task", TASK, "--episodes", "2", "--seed", "40", "--out", out,
+                       "--max-steps", "6", "--video", tmp_path / "videos")
+    assert code == 0, err
+    report = json.loads(out.read_text())
+    assert report["episodes"] == 2 and 0 <= report["success_rate"] <= 1 and report["agent"] == "policy"
+    assert report["checkpoint"].endswith("last") and report["trained_task"] == TASK
+    assert len(list((tmp_path / "videos").glob("*.mp4"))) == 2
