@@ -27,7 +27,10 @@ from .config import PolicyConfig, TrainConfig
 from .data import CacheData, batch_to, open_training_cache
 from .policy import HodorPolicy, masked_mse
 
-ENCODER_ATTRS = ("config", "models", "preset", "for_results", "dataset", "entities", "cameras", "feature_dims", "max_parts", "mask_size", "schema_version")
+ENCODER_ATTRS = (
+    "config", "models", "preset", "for_results", "dataset", "entities", "objects_mode", "cameras", "feature_dims",
+    "max_parts", "mask_size", "schema_version", "simulator",
+)
 """Cache attributes copied into every checkpoint, so that evaluation can rebuild the exact encoder."""
 
 
