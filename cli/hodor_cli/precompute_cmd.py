@@ -5,7 +5,7 @@ from typing import Optional
 
 import typer
 
-from .base import app
+from .base import app, parse_episodes
 
 
 def resolve_device(device: str) -> str:
@@ -46,7 +46,6 @@ def precompute(
 ) -> None:
     """Encode every frame and camera of a LeRobot dataset into a three-level slot tree (scene, objects, parts)."""
     from hodor_pre.config import resolve_config
-    from hodor_pre.lerobot_io import parse_episodes
     from hodor_pre.precompute import run_precompute
 
     square = lambda n: None if n is None else (n, n)  # noqa: E731

@@ -7,7 +7,7 @@ import typer
 
 from hodor_schemas.errors import HodorError
 
-from .base import app
+from .base import app, parse_episodes
 
 # Options that a resumed run may change; everything else is fixed by the run's config.json.
 RESUMABLE = {"cache", "out", "steps", "log_every", "val_every", "save_every", "device", "load", "read_workers", "progress", "resume", "overwrite"}
@@ -43,6 +43,8 @@ def train(
     camera_levels: Optional[list[str]] = typer.Option(None, "--camera-levels", help="CAMERA=LEVELS for one camera, for example wrist=scene; repeatable. Other cameras use --levels."),
     cameras: Optional[str] = typer.Option(None, help="Comma-separated cameras to use (full keys or their last part); default all."),
     state: bool = typer.Option(True, "--state/--no-state", help="Feed the proprioceptive state as a token, when the cache has one."),
+    objects: Optional[str] = typer.Option(None, help="Comma-separated entities of the cache whose object and part slots the policy reads (default all): e.g. the task's object from a cache of every object."),
+    episodes: Optional[str] = typer.Option(None, help="Dataset episodes to train and validate on, like 0-4 (default all): learning curves over the number of demonstrations from one cache."),
     head: str = typer.Option("concat", help="concat: MLP over all output tokens (paper, simulation); cls: MLP over the CLS output (paper, real robot)."),
     hidden: Optional[str] = typer.Option(None, help="Comma-separated hidden widths of the head; default 512,256,128 for concat, 1024,1024 for cls."),
     width: int = typer.Option(256, help="Token width."),
@@ -84,9 +86,11 @@ def train(
         policy_cfg = policy_config_for_cache(
             spec_from_cache(root), levels=levels, camera_levels=_camera_levels(camera_levels or []),
             cameras=tuple(c.strip() for c in cameras.split(",") if c.strip()) if cameras else (), use_state=state,
+            objects=tuple(o.strip() for o in objects.split(",") if o.strip()) if objects else (),
             head_hidden=_widths(hidden) if hidden else (), **{name: values[name] for name in ARCH},
         )
-        cfg = TrainConfig(cache=str(cache), out=str(out), **{name: values[name] for name in LOOP})
+        cfg = TrainConfig(cache=str(cache), out=str(out), episodes=tuple(parse_episodes(episodes) or ()),
+                          **{name: values[name] for name in LOOP})
     run_training(cfg, policy_cfg, resume=resume, overwrite=overwrite, progress=progress, command=sys.argv)
 
 

@@ -67,24 +67,6 @@ def _check_local(root: Path) -> None:
         )
 
 
-def parse_episodes(spec: str | None) -> list[int] | None:
-    """'0,2,5-7' -> [0, 2, 5, 6, 7]; None -> None (all episodes)."""
-    if spec is None:
-        return None
-    out: list[int] = []
-    try:
-        for part in spec.split(","):
-            part = part.strip()
-            if "-" in part:
-                a, b = part.split("-")
-                out += list(range(int(a), int(b) + 1))
-            elif part:
-                out.append(int(part))
-    except ValueError:
-        raise HodorError(f"--episodes {spec!r} is not a list like 0,2,5-7") from None
-    return sorted(set(out))
-
-
 def open_lerobot(dataset: str, root: str | Path | None, episodes: list[int] | None, cameras: list[str] | None) -> LeRobotSource:
     """Open a local dataset folder, or a hub repo id whose files are (or can be fetched) under `root`."""
     quiet_video_logs()

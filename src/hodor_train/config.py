@@ -85,6 +85,11 @@ class PolicyConfig:
     """Predicted actions that `select_action` executes before predicting again; 0 means all H."""
     normalization: str = "mean_std"
     """How actions and state are normalised with the cache's statistics: `mean_std` or `min_max` (to [-1, 1])."""
+    object_slots: tuple[int, ...] = ()
+    """Indices of the cache's object slots the policy reads (with their part slots); empty: all of them.
+    A policy trained on a cache of every object can so read only the task's object, from the same cache."""
+    parts_per_object: int = 0
+    """M of the cache, locating the part slots of each object slot; needed with `object_slots`."""
 
     def __post_init__(self) -> None:
         if not self.head_hidden:
@@ -109,6 +114,8 @@ class PolicyConfig:
             raise HodorError(f"unknown normalization {self.normalization!r}: use mean_std or min_max")
         if self.num_objects < 0 or self.action_dim < 1 or self.state_dim < 0:
             raise HodorError("num_objects >= 0, action_dim >= 1 and state_dim >= 0 are required")
+        if self.object_slots and (len(self.object_slots) != self.num_objects or self.parts_per_object < 0):
+            raise HodorError("object_slots must list num_objects slot indices, with parts_per_object set")
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -119,7 +126,7 @@ class PolicyConfig:
             CameraInput(**{**c, "levels": tuple(c["levels"]), "dense_grid": tuple(c["dense_grid"]) if c.get("dense_grid") else None})
             for c in d["cameras"]
         )
-        return cls(**{**d, "cameras": cameras, "head_hidden": tuple(d.get("head_hidden", ()))})
+        return cls(**{**d, "cameras": cameras, "head_hidden": tuple(d.get("head_hidden", ())), "object_slots": tuple(d.get("object_slots", ()))})
 
 
 def policy_config_for_cache(
@@ -128,14 +135,20 @@ def policy_config_for_cache(
     camera_levels: dict[str, str] | None = None,
     cameras: tuple[str, ...] = (),
     use_state: bool = True,
+    objects: tuple[str, ...] = (),
     **architecture: Any,
 ) -> PolicyConfig:
     """Resolve the user's choice of inputs against a cache.
 
     `levels` applies to every camera not named in `camera_levels` (camera key -> levels); `cameras` keeps only
     those cameras (all when empty). A camera may be named by its full key or by its last dot-separated part
-    (`wrist` for `observation.images.wrist`). `architecture` holds the remaining PolicyConfig fields.
+    (`wrist` for `observation.images.wrist`). `objects` keeps only those entities' slots (all when empty).
+    `architecture` holds the remaining PolicyConfig fields.
     """
+    unknown = [name for name in objects if name not in spec.entities]
+    if unknown:
+        raise HodorError(f"object {unknown[0]!r} is not in the cache: its entities are {', '.join(spec.entities)}")
+    slots = tuple(spec.entities.index(name) for name in objects)
     keys = [c.key for c in spec.cameras]
     chosen = [_camera_key(name, keys) for name in cameras] if cameras else keys
     overrides = {_camera_key(name, keys): parse_levels(value) for name, value in (camera_levels or {}).items()}
@@ -148,8 +161,9 @@ def policy_config_for_cache(
         for c in spec.cameras if c.key in chosen
     )
     return PolicyConfig(
-        cameras=inputs, num_objects=spec.num_objects, action_dim=spec.action_dim,
-        state_dim=spec.state_dim if use_state else 0, **architecture,
+        cameras=inputs, num_objects=len(slots) if slots else spec.num_objects, action_dim=spec.action_dim,
+        state_dim=spec.state_dim if use_state else 0, object_slots=slots,
+        parts_per_object=spec.max_parts if slots else 0, **architecture,
     )
 
 
@@ -185,6 +199,8 @@ class TrainConfig:
     """Seeds Python, NumPy and torch, the train/validation split and the data order."""
     val_fraction: float = 0.1
     """Fraction of episodes held out for validation (at least one when the cache has two or more)."""
+    episodes: tuple[int, ...] = ()
+    """Dataset episode indices to use (train and validation); empty: every episode of the cache."""
     val_frames: int = 4096
     """Validation frames used at most (evenly spaced over the held-out episodes)."""
     log_every: int = 10
@@ -229,4 +245,4 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "TrainConfig":
-        return cls(**d)
+        return cls(**{**d, "episodes": tuple(d.get("episodes", ()))})

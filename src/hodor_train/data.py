@@ -53,6 +53,16 @@ def split_episodes(n_episodes: int, val_fraction: float, seed: int) -> tuple[np.
     return np.sort(perm[n_val:]), np.sort(perm[:n_val])
 
 
+def episode_positions(index: np.ndarray, episodes: tuple[int, ...]) -> np.ndarray:
+    """Positions in the cache (its episodes/index order) of the dataset episodes `episodes`; all when empty."""
+    if not episodes:
+        return np.arange(len(index))
+    missing = sorted(set(episodes) - set(index.tolist()))
+    if missing:
+        raise CacheError(f"episodes {missing} are not in the cache (it holds episodes {index.min()}-{index.max()})")
+    return np.flatnonzero(np.isin(index, episodes))
+
+
 def action_targets(starts: np.ndarray, lengths: np.ndarray, horizon: int) -> tuple[np.ndarray, np.ndarray]:
     """For every frame row t, the rows of its H target actions and which of them are padding.
 
@@ -174,7 +184,9 @@ class CacheData:
         self.state = root["frames/state"][:] if policy.state_dim else None  # (T, S)
         starts, lengths = root["episodes/start"][:], root["episodes/length"][:]
         self.target_rows, self.target_pad = action_targets(starts, lengths, policy.horizon)  # (T, H), (T, H)
-        train_eps, val_eps = split_episodes(len(starts), cfg.val_fraction, cfg.seed)
+        used = episode_positions(root["episodes/index"][:], cfg.episodes)  # positions of the episodes to use
+        train_pos, val_pos = split_episodes(len(used), cfg.val_fraction, cfg.seed)
+        train_eps, val_eps = used[train_pos], used[val_pos]
         rows_of = lambda eps: np.concatenate([np.arange(starts[e], starts[e] + lengths[e]) for e in eps]) if len(eps) else np.zeros(0, np.int64)
         self.train_episodes, self.val_episodes = train_eps, val_eps
         self.train_rows, val_rows = rows_of(train_eps), rows_of(val_eps)

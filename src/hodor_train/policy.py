@@ -120,6 +120,12 @@ class HodorPolicy(nn.Module):
         for i, cam in enumerate(c.cameras):
             if "dense" in cam.levels:
                 self.register_buffer(f"grid_boxes_{i}", _grid_boxes(*cam.dense_grid), persistent=False)
+        if c.object_slots:
+            objects = torch.tensor(c.object_slots)
+            m = c.parts_per_object
+            self.register_buffer("object_index", objects, persistent=False)  # (K,) cache object slots read
+            self.register_buffer("part_index", (objects[:, None] * m + torch.arange(m)).flatten(), persistent=False)  # (K*M,)
+            self.register_buffer("part_owner", torch.arange(len(objects)).repeat_interleave(m), persistent=False)  # (K*M,)
         self.state_proj = nn.Linear(c.state_dim, W) if c.state_dim else None
         self.blocks = nn.ModuleList(Block(W, c.heads, c.dropout) for _ in range(c.layers))
         self.ln_f = nn.LayerNorm(W)
@@ -165,7 +171,7 @@ class HodorPolicy(nn.Module):
             state = self.state_norm(batch["state"].float())  # (B, S)
             groups.append(TokenGroup(self.state_proj(state)[:, None], always))
         for i, cam in enumerate(c.cameras):
-            tree, cam_embed = batch["trees"][cam.key], self.camera_embed[i]
+            tree, cam_embed = self._read_objects(batch["trees"][cam.key]), self.camera_embed[i]
             if "scene" in cam.levels:
                 tok = self.scene_proj[str(i)](tree["scene_feature"].float()) + self.box_proj(tree["scene_box"].float())  # (B, W)
                 groups.append(TokenGroup((tok + self.level_embed["scene"][0] + cam_embed)[:, None], always))
@@ -184,6 +190,22 @@ class HodorPolicy(nn.Module):
                 tok = self._slot_tokens(i, tree["part_feature"], tree["part_box"], valid)  # (B, P, W)
                 groups.append(TokenGroup(tok + self.level_embed["parts"][parent] + cam_embed, valid, parent))
         return groups
+
+    def _read_objects(self, tree: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """The object and part slots the policy reads (config.object_slots), parents renumbered to them."""
+        if not self.config.object_slots:
+            return tree
+        out = dict(tree)
+        for name in ("object_feature", "object_box", "object_valid"):
+            if name in tree:
+                out[name] = tree[name][:, self.object_index]  # (B, K, ...)
+        for name in ("part_feature", "part_box", "part_valid"):
+            if name in tree:
+                out[name] = tree[name][:, self.part_index]  # (B, K*M, ...)
+        if "part_parent" in tree:
+            # A valid part in object k's slots has parent k (a cache index): it becomes k's position here.
+            out["part_parent"] = torch.where(tree["part_parent"][:, self.part_index] >= 0, self.part_owner, -1)  # (B, K*M)
+        return out
 
     def _slot_tokens(self, camera: int, feature: torch.Tensor, box: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
         # Invalid slots are zeroed before anything reads them, so whatever they hold (even NaN) cannot reach
@@ -269,8 +291,9 @@ class HodorPolicy(nn.Module):
             if cam.key not in trees:
                 raise HodorError(f"select_action got no tree for camera {cam.key}; the policy reads {', '.join(x.key for x in c.cameras)}")
             tree = trees[cam.key]
-            if "objects" in cam.levels and tree.object_valid.shape != (c.num_objects,):
-                raise HodorError(f"camera {cam.key}: tree has object slots {tree.object_valid.shape}, the policy expects ({c.num_objects},)")
+            expected = max(c.object_slots) + 1 if c.object_slots else c.num_objects
+            if "objects" in cam.levels and (tree.object_valid.shape[0] < expected or not c.object_slots and tree.object_valid.shape != (expected,)):
+                raise HodorError(f"camera {cam.key}: tree has object slots {tree.object_valid.shape}, the policy expects ({expected},)")
             if "dense" in cam.levels and tree.dense_feature is None:
                 raise HodorError(f"camera {cam.key}: the policy reads dense features but the tree carries none (encoder without store_dense)")
             fields = {}

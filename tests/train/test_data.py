@@ -98,3 +98,19 @@ def test_bad_caches_raise_one_line_errors(tmp_path):
     with pytest.raises(CacheError, match="has no actions") as err:
         open_training_cache(path)
     assert "\n" not in str(err.value)
+
+
+def test_episode_subset_is_split_and_read(small_cache, configs, tmp_path):
+    train_cfg, policy_cfg = configs(small_cache, tmp_path / "r", episodes=(1, 3, 4), val_fraction=0.0)
+    data = CacheData(open_training_cache(small_cache), policy_cfg, train_cfg)
+    root = open_training_cache(small_cache)
+    starts, lengths = root["episodes/start"][:], root["episodes/length"][:]
+    expected = np.concatenate([np.arange(starts[p], starts[p] + lengths[p]) for p in (1, 3, 4)])
+    np.testing.assert_array_equal(np.sort(data.train_rows), expected)
+    assert len(data.val_rows) == 0
+
+
+def test_unknown_episode_in_subset(small_cache, configs, tmp_path):
+    train_cfg, policy_cfg = configs(small_cache, tmp_path / "r", episodes=(1, 99))
+    with pytest.raises(CacheError, match="99"):
+        CacheData(open_training_cache(small_cache), policy_cfg, train_cfg)

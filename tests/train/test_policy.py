@@ -157,3 +157,29 @@ def test_head_widths_default_to_the_paper():
     assert PolicyConfig(**base, head="cls").head_hidden == (1024, 1024)
     cfg = PolicyConfig(**base, horizon=5)
     assert cfg.n_action_steps == 5 and PolicyConfig.from_dict(cfg.to_dict()) == cfg
+
+
+def test_object_slots_read_one_object_of_a_larger_cache(random_batch):
+    # A policy reading slot 1 of a 3-object cache computes what the same weights compute on a cache holding
+    # only that object (its parts renumbered as object 0's).
+    torch.manual_seed(0)
+    common = dict(cameras=CAMERAS, action_dim=7, state_dim=7, width=32, heads=2, head_hidden=(32,), dropout=0.0)
+    subset = HodorPolicy(PolicyConfig(num_objects=1, object_slots=(1,), parts_per_object=3, **common)).eval()
+    alone = HodorPolicy(PolicyConfig(num_objects=1, **common)).eval()
+    alone.load_state_dict(subset.state_dict())
+    full = random_batch(PolicyConfig(num_objects=3, **common), B=5, seed=3)
+    single = {"trees": {}, "state": full["state"]}
+    for cam, tree in full["trees"].items():
+        t = dict(tree)
+        for name in ("object_feature", "object_box", "object_valid"):
+            t[name] = tree[name][:, 1:2]
+        for name in ("part_feature", "part_box", "part_valid"):
+            t[name] = tree[name][:, 3:6]
+        t["part_parent"] = torch.where(tree["part_parent"][:, 3:6] >= 0, 0, -1).to(tree["part_parent"].dtype)
+        single["trees"][cam] = t
+    torch.testing.assert_close(subset.predict(full), alone.predict(single))
+    # The other objects' slots change nothing.
+    changed = {"trees": {c: {**t, "object_feature": t["object_feature"] * 5} for c, t in full["trees"].items()}, "state": full["state"]}
+    for c, t in changed["trees"].items():
+        t["object_feature"][:, 1] = full["trees"][c]["object_feature"][:, 1]
+    torch.testing.assert_close(subset.predict(changed), subset.predict(full))
