@@ -1,0 +1,246 @@
+"""`hodor bench kitchen`: the paper's comparison in the Franka Kitchen, from recording to report.
+
+For every task of the profile: record demonstrations once (`hodor sim record`), precompute one cache of
+every simulator object with the `offline` preset (one backbone pass shared by all representations), then
+train each representation on the first n demonstrations for each demonstration count and seed, and
+evaluate every periodic checkpoint closed loop in each scene. Representations (REPRESENTATIONS):
+
+- `hodor`: scene, the task's object and its parts (the full slot tree);
+- `no-parts`: scene and the task's object ("multi-level" without parts);
+- `scene-only`: the scene feature alone (the global-feature baseline);
+- `no-task-conditioning`: scene, every simulator object and their parts instead of the task's.
+
+All rollouts of a task start from the same seeds (EVAL_SEED + i), in every scene, for every policy. Each
+finished piece (dataset, cache, training run, evaluation) is kept in `DIR`, and a rerun skips it, so an
+interrupted bench resumes. Training and evaluation jobs run in `workers` processes of one thread each.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import asdict, dataclass
+from multiprocessing import get_context
+from pathlib import Path
+
+from hodor_schemas import HodorError
+
+EVAL_SEED = 100_000
+"""First seed of the evaluation episodes; recordings use seeds from 0, so no evaluation start was demonstrated."""
+
+REPRESENTATIONS: dict[str, dict[str, str]] = {
+    "hodor": {"levels": "scene,objects,parts", "objects": "task"},
+    "no-parts": {"levels": "scene,objects", "objects": "task"},
+    "scene-only": {"levels": "scene", "objects": "task"},
+    "no-task-conditioning": {"levels": "scene,objects,parts", "objects": "all"},
+}
+
+
+@dataclass(frozen=True)
+class Profile:
+    name: str
+    tasks: tuple[str, ...]
+    """Tasks, large objects first: they need the fewest pixels per object to be seen."""
+    demo_counts: tuple[int, ...]
+    seeds: tuple[int, ...]
+    """Training seeds per (representation, demonstration count)."""
+    steps: int
+    """Training steps of every run."""
+    checkpoints: int
+    """Evenly spaced checkpoints evaluated per run (the last is the final one)."""
+    rollouts: int
+    """Episodes per checkpoint and scene."""
+    scenes: tuple[str, ...]
+    """`ind` first, then out-of-distribution variants (hodor_sim.scenes)."""
+    input_size: int
+    """Backbone input size of the offline preset."""
+    workers: int
+    """Parallel single-threaded processes for training and evaluation."""
+    max_steps: int | None = None
+    """Step cap of an evaluation episode; None: the evaluation default (twice the expert's mean length)."""
+
+    @property
+    def checkpoint_steps(self) -> list[int]:
+        return [round(self.steps * (i + 1) / self.checkpoints) for i in range(self.checkpoints)]
+
+
+PROFILES = {
+    # About an hour on 2 CPU cores. One large-object task, two demonstration counts, two seeds, two scenes;
+    # MobileNetV2 at 224 px input (4x cheaper than the offline preset's 448, which the large slide cabinet
+    # does not need). Pooled over seeds and counts each representation gets 2 x 2 x 10 = 40 rollouts per
+    # scene and checkpoint: enough to separate rates 30 points apart (stats.detectable_difference(40) = 0.31).
+    "quick": Profile("quick", tasks=("slide cabinet",), demo_counts=(5, 20), seeds=(0, 1), steps=800, checkpoints=2,
+                     rollouts=10, scenes=("ind", "distractors-combined"), input_size=224, workers=2),
+    # The paper's scale, for a machine with many cores or a GPU.
+    "full": Profile("full", tasks=("slide cabinet", "microwave", "hinge cabinet", "light switch", "bottom burner"),
+                    demo_counts=(5, 10, 25, 40), seeds=(0, 1, 2), steps=5000, checkpoints=5, rollouts=50,
+                    scenes=("ind", "kettle-moved", "doors-open", "recolored", "distractors-combined"), input_size=448,
+                    workers=max(1, (os.cpu_count() or 2) - 1)),
+}
+
+
+def slug(text: str) -> str:
+    return text.replace(" ", "-")
+
+
+@dataclass(frozen=True)
+class Run:
+    task: str
+    representation: str
+    demos: int
+    seed: int
+
+    def path(self, out: Path) -> Path:
+        return out / "runs" / slug(self.task) / self.representation / f"n{self.demos}-s{self.seed}"
+
+    def eval_path(self, out: Path) -> Path:
+        return out / "evals" / slug(self.task) / self.representation / f"n{self.demos}-s{self.seed}.json"
+
+
+# -- jobs, run in worker processes --------------------------------------------------------------------------
+
+def _single_thread() -> None:
+    import torch
+
+    torch.set_num_threads(1)
+
+
+def train_job(run: Run, cache: str, out: str, profile: Profile) -> float:
+    """Train one run to `profile.steps` (resuming an interrupted one); returns seconds spent."""
+    from hodor_schemas import spec_from_cache
+    from hodor_train.checkpoint import CONFIG_NAME
+    from hodor_train.config import TrainConfig, policy_config_for_cache
+    from hodor_train.data import open_training_cache
+    from hodor_train.train import train
+
+    start = time.perf_counter()
+    folder = run.path(Path(out))
+    last = folder / "checkpoints" / "last" / CONFIG_NAME
+    if last.is_file() and json.loads(last.read_text())["step"] >= profile.steps:
+        return 0.0
+    rep = REPRESENTATIONS[run.representation]
+    spec = spec_from_cache(open_training_cache(cache))
+    policy_cfg = policy_config_for_cache(spec, levels=rep["levels"], objects=(run.task,) if rep["objects"] == "task" else ())
+    cfg = TrainConfig(
+        cache=cache, out=str(folder), steps=profile.steps, seed=run.seed, val_fraction=0.0,
+        episodes=tuple(range(run.demos)), save_every=profile.checkpoint_steps[0], val_every=profile.steps,
+        log_every=50, device="cpu", read_workers=0,
+    )
+    train(cfg, policy_cfg, resume=last.is_file(), overwrite=not last.is_file(), progress=False, log=lambda *_: None)
+    return time.perf_counter() - start
+
+
+def eval_job(run: Run, out: str, profile: Profile) -> float:
+    """Evaluate every periodic checkpoint of a run in every scene; writes the run's evaluation JSON."""
+    from hodor_pre.online import OnlineEncoder
+    from hodor_train.policy import HodorPolicy
+
+    from .evaluate import PolicyAgent, evaluate
+    from .kitchen import CameraConfig, KitchenConfig
+    from .objects import TASK_TEXT
+
+    target = run.eval_path(Path(out))
+    if target.is_file():
+        return 0.0
+    start = time.perf_counter()
+    folder = run.path(Path(out))
+    encoder = None
+    results: dict[str, dict] = {}
+    for step in profile.checkpoint_steps:
+        policy = HodorPolicy.from_pretrained(folder / "checkpoints" / f"step-{step}")
+        meta = policy.metadata["encoder"]
+        encoder = encoder or OnlineEncoder(meta)  # the same cache, so the same encoder, for every checkpoint
+        sim = meta["simulator"]
+        camera = CameraConfig(**{k: v for k, v in sim["camera"].items() if k != "type"})
+        results[str(step)] = {}
+        for scene in profile.scenes:
+            env_config = KitchenConfig(task=run.task, scene=scene, image_size=sim["image_size"], camera=camera,
+                                       init_noise=sim["init_noise"], action_noise=0.0)
+            result = evaluate(lambda _env: PolicyAgent(policy, encoder, TASK_TEXT[run.task]), env_config, profile.rollouts,
+                              EVAL_SEED, max_steps=profile.max_steps)
+            results[str(step)][scene] = result.as_dict()
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = target.with_name(target.name + ".partial")
+    tmp.write_text(json.dumps({"run": asdict(run), "checkpoints": results}, indent=1))
+    tmp.replace(target)
+    return time.perf_counter() - start
+
+
+# -- orchestration ------------------------------------------------------------------------------------------
+
+def prepare_task(task: str, profile: Profile, out: Path, echo) -> tuple[Path, dict[str, float]]:
+    """Record the task's demonstrations and precompute its cache (both skipped when done); returns the cache."""
+    from hodor_pre.config import resolve_config
+    from hodor_pre.precompute import run_precompute
+
+    from .record import RecordConfig, record
+
+    timings = {}
+    data = out / "data" / slug(task)
+    if not data.exists():
+        start = time.perf_counter()
+        summary = record(RecordConfig(task=task, episodes=max(profile.demo_counts), seed=0), data)
+        timings["record"] = time.perf_counter() - start
+        echo(f"{task}: recorded {summary.kept} demonstrations in {summary.attempts} attempts ({timings['record']:.0f} s)")
+    cache = out / "cache" / f"{slug(task)}.zarr"
+    start = time.perf_counter()
+    cfg = resolve_config("offline", {"objects": "all", "input_size": (profile.input_size, profile.input_size)})
+    summary = run_precompute(str(data), cache, cfg, echo=echo)
+    if summary.episodes_done:
+        timings["precompute"] = time.perf_counter() - start
+        echo(f"{task}: precomputed {summary.frames} frames ({timings['precompute']:.0f} s)")
+    return cache, timings
+
+
+def run_bench(profile: Profile, out: str | Path, echo=print) -> dict:
+    """Everything the profile asks for; returns the results (also written to out/results.json)."""
+    from tqdm import tqdm
+
+    from .report import write_report
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    timings_path = out / "timings.json"
+    timings: dict[str, float] = json.loads(timings_path.read_text()) if timings_path.is_file() else {}
+
+    def add(stage: str, seconds: float) -> None:
+        timings[stage] = timings.get(stage, 0.0) + seconds
+        timings_path.write_text(json.dumps(timings, indent=1))
+
+    caches = {}
+    for task in profile.tasks:
+        caches[task], spent = prepare_task(task, profile, out, echo)
+        for stage, seconds in spent.items():
+            add(stage, seconds)
+
+    runs = [Run(t, r, n, s) for t in profile.tasks for n in profile.demo_counts for s in profile.seeds for r in REPRESENTATIONS]
+    todo_train = [r for r in runs if not r.eval_path(out).is_file()]
+    bar = tqdm(total=2 * len(runs), initial=2 * (len(runs) - len(todo_train)), unit="job", desc="bench train+eval", dynamic_ncols=True)
+    start = time.perf_counter()
+    with ProcessPoolExecutor(profile.workers, mp_context=get_context("spawn"), initializer=_single_thread) as pool:
+        pending = {pool.submit(train_job, r, str(caches[r.task]), str(out), profile): ("train", r) for r in todo_train}
+        while pending:
+            done, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for future in done:
+                kind, run = pending.pop(future)
+                seconds = future.result()
+                add(kind, seconds)
+                bar.update(1)
+                if kind == "train":
+                    pending[pool.submit(eval_job, run, str(out), profile)] = ("eval", run)
+    bar.close()
+    add("train+eval wall", time.perf_counter() - start if todo_train else 0.0)
+
+    evals = [json.loads(r.eval_path(out).read_text()) for r in runs]
+    start = time.perf_counter()
+    results = write_report(profile, evals, out, timings)
+    add("report", time.perf_counter() - start)
+    return results
+
+
+def get_profile(name: str) -> Profile:
+    if name not in PROFILES:
+        raise HodorError(f"unknown profile {name!r}: choose {' or '.join(PROFILES)}")
+    return PROFILES[name]

@@ -1,0 +1,41 @@
+"""The bench machinery end to end on a tiny profile, and its statistics."""
+
+import json
+
+import pytest
+
+from hodor_sim.stats import detectable_difference, wilson_interval
+
+
+def test_wilson_interval_values():
+    # Reference values of the Wilson score interval (z = 1.96).
+    low, high = wilson_interval(8, 10)
+    assert low == pytest.approx(0.4902, abs=1e-3) and high == pytest.approx(0.9433, abs=1e-3)
+    assert wilson_interval(0, 10)[0] == 0.0 and wilson_interval(0, 10)[1] == pytest.approx(0.2775, abs=1e-3)
+    assert wilson_interval(10, 10)[1] == pytest.approx(1.0)
+    assert wilson_interval(0, 0) == (0.0, 1.0)
+
+
+def test_detectable_difference_shrinks_with_rollouts():
+    assert detectable_difference(40) == pytest.approx(0.313, abs=2e-3)
+    assert detectable_difference(160) < detectable_difference(40) < detectable_difference(10)
+
+
+@pytest.mark.slow
+def test_tiny_bench_writes_the_report_and_resumes(tmp_path):
+    from hodor_sim.bench import REPRESENTATIONS, Profile, run_bench
+
+    profile = Profile("tiny", tasks=("light switch",), demo_counts=(1, 2), seeds=(0,), steps=4, checkpoints=2, rollouts=1,
+                      scenes=("ind", "recolored"), input_size=224, workers=2, max_steps=2)
+    results = run_bench(profile, tmp_path / "b", echo=lambda *_: None)
+    for name in ("results.json", "results.md", "success_vs_demos.png"):
+        assert (tmp_path / "b" / name).stat().st_size > 0
+    rows = json.loads((tmp_path / "b" / "results.json").read_text())["rows"]
+    assert {r["representation"] for r in rows} == set(REPRESENTATIONS)
+    assert {r["scene"] for r in rows} == {"ind", "recolored"} and {r["demos"] for r in rows} == {1, 2}
+    assert all(r["best"]["trials"] == 1 and r["final"]["trials"] == 1 for r in rows)
+    assert results["detectable_difference"]["per_cell"] == pytest.approx(detectable_difference(1))
+    # A rerun finds every piece done and only rewrites the report.
+    stamp = {p: p.stat().st_mtime_ns for p in (tmp_path / "b" / "evals").rglob("*.json")}
+    run_bench(profile, tmp_path / "b", echo=lambda *_: None)
+    assert stamp == {p: p.stat().st_mtime_ns for p in (tmp_path / "b" / "evals").rglob("*.json")}
