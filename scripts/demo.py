@@ -30,9 +30,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", type=Path, default=Path("demo-output"))
     parser.add_argument("--task", default="slide cabinet")
-    parser.add_argument("--demos", type=int, default=10)
-    parser.add_argument("--steps", type=int, default=1500)
-    parser.add_argument("--rollouts", type=int, default=5)
+    parser.add_argument("--demos", type=int, default=8)
+    parser.add_argument("--steps", type=int, default=1000)
+    parser.add_argument("--rollouts", type=int, default=4)
     args = parser.parse_args()
     out = args.out
     if out.exists():

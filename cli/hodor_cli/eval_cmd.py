@@ -1,4 +1,4 @@
-"""`hodor eval`: closed-loop evaluation of a trained policy (or the scripted expert) in the simulator."""
+"""`hodor eval`: closed-loop evaluation of trained policies (or the scripted expert) in the simulator."""
 
 import json
 from pathlib import Path
@@ -15,30 +15,52 @@ from .sim_cmd import check_env
 
 @app.command("eval")
 def eval_cmd(
-    checkpoint: Optional[Path] = typer.Option(None, help="Run folder (its last checkpoint) or checkpoint folder."),
+    checkpoint: Optional[list[Path]] = typer.Option(None, help="Run folder (its last checkpoint) or checkpoint folder; with --chain, one per task in order."),
     expert: bool = typer.Option(False, "--expert", help="Evaluate the scripted expert instead of a policy."),
+    chain: bool = typer.Option(False, "--chain", help="Zero-shot chaining: run the checkpoints' single-task policies one after another in one episode."),
     env: str = typer.Option("kitchen", help="Simulated benchmark."),
-    task: str = typer.Option(..., help="microwave, slide cabinet, hinge cabinet, light switch or bottom burner."),
+    task: Optional[str] = typer.Option(None, help="microwave, slide cabinet, hinge cabinet, light switch or bottom burner (with --chain: each checkpoint's own task)."),
     episodes: int = typer.Option(10, help="Episodes; episode i starts from seed + i."),
     seed: int = typer.Option(0, help="First episode seed (the same seed gives the expert and a policy the same starts)."),
     out: Path = typer.Option(..., help="JSON file to write the results to."),
-    scene: str = typer.Option("ind", help="ind, or an out-of-distribution variant (see hodor_sim.scenes)."),
+    scene: str = typer.Option("ind", help="ind, or an out-of-distribution variant: kettle-moved, doors-open, recolored, distractors-combined."),
     video: Optional[Path] = typer.Option(None, help="Folder for one rollout video per episode."),
     max_steps: Optional[int] = typer.Option(None, help="Step cap (default: twice the expert's mean episode length)."),
     device: str = typer.Option("auto", help="cpu, cuda, or auto."),
 ) -> None:
-    """Run episodes in the simulator and report the success rate."""
+    """Run episodes in the simulator and report the success rate (or, with --chain, how far chains get)."""
     check_env(env)
-    if expert == (checkpoint is not None):
+    checkpoints = checkpoint or []
+    if expert == bool(checkpoints):
         raise HodorError("pass either --checkpoint RUN or --expert")
+    if chain and (expert or len(checkpoints) < 2):
+        raise HodorError("--chain needs two or more --checkpoint runs, one per task")
+    if not chain and len(checkpoints) > 1:
+        raise HodorError("several --checkpoint runs are only evaluated together with --chain")
     if episodes < 1:
         raise HodorError("--episodes must be at least 1")
     from tqdm import tqdm
 
-    from hodor_sim.evaluate import ExpertAgent, PolicyAgent, evaluate
-    from hodor_sim.kitchen import TASKS, CameraConfig, KitchenConfig
-    from hodor_sim.objects import TASK_TEXT
+    from hodor_sim.evaluate import ExpertAgent, evaluate, evaluate_chain
+    from hodor_sim.kitchen import TASKS, KitchenConfig
 
+    if chain:
+        policies = [_load_policy(c, device) for c in checkpoints]
+        tasks = [p["task"] for p in policies]
+        if any(p["render"] != policies[0]["render"] for p in policies):
+            raise HodorError("the chained policies were trained with different cameras or image sizes")
+        env_config = _kitchen_config(KitchenConfig, tasks[0], scene, **policies[0]["render"])
+        with tqdm(total=episodes, unit="episode", desc=f"chain {' -> '.join(tasks)}", dynamic_ncols=True) as bar:
+            result = evaluate_chain(lambda _env: [p["agent"] for p in policies], tasks, env_config, episodes, seed,
+                                    progress=lambda r: bar.update(1))
+        report = {**result.as_dict(), "scene": scene, "checkpoints": [p["stamp"] for p in policies]}
+        _write(out, report)
+        typer.echo(f"chain {' -> '.join(tasks)} ({scene}): mean {report['mean_completed']:.2f} of {len(tasks)} tasks; "
+                   + ", ".join(f"{k} done in {v:.0%}" for k, v in report["reached"].items()) + f"; wrote {out}")
+        return
+
+    if task is None:
+        raise HodorError("--task is required (microwave, slide cabinet, hinge cabinet, light switch or bottom burner)")
     if task not in TASKS:
         raise HodorError(f"unknown task {task!r}: choose one of {', '.join(TASKS)}")
     stamp: dict = {"checkpoint": None, "for_results": True, "not_a_result": None}
@@ -46,25 +68,12 @@ def eval_cmd(
         env_config = _kitchen_config(KitchenConfig, task, scene, render=video is not None)
         make_agent = ExpertAgent
     else:
-        from hodor_pre.online import OnlineEncoder
-        from hodor_train.checkpoint import resolve_checkpoint
-        from hodor_train.policy import HodorPolicy
-
-        dev = resolve_device(device)
-        policy = HodorPolicy.from_pretrained(checkpoint, device=dev)
-        meta = policy.metadata
-        sim = (meta.get("encoder") or {}).get("simulator")
-        if not sim:
-            raise HodorError(f"{checkpoint} was not trained on a simulator recording: `hodor eval` needs one made by `hodor sim record`")
-        camera = CameraConfig(**{k: v for k, v in sim["camera"].items() if k != "type"})
-        env_config = _kitchen_config(KitchenConfig, task, scene, render=True, image_size=sim["image_size"], camera=camera,
-                                     init_noise=sim["init_noise"])
-        encoder = OnlineEncoder(meta["encoder"], device=dev)
-        make_agent = lambda _env: PolicyAgent(policy, encoder, TASK_TEXT[task])  # noqa: E731
-        stamp = {"checkpoint": str(resolve_checkpoint(checkpoint)), "for_results": bool(meta.get("for_results")),
-                 "not_a_result": meta.get("not_a_result"), "trained_task": sim["task"]}
-        if sim["task"] != task:
-            typer.echo(f"note: the policy was trained on {sim['task']!r} and is evaluated on {task!r}", err=True)
+        loaded = _load_policy(checkpoints[0], device, task)
+        env_config = _kitchen_config(KitchenConfig, task, scene, **loaded["render"])
+        make_agent = lambda _env: loaded["agent"]  # noqa: E731
+        stamp = loaded["stamp"]
+        if loaded["task"] != task:
+            typer.echo(f"note: the policy was trained on {loaded['task']!r} and is evaluated on {task!r}", err=True)
 
     with tqdm(total=episodes, unit="episode", desc=f"eval {task} ({scene})", dynamic_ncols=True) as bar:
         def progress(result):
@@ -73,14 +82,43 @@ def eval_cmd(
 
         result = evaluate(make_agent, env_config, episodes, seed, max_steps=max_steps, video_dir=video, progress=progress)
     report = {**result.as_dict(), "agent": "expert" if expert else "policy", **stamp}
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(out.name + ".partial")
-    tmp.write_text(json.dumps(report, indent=2))
-    tmp.replace(out)
+    _write(out, report)
     typer.echo(f"{task} ({scene}): success {result.successes}/{episodes} = {result.success_rate:.2f}, "
                f"{result.wall_time_s:.0f} s; wrote {out}")
     if report["not_a_result"]:
         typer.echo(f"note: not a result: {report['not_a_result']}", err=True)
+
+
+def _load_policy(checkpoint: Path, device: str, task: str | None = None) -> dict:
+    """A policy, its online encoder and agent, the render settings it was trained with, and its stamp."""
+    from hodor_pre.online import OnlineEncoder
+    from hodor_sim.evaluate import PolicyAgent
+    from hodor_sim.kitchen import CameraConfig
+    from hodor_sim.objects import TASK_TEXT
+    from hodor_train.checkpoint import resolve_checkpoint
+    from hodor_train.policy import HodorPolicy
+
+    dev = resolve_device(device)
+    policy = HodorPolicy.from_pretrained(checkpoint, device=dev)
+    meta = policy.metadata
+    sim = (meta.get("encoder") or {}).get("simulator")
+    if not sim:
+        raise HodorError(f"{checkpoint} was not trained on a simulator recording: `hodor eval` needs one made by `hodor sim record`")
+    camera = CameraConfig.from_dict(sim["camera"])
+    agent = PolicyAgent(policy, OnlineEncoder(meta["encoder"], device=dev), TASK_TEXT[task or sim["task"]])
+    return {
+        "task": sim["task"], "agent": agent,
+        "render": {"render": True, "image_size": sim["image_size"], "camera": camera, "init_noise": sim["init_noise"]},
+        "stamp": {"checkpoint": str(resolve_checkpoint(checkpoint)), "for_results": bool(meta.get("for_results")),
+                  "not_a_result": meta.get("not_a_result"), "trained_task": sim["task"]},
+    }
+
+
+def _write(out: Path, report: dict) -> None:
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(out.name + ".partial")
+    tmp.write_text(json.dumps(report, indent=2))
+    tmp.replace(out)
 
 
 def _kitchen_config(cls, task: str, scene: str, **kwargs):

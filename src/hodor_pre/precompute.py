@@ -130,7 +130,7 @@ class Pipeline:
         from hodor_sim.objects import KitchenMasks
 
         env = KitchenEnv(task=meta["task"], render=False)  # only its model is needed, to render states
-        camera = CameraConfig(**{k: v for k, v in meta["camera"].items() if k != "type"})
+        camera = CameraConfig.from_dict(meta["camera"])
         self.models["masks"] = {"id": "mujoco-segmentation", "env": meta["env"], **meta["versions"]}
         return SimulatorSource(KitchenMasks(env.model, plan.entities, camera, meta["image_size"]), timer=self.timer)
 

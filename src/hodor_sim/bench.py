@@ -153,7 +153,7 @@ def eval_job(run: Run, out: str, profile: Profile) -> float:
         meta = policy.metadata["encoder"]
         encoder = encoder or OnlineEncoder(meta)  # the same cache, so the same encoder, for every checkpoint
         sim = meta["simulator"]
-        camera = CameraConfig(**{k: v for k, v in sim["camera"].items() if k != "type"})
+        camera = CameraConfig.from_dict(sim["camera"])
         results[str(step)] = {}
         for scene in profile.scenes:
             env_config = KitchenConfig(task=run.task, scene=scene, image_size=sim["image_size"], camera=camera,

@@ -16,7 +16,7 @@ from typing import Protocol
 
 import numpy as np
 
-from .kitchen import KitchenConfig, KitchenEnv
+from .kitchen import KitchenConfig, KitchenEnv, task_success
 
 EXPERT_STEPS = {"microwave": 82, "slide cabinet": 57, "hinge cabinet": 93, "light switch": 41, "bottom burner": 75}
 """Mean expert episode length per task (steps, no action noise)."""
@@ -126,6 +126,54 @@ def evaluate(
     finally:
         env.close()
     result.success_rate = result.successes / episodes
+    result.wall_time_s = time.perf_counter() - start
+    return result
+
+
+@dataclass
+class ChainResult:
+    tasks: list[str]
+    seed: int
+    episodes: int
+    completed: list[int] = field(default_factory=list)
+    """Per episode, how many tasks of the chain were done in order before one failed (or all were)."""
+    wall_time_s: float = 0.0
+
+    def as_dict(self) -> dict:
+        n = len(self.tasks)
+        return {
+            "tasks": self.tasks, "seed": self.seed, "episodes": self.episodes, "completed": self.completed,
+            "mean_completed": sum(self.completed) / max(1, len(self.completed)),
+            "reached": {f"{i}": sum(c >= i for c in self.completed) / max(1, len(self.completed)) for i in range(1, n + 1)},
+            "wall_time_s": self.wall_time_s,
+        }
+
+
+def evaluate_chain(make_agents, tasks: list[str], env_config: KitchenConfig, episodes: int, seed: int, progress=None) -> ChainResult:
+    """Zero-shot chaining: agent i (made for tasks[i]) runs from wherever agent i-1 left the scene, until its
+    task succeeds or its step cap; the episode ends at the first failure. `make_agents(env)` returns the agents."""
+    env = KitchenEnv(env_config)
+    agents = make_agents(env)
+    result = ChainResult(tasks=list(tasks), seed=seed, episodes=episodes)
+    start = time.perf_counter()
+    try:
+        for i in range(episodes):
+            obs = env.reset(seed=seed + i)
+            done = 0
+            for task, agent in zip(tasks, agents):
+                agent.reset(obs, env)
+                success, steps = task_success(task, env.data), 0
+                while not success and steps < step_cap(task):
+                    obs, *_ = env.step(agent.act(obs, env))
+                    success, steps = task_success(task, env.data), steps + 1
+                if not success:
+                    break
+                done += 1
+            result.completed.append(done)
+            if progress is not None:
+                progress(result)
+    finally:
+        env.close()
     result.wall_time_s = time.perf_counter() - start
     return result
 

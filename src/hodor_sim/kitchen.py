@@ -87,8 +87,16 @@ class CameraConfig:
         camera.lookat[:] = self.lookat
         return camera
 
+    def __post_init__(self) -> None:
+        self.lookat = tuple(float(v) for v in self.lookat)  # JSON gives a list; equality needs one type
+
     def as_dict(self) -> dict:
         return {**asdict(self), "lookat": list(self.lookat), "type": "free"}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "CameraConfig":
+        """The inverse of `as_dict` (as stored in a recording's metadata)."""
+        return cls(**{k: v for k, v in d.items() if k != "type"})
 
 
 @dataclass
@@ -133,8 +141,7 @@ class KitchenConfig:
             raise ValueError(f"unknown task {self.task!r}; valid tasks: {', '.join(TASKS)}")
         check_scene(self.scene)
         if isinstance(self.camera, dict):
-            self.camera = CameraConfig(**self.camera)
-        self.camera.lookat = tuple(float(v) for v in self.camera.lookat)
+            self.camera = CameraConfig.from_dict(self.camera)
         if self.image_size <= 0:
             raise ValueError(f"image_size must be positive, got {self.image_size}")
         if self.init_noise < 0 or self.action_noise < 0 or self.robot_noise_ratio < 0:

@@ -8,12 +8,12 @@ import pytest
 TASK = "light switch"
 
 
-def _offline_meta(tmp_path, cli, image_size=96):
+def _offline_meta(tmp_path, cli, image_size=96, task=TASK):
     """A recorded dataset's cache attributes, as a checkpoint would carry them."""
     from hodor_schemas import open_cache
 
     ds, cache = tmp_path / "ds", tmp_path / "c.zarr"
-    code, _, err = cli("sim", "record", "--task", TASK, "--episodes", "1", "--seed", "7", "--out", ds, "--image-size", str(image_size))
+    code, _, err = cli("sim", "record", "--task", task, "--episodes", "1", "--seed", "7", "--out", ds, "--image-size", str(image_size))
     assert code == 0, err
     code, _, err = cli("precompute", "--dataset", ds, "--out", cache, "--preset", "offline", "--input-size", "224", "--mask-size", "48")
     assert code == 0, err
@@ -29,7 +29,7 @@ def test_online_encoder_gives_precompute_slots_on_fresh_frames(tmp_path, cli):
 
     _, _, attrs = _offline_meta(tmp_path, cli)
     sim = attrs["simulator"]
-    camera = CameraConfig(**{k: v for k, v in sim["camera"].items() if k != "type"})
+    camera = CameraConfig.from_dict(sim["camera"])
     env = KitchenEnv(task=TASK, image_size=sim["image_size"], camera=camera)
     expert = make_expert(TASK, env)
     obs = env.reset(seed=123)  # a start no recording used
@@ -86,3 +86,26 @@ def test_policy_eval_end_to_end(tmp_path, cli):
     assert report["episodes"] == 2 and 0 <= report["success_rate"] <= 1 and report["agent"] == "policy"
     assert report["checkpoint"].endswith("last") and report["trained_task"] == TASK
     assert len(list((tmp_path / "videos").glob("*.mp4"))) == 2
+
+
+@pytest.mark.slow
+def test_chain_runs_policies_in_order(tmp_path, cli):
+    runs = []
+    for task in ("light switch", "slide cabinet"):
+        folder = tmp_path / task.replace(" ", "-")
+        folder.mkdir()
+        _, cache, _ = _offline_meta(folder, cli, task=task)
+        code, _, err = cli("train", "--cache", cache, "--out", folder / "run", "--steps", "10", "--val-fraction", "0", "--no-progress")
+        assert code == 0, err
+        runs.append(folder / "run")
+    out = tmp_path / "chain.json"
+    code, stdout, err = cli("eval", "--chain", "--checkpoint", runs[0], "--checkpoint", runs[1], "--episodes", "1", "--seed", "3", "--out", out)
+    assert code == 0, err
+    report = json.loads(out.read_text())
+    assert report["tasks"] == ["light switch", "slide cabinet"] and len(report["completed"]) == 1
+    assert 0 <= report["completed"][0] <= 2 and set(report["reached"]) == {"1", "2"}
+
+
+def test_chain_needs_two_checkpoints(cli, tmp_path):
+    code, _, err = cli("eval", "--chain", "--checkpoint", tmp_path, "--out", tmp_path / "c.json")
+    assert code != 0 and "two or more" in err

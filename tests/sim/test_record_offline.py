@@ -87,7 +87,7 @@ def test_offline_preset_masks_are_the_simulator_segmentation(recorded, cli, tmp_
     assert root.attrs["models"]["backbone"]["sha256"].startswith("b0353104")
     meta = json.loads((out / "meta/hodor_sim.json").read_text())
     env = KitchenEnv(task=TASK, render=False)
-    masks = KitchenMasks(env.model, [TASK], CameraConfig(**{k: v for k, v in meta["camera"].items() if k != "type"}), 96)
+    masks = KitchenMasks(env.model, [TASK], CameraConfig.from_dict(meta["camera"]), 96)
     states = LeRobotDataset("r", root=out).hf_dataset.select_columns(["sim.state"]).with_format("numpy", dtype=np.float64)[:]["sim.state"]
     g = root["cameras/observation.images.scene"]
     for t in (0, 20, len(states) - 1):
