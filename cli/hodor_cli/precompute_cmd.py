@@ -73,7 +73,7 @@ def _print_summary(summary, out: Path, cfg) -> None:
         typer.echo(f"warning: {line}", err=True)
     if len(summary.warnings) > 10:
         typer.echo(f"warning: ... and {len(summary.warnings) - 10} more entities not found on a first frame", err=True)
-    model_time = sum(v for k, v in summary.stages.items() if k not in ("load_models", "decode", "write"))
+    model_time = sum(v for k, v in summary.stages.items() if k not in ("load_models", "decode", "write", "pack"))
     typer.echo(
         f"cache {out}: {summary.episodes_done} episodes ({summary.frames} frames) encoded, "
         f"{summary.episodes_skipped} already done, {summary.seconds:.1f} s"

@@ -13,9 +13,10 @@ from .layout import (
     spec_from_cache,
     to_jsonable,
 )
+from .packing import pack_cache
 from .tree import SlotTree, read_tree, write_tree
 
 __all__ = [
     "SCHEMA_VERSION", "CacheError", "HodorError", "CacheSpec", "CameraSpec", "FrameData", "SlotTree", "camera_array_shapes",
-    "create_cache", "episode_rows", "open_cache", "read_tree", "spec_from_cache", "to_jsonable", "write_tree",
+    "create_cache", "episode_rows", "open_cache", "pack_cache", "read_tree", "spec_from_cache", "to_jsonable", "write_tree",
 ]

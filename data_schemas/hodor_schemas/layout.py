@@ -21,10 +21,11 @@ T is every frame of the cached episodes in dataset order, K the number of entiti
 Boxes are x0, y0, x1, y1 normalised to [0, 1]. Masks are stored at `mask_size` (h, w), nearest-neighbour
 resized from the camera's frames, for drawing only: features were pooled at full resolution.
 
-Per-camera arrays are chunked one frame along T so that chunks never straddle two episodes: writing an
-episode never rewrites a chunk of another, which is what makes an interrupted precompute resumable with a
-result identical to an uninterrupted one. Frame-level arrays (actions, state, indices, statistics) come from
-the dataset alone and are written once, when the cache is created.
+Per-camera arrays are created chunked one frame along T so that chunks never straddle two episodes: writing
+an episode never rewrites a chunk of another, which is what makes an interrupted precompute resumable with a
+result identical to an uninterrupted one. Once every episode is done they are packed into chunks of many
+frames for fast reading (packing.py; `attrs["packed"]`). Frame-level arrays (actions, state, indices,
+statistics) come from the dataset alone and are written once, when the cache is created.
 """
 
 from __future__ import annotations

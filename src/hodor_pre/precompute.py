@@ -18,7 +18,7 @@ import numpy as np
 import torch
 import zarr
 
-from hodor_schemas import CacheError, CacheSpec, CameraSpec, HodorError, create_cache, episode_rows, open_cache, write_tree
+from hodor_schemas import CacheError, CacheSpec, CameraSpec, HodorError, create_cache, episode_rows, open_cache, pack_cache, write_tree
 
 from . import lerobot_io
 from .backbone import load_backbone
@@ -219,6 +219,8 @@ def run_precompute(
         root_group = create_cache(out, spec, frames, attrs)
 
     summary = _encode_all(src, root_group, pipeline, plan, boxes, cfg, echo)
+    with pipeline.timer("pack"):
+        pack_cache(out)  # every episode is done: rechunk for fast reading
     summary.seconds = time.perf_counter() - start_time
     summary.stages = dict(pipeline.timer.seconds)
     return summary
