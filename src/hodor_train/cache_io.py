@@ -1,8 +1,8 @@
 """Reading rows of cache arrays, in this process or in worker processes.
 
-The cache stores per-camera arrays in chunks of one frame, and zarr spends about 0.2-0.3 ms of Python per
-chunk: reading is bound by one core per process. Worker processes read pieces of up to PIECE consecutive
-rows in parallel. This module imports NumPy and zarr only, so that workers start quickly.
+Decoding is bound by one core per process (zarr spends about 0.2-0.3 ms of Python per chunk, and a finished
+cache is packed into chunks of about 1 MiB along T), so worker processes read pieces of up to PIECE
+consecutive rows in parallel. This module imports NumPy and zarr only, so that workers start quickly.
 """
 
 from __future__ import annotations
