@@ -28,6 +28,7 @@ def precompute(
     max_objects: Optional[int] = typer.Option(None, help="K with --objects all."),
     entity_model: Optional[str] = typer.Option(None, help="Instruction-tuned LLM (hub id or path) that names the task-relevant objects."),
     boxes: Optional[Path] = typer.Option(None, help="JSON of hand-annotated first-frame boxes, used instead of the detector."),
+    frames: Optional[str] = typer.Option(None, help="dataset: the dataset's frames; render: re-render them from the stored simulator states (simulator recordings; the offline preset's default)."),
     backbone: Optional[str] = typer.Option(None, help="Backbone: DINOv2 hub id or path, mobilenet_v2-imagenet, tiny-random."),
     input_size: Optional[int] = typer.Option(None, help="Square input size of the backbone."),
     detector: Optional[str] = typer.Option(None, help="Grounding DINO or OWLv2 hub id or path."),
@@ -53,7 +54,7 @@ def precompute(
         preset,
         {
             "objects": objects, "max_objects": max_objects, "entity_model": entity_model,
-            "boxes_file": str(boxes) if boxes else None, "backbone": backbone, "input_size": square(input_size),
+            "boxes_file": str(boxes) if boxes else None, "frames": frames, "backbone": backbone, "input_size": square(input_size),
             "detector": detector, "box_threshold": box_threshold, "sam": sam, "redetect_every": redetect_every,
             "mask_size": square(mask_size), "store_dense": store_dense or None, "batch_size": batch_size,
             "device": resolve_device(device), "seed": seed,
@@ -73,7 +74,7 @@ def _print_summary(summary, out: Path, cfg) -> None:
         typer.echo(f"warning: {line}", err=True)
     if len(summary.warnings) > 10:
         typer.echo(f"warning: ... and {len(summary.warnings) - 10} more entities not found on a first frame", err=True)
-    model_time = sum(v for k, v in summary.stages.items() if k not in ("load_models", "decode", "write", "pack"))
+    model_time = sum(v for k, v in summary.stages.items() if k not in ("load_models", "decode", "render_frames", "write", "pack"))
     typer.echo(
         f"cache {out}: {summary.episodes_done} episodes ({summary.frames} frames) encoded, "
         f"{summary.episodes_skipped} already done, {summary.seconds:.1f} s"

@@ -9,6 +9,10 @@ Presets:
   segmentation rendering, features from MobileNetV2 with ImageNet weights (the one real pretrained backbone
   that installs offline), at 448 px input so that its stride-16 grid puts 8 x 8-pixel cells on a 224 px
   frame: a burner knob (about 100 pixels) then covers one to two cells instead of a fraction of one.
+  Frames are re-rendered from the stored simulator states rather than decoded from the dataset's AV1 video:
+  the online encoder sees raw renders, and the codec's loss (CRF 20) moved MobileNetV2's scene and object
+  features by 11-12 % (relative L2) on the same frame, a train/test gap that belongs to the recording, not to
+  the representations the benchmark compares.
 """
 
 from __future__ import annotations
@@ -35,6 +39,10 @@ class PrecomputeConfig:
     masks: str = "sam"
     """`sam`: detector (or boxes, or proposals) + SAM on the first frame, tracked, SAM automatic masks as
     part candidates; `simulator`: masks re-rendered from the simulator state each frame stores."""
+    frames: str = "dataset"
+    """`dataset`: the dataset's camera frames (decoded video or images); `render`: frames re-rendered from the
+    simulator state each frame stores (simulator recordings only), which are exactly the frames the online
+    encoder renders during evaluation, where decoded video differs from them by the codec's loss."""
     backbone: str = DINOV2_BASE
     """DINOv2 hub id or local directory, `mobilenet_v2-imagenet`, or `tiny-random`."""
     input_size: tuple[int, int] = (224, 224)
@@ -74,6 +82,8 @@ class PrecomputeConfig:
     def __post_init__(self) -> None:
         if self.masks not in ("sam", "simulator"):
             raise HodorError(f"masks must be 'sam' or 'simulator', not {self.masks!r}")
+        if self.frames not in ("dataset", "render"):
+            raise HodorError(f"frames must be 'dataset' or 'render', not {self.frames!r}")
         if self.batch_size < 1:
             raise HodorError("--batch-size must be at least 1")
         if self.max_objects < 1:
@@ -119,7 +129,7 @@ PRESETS: dict[str, dict] = {
         "auto_masks": AutoMaskConfig(points_per_side=4, pred_iou_thresh=0.0, stability_score_thresh=0.0),
         "box_threshold": 0.0,
     },
-    "offline": {"masks": "simulator", "backbone": MOBILENET_V2, "input_size": (448, 448)},
+    "offline": {"masks": "simulator", "frames": "render", "backbone": MOBILENET_V2, "input_size": (448, 448)},
 }
 
 

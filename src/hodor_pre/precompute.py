@@ -110,7 +110,7 @@ class Pipeline:
         self.encoder = SlotTreeEncoder(
             self.backbone, self.source, len(plan.entities), cfg.parts, cfg.mask_size, cfg.store_dense, timer=self.timer
         )
-        self.needs_sim_state = cfg.masks == "simulator"
+        self.needs_sim_state = cfg.masks == "simulator" or cfg.frames == "render"
 
     def _sam_source(self, cfg: PrecomputeConfig, plan: EntityPlan) -> SamTrackSource:
         sam, provenance = load_sam(cfg.sam, cfg.device, seed=cfg.seed + 1)
@@ -126,18 +126,23 @@ class Pipeline:
         )
 
     def _simulator_source(self, meta: dict, plan: EntityPlan) -> SimulatorSource:
-        from hodor_sim.kitchen import CameraConfig, KitchenEnv
+        from hodor_sim.kitchen import CameraConfig
         from hodor_sim.objects import KitchenMasks
 
-        env = KitchenEnv(task=meta["task"], render=False)  # only its model is needed, to render states
-        camera = CameraConfig.from_dict(meta["camera"])
         self.models["masks"] = {"id": "mujoco-segmentation", "env": meta["env"], **meta["versions"]}
-        return SimulatorSource(KitchenMasks(env.model, plan.entities, camera, meta["image_size"]), timer=self.timer)
+        masks = KitchenMasks(_kitchen_model(meta), plan.entities, CameraConfig.from_dict(meta["camera"]), meta["image_size"])
+        return SimulatorSource(masks, timer=self.timer)
+
+
+def _kitchen_model(meta: dict):
+    from hodor_sim.kitchen import KitchenEnv
+
+    return KitchenEnv(task=meta["task"], render=False).model  # only the model is needed, to render states
 
 
 def _simulator_meta(src: lerobot_io.LeRobotSource, required: bool) -> dict | None:
     """The recording's metadata when `hodor sim record` made the dataset (camera, image size, task), else None;
-    simulator masks require it."""
+    simulator masks and rendered frames require it."""
     from hodor_sim import SIM_META
 
     if not required and not (src.root / SIM_META).is_file():
@@ -146,7 +151,7 @@ def _simulator_meta(src: lerobot_io.LeRobotSource, required: bool) -> dict | Non
 
     meta = read_sim_meta(src.root)
     if required and src.cameras != [meta["camera_key"]]:
-        raise HodorError(f"simulator masks exist for camera {meta['camera_key']} only: pass --cameras {meta['camera_key']}")
+        raise HodorError(f"the simulator renders camera {meta['camera_key']} only: pass --cameras {meta['camera_key']}")
     return meta
 
 
@@ -185,7 +190,7 @@ def run_precompute(
     }
     fingerprint = fingerprint_of(identity)
     resume = _resumable(out, fingerprint, overwrite)
-    sim_meta = _simulator_meta(src, required=cfg.masks == "simulator")
+    sim_meta = _simulator_meta(src, required=cfg.masks == "simulator" or cfg.frames == "render")
     # Models load before anything is written, so a model that cannot load leaves the output as it was.
     pipeline = Pipeline(cfg, plan, sim_meta)
     if resume:
@@ -237,21 +242,31 @@ def _encode_all(src, root_group, pipeline: Pipeline, plan: EntityPlan, boxes, cf
         echo(f"resuming: {summary.episodes_skipped} of {len(src.episodes)} episodes already done")
     lengths = root_group["episodes/length"][:]
     timestamps = root_group["frames/timestamp"]
+    renderer = None
+    if cfg.frames == "render":
+        from hodor_sim.kitchen import CameraConfig
+        from hodor_sim.objects import KitchenFrames
+
+        meta = root_group.attrs["simulator"]
+        renderer = KitchenFrames(_kitchen_model(meta), CameraConfig.from_dict(meta["camera"]), meta["image_size"])
     bar = tqdm(total=int(sum(lengths[p] for p in todo)) * len(src.cameras), unit="frame", desc="precompute", dynamic_ncols=True)
     try:
         for pos in todo:
             ep = src.episodes[pos]
             rows = episode_rows(root_group, pos)
+            states = lerobot_io.read_column(src, ep, SIM_STATE) if pipeline.needs_sim_state else None
             for cam in src.cameras:
-                with pipeline.timer("decode"):
-                    images = lerobot_io.decode_frames(src, ep, cam, timestamps[rows])
+                if renderer is not None:
+                    with pipeline.timer("render_frames"):
+                        images = np.stack([renderer.render(s) for s in states])
+                else:
+                    with pipeline.timer("decode"):
+                        images = lerobot_io.decode_frames(src, ep, cam, timestamps[rows])
                 episode = EpisodeStart(
                     task=lerobot_io.episode_task(src, ep), active=plan.active[ep],
                     boxes=boxes.boxes(ep, cam, plan.entities, images.shape[1:3]) if boxes else None,
                 )
-                extras = None
-                if pipeline.needs_sim_state:
-                    extras = [{SIM_STATE: s} for s in lerobot_io.read_column(src, ep, SIM_STATE)]
+                extras = [{SIM_STATE: s} for s in states] if states is not None else None
                 torch.manual_seed(cfg.seed + ep)
                 tree = pipeline.encoder.encode_episode(images, episode, extras, batch_size=cfg.batch_size, progress=bar.update)
                 for name in pipeline.source.missing:

@@ -124,3 +124,21 @@ class KitchenMasks:
 
     def close(self) -> None:
         self.renderer.close()
+
+
+class KitchenFrames:
+    """Camera frames of kitchen states, rendered exactly as `KitchenEnv.render` renders them online."""
+
+    def __init__(self, model: mujoco.MjModel, camera: CameraConfig, image_size: int):
+        self.model = model
+        self.data = mujoco.MjData(model)
+        self.renderer = make_renderer(model, image_size)
+        self.camera = camera.to_mjv()
+
+    def render(self, state: np.ndarray) -> np.ndarray:
+        """Physics state -> (H, W, 3) uint8 RGB."""
+        from .kitchen import restore_state
+
+        restore_state(self.model, self.data, state)
+        self.renderer.update_scene(self.data, self.camera)
+        return self.renderer.render().copy()

@@ -100,6 +100,29 @@ def test_offline_preset_masks_are_the_simulator_segmentation(recorded, cli, tmp_
     assert g["objects/feature"].shape[-1] == 416 and g["scene/feature"].shape[-1] == 1280
 
 
+def test_rendered_frames_are_the_online_frames(recorded):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from hodor_sim.experts import make_expert
+    from hodor_sim.kitchen import KitchenEnv
+    from hodor_sim.objects import KitchenFrames
+
+    env = KitchenEnv(task=TASK, image_size=96)
+    frames = KitchenFrames(env.model, env.config.camera, 96)
+    obs = env.reset(seed=3)
+    expert = make_expert(TASK, env)
+    for _ in range(5):
+        obs, *_ = env.step(expert.act(obs))
+    assert np.array_equal(frames.render(env.sim_state()), obs["image"])
+    # The dataset's video frames differ from them by the codec's loss.
+    out, _ = recorded
+    video = LeRobotDataset("r", root=out)[0]["observation.images.scene"]
+    state = LeRobotDataset("r", root=out).hf_dataset.select_columns(["sim.state"]).with_format("numpy", dtype=np.float64)[0:1]["sim.state"][0]
+    rendered = frames.render(state).astype(np.float32) / 255
+    error = np.abs(video.permute(1, 2, 0).numpy() - rendered).mean()
+    assert 0 < error < 0.05
+
+
 def test_offline_preset_needs_a_recorded_dataset(toy_dataset, cli, tmp_path):
     code, _, err = cli("precompute", "--dataset", toy_dataset, "--out", tmp_path / "c.zarr", "--preset", "offline", "--objects", "microwave")
     assert code != 0 and "hodor sim record" in err
