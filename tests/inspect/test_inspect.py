@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 import zarr
 
-import hodor_cli.inspect_cmd  # noqa: F401  (registers inspect-tree and inspect-cache on the app)
 from hodor_pre.inspect_cache import CacheView, false_runs
 from hodor_pre.inspect_tree import (
     ALPHA, BANNER, EpisodeSlots, FramePainter, FrameSource, draw_overlay, font, object_colour, part_shade, write_png,

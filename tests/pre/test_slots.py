@@ -1,6 +1,5 @@
 """Mask pooling, box normalisation and the part-assignment rules, on cases small enough to check by hand."""
 
-import numpy as np
 import pytest
 import torch
 

@@ -124,7 +124,7 @@ class CartesianController:
         finger_widths: tuple[float, float],
         posture: np.ndarray | None = None,
     ) -> np.ndarray:
-        cfg, data = self.config, self.env.data
+        cfg = self.config
         error = np.asarray(target_position) - self.position
         self.integral = np.clip(self.integral + error, -cfg.integral_limit, cfg.integral_limit)
         linear = _clip_norm(cfg.position_gain * error, cfg.max_step)
