@@ -60,13 +60,15 @@ def aggregate(profile, evals: list[dict]) -> dict:
 
 
 def _pooled(rows: list[dict], profile) -> list[dict]:
-    """Each representation's best-checkpoint rate per task and scene, pooled over demonstration counts."""
-    out = {}
+    """Each representation's best- and final-checkpoint rates per task and scene, pooled over demonstration counts."""
+    out: dict[tuple, dict[str, list[int]]] = {}
     for row in rows:
-        key = (row["task"], row["representation"], row["scene"])
-        s, n = out.get(key, (0, 0))
-        out[key] = (s + row["best"]["successes"], n + row["best"]["trials"])
-    return [{"task": t, "representation": r, "scene": sc, **_cell(s, n)} for (t, r, sc), (s, n) in sorted(out.items())]
+        sums = out.setdefault((row["task"], row["representation"], row["scene"]), {"best": [0, 0], "final": [0, 0]})
+        for which, counts in sums.items():
+            counts[0] += row[which]["successes"]
+            counts[1] += row[which]["trials"]
+    return [{"task": t, "representation": r, "scene": sc, **_cell(*sums["best"]), "final": _cell(*sums["final"])}
+            for (t, r, sc), sums in sorted(out.items())]
 
 
 def _fmt(cell: dict) -> str:
@@ -93,13 +95,17 @@ def markdown(results: dict, profile, timings: dict, command: str) -> str:
         for rep in REPRESENTATIONS:
             cells = [_fmt(by_key[(task, rep, n, sc)]["best"]) for sc in profile.scenes for n in profile.demo_counts]
             lines.append(f"| {rep} | " + " | ".join(cells) + " |")
-        lines += ["", "Pooled over demonstration counts (best checkpoint):", "",
-                  "| representation | " + " | ".join(profile.scenes) + " |", "|---" * (1 + len(profile.scenes)) + "|"]
+        lines += ["", "Pooled over demonstration counts, best checkpoint (headline) and final checkpoint:", "",
+                  "| representation | " + " | ".join(f"{sc}, {which}" for sc in profile.scenes for which in ("best", "final")) + " |",
+                  "|---" * (1 + 2 * len(profile.scenes)) + "|"]
         pooled = {(p["representation"], p["scene"]): p for p in results["pooled"] if p["task"] == task}
         for rep in REPRESENTATIONS:
-            lines.append(f"| {rep} | " + " | ".join(_fmt(pooled[(rep, sc)]) for sc in profile.scenes) + " |")
+            cells = [_fmt(c) for sc in profile.scenes for c in (pooled[(rep, sc)], pooled[(rep, sc)]["final"])]
+            lines.append(f"| {rep} | " + " | ".join(cells) + " |")
         lines.append("")
-    lines += ["## Time per stage", "", "| stage | seconds |", "|---|---|"]
+    lines += ["## Time per stage", "",
+              "`train` and `eval` add up the seconds of every job (each on one core); `train+eval wall` is the "
+              "elapsed time of that stage with the profile's parallel workers.", "", "| stage | seconds |", "|---|---|"]
     lines += [f"| {k} | {v:.0f} |" for k, v in timings.items()]
     return "\n".join(lines) + "\n"
 
