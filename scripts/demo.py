@@ -19,6 +19,7 @@ import time
 from pathlib import Path
 
 HODOR = str(Path(sys.executable).with_name("hodor"))
+MARKER = ".hodor-demo"
 
 
 def run(*args: str) -> None:
@@ -36,8 +37,12 @@ def main() -> None:
     args = parser.parse_args()
     out = args.out
     if out.exists():
+        # A rerun replaces its own earlier output, and nothing else.
+        if not (out / MARKER).is_file():
+            sys.exit(f"error: {out} exists and was not written by this demo: pass another --out or remove it")
         shutil.rmtree(out)
     out.mkdir(parents=True)
+    (out / MARKER).write_text("written by scripts/demo.py; a rerun replaces this folder\n")
     start = time.time()
     stages = {}
 
