@@ -137,8 +137,10 @@ def plot(results: dict, profile, path: Path) -> None:
             ax.set_ylim(-0.02, 1.02)
             ax.grid(alpha=0.3)
         axes[i][0].set_ylabel("success rate (best checkpoint)")
-    axes[0][-1].legend(loc="lower right", fontsize=8)
-    fig.tight_layout()
+    # One legend under the panels, where it covers no line or band.
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=9, frameon=False)
+    fig.tight_layout(rect=(0, 0.07, 1, 1))
     tmp = path.with_name(path.stem + ".partial.png")
     fig.savefig(tmp, dpi=110)
     plt.close(fig)
