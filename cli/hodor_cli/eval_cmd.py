@@ -17,9 +17,9 @@ from .sim_cmd import check_env
 def eval_cmd(
     checkpoint: Optional[list[Path]] = typer.Option(None, help="Run folder (its last checkpoint) or checkpoint folder; with --chain, one per task in order."),
     expert: bool = typer.Option(False, "--expert", help="Evaluate the scripted expert instead of a policy."),
-    chain: bool = typer.Option(False, "--chain", help="Zero-shot chaining: run the checkpoints' single-task policies one after another in one episode."),
+    chain: bool = typer.Option(False, "--chain", help="Zero-shot chaining: run the checkpoints' single-task policies (or, with --expert, the experts of the --task list) one after another in one episode."),
     env: str = typer.Option("kitchen", help="Simulated benchmark."),
-    task: Optional[str] = typer.Option(None, help="microwave, slide cabinet, hinge cabinet, light switch or bottom burner (with --chain: each checkpoint's own task)."),
+    task: Optional[list[str]] = typer.Option(None, help="microwave, slide cabinet, hinge cabinet, light switch or bottom burner; with --chain --expert, one per task in order (a chain of checkpoints runs each one's own task)."),
     episodes: int = typer.Option(10, help="Episodes; episode i starts from seed + i."),
     seed: int = typer.Option(0, help="First episode seed (the same seed gives the expert and a policy the same starts)."),
     out: Path = typer.Option(..., help="JSON file to write the results to."),
@@ -30,39 +30,52 @@ def eval_cmd(
 ) -> None:
     """Run episodes in the simulator and report the success rate (or, with --chain, how far chains get)."""
     check_env(env)
-    checkpoints = checkpoint or []
+    checkpoints, tasks = checkpoint or [], task or []
     if expert == bool(checkpoints):
         raise HodorError("pass either --checkpoint RUN or --expert")
-    if chain and (expert or len(checkpoints) < 2):
+    if chain and expert and len(tasks) < 2:
+        raise HodorError("--chain --expert needs two or more --task, one per task in order")
+    if chain and not expert and len(checkpoints) < 2:
         raise HodorError("--chain needs two or more --checkpoint runs, one per task")
+    if chain and checkpoints and tasks:
+        raise HodorError("a chain of checkpoints runs each checkpoint's own task: drop --task")
     if not chain and len(checkpoints) > 1:
         raise HodorError("several --checkpoint runs are only evaluated together with --chain")
+    if not chain and len(tasks) > 1:
+        raise HodorError("several --task are only evaluated together with --chain --expert")
+    for name in tasks:
+        _check_task(name)
     if episodes < 1:
         raise HodorError("--episodes must be at least 1")
     from tqdm import tqdm
 
     from hodor_sim.evaluate import ExpertAgent, evaluate, evaluate_chain
-    from hodor_sim.kitchen import TASKS, KitchenConfig
+    from hodor_sim.kitchen import KitchenConfig
 
     if chain:
-        policies = [_load_policy(c, device) for c in checkpoints]
-        tasks = [p["task"] for p in policies]
-        if any(p["render"] != policies[0]["render"] for p in policies):
-            raise HodorError("the chained policies were trained with different cameras or image sizes")
-        env_config = _kitchen_config(KitchenConfig, tasks[0], scene, **policies[0]["render"])
+        if expert:
+            env_config = _kitchen_config(KitchenConfig, tasks[0], scene, render=False)
+            make_agents = lambda env: [ExpertAgent(env, t) for t in tasks]  # noqa: E731
+            stamps = None
+        else:
+            policies = [_load_policy(c, device) for c in checkpoints]
+            tasks = [p["task"] for p in policies]
+            if any(p["render"] != policies[0]["render"] for p in policies):
+                raise HodorError("the chained policies were trained with different cameras or image sizes")
+            env_config = _kitchen_config(KitchenConfig, tasks[0], scene, **policies[0]["render"])
+            make_agents = lambda _env: [p["agent"] for p in policies]  # noqa: E731
+            stamps = [p["stamp"] for p in policies]
         with tqdm(total=episodes, unit="episode", desc=f"chain {' -> '.join(tasks)}", dynamic_ncols=True) as bar:
-            result = evaluate_chain(lambda _env: [p["agent"] for p in policies], tasks, env_config, episodes, seed,
-                                    progress=lambda r: bar.update(1))
-        report = {**result.as_dict(), "scene": scene, "checkpoints": [p["stamp"] for p in policies]}
+            result = evaluate_chain(make_agents, tasks, env_config, episodes, seed, progress=lambda r: bar.update(1))
+        report = {**result.as_dict(), "scene": scene, "agent": "expert" if expert else "policy", "checkpoints": stamps}
         _write(out, report)
         typer.echo(f"chain {' -> '.join(tasks)} ({scene}): mean {report['mean_completed']:.2f} of {len(tasks)} tasks; "
                    + ", ".join(f"{k} done in {v:.0%}" for k, v in report["reached"].items()) + f"; wrote {out}")
         return
 
-    if task is None:
+    if not tasks:
         raise HodorError("--task is required (microwave, slide cabinet, hinge cabinet, light switch or bottom burner)")
-    if task not in TASKS:
-        raise HodorError(f"unknown task {task!r}: choose one of {', '.join(TASKS)}")
+    task = tasks[0]
     stamp: dict = {"checkpoint": None, "for_results": True, "not_a_result": None}
     if expert:
         env_config = _kitchen_config(KitchenConfig, task, scene, render=video is not None)
@@ -112,6 +125,13 @@ def _load_policy(checkpoint: Path, device: str, task: str | None = None) -> dict
         "stamp": {"checkpoint": str(resolve_checkpoint(checkpoint)), "for_results": bool(meta.get("for_results")),
                   "not_a_result": meta.get("not_a_result"), "trained_task": sim["task"]},
     }
+
+
+def _check_task(name: str) -> None:
+    from hodor_sim.kitchen import TASKS
+
+    if name not in TASKS:
+        raise HodorError(f"unknown task {name!r}: choose one of {', '.join(TASKS)}")
 
 
 def _write(out: Path, report: dict) -> None:

@@ -34,10 +34,12 @@ class Agent(Protocol):
 
 
 class ExpertAgent:
-    def __init__(self, env: KitchenEnv):
+    """The scripted expert of `task` (default: the env's task), without action noise."""
+
+    def __init__(self, env: KitchenEnv, task: str | None = None):
         from .experts import make_expert
 
-        self.expert = make_expert(env.task, env)
+        self.expert = make_expert(task or env.task, env)
 
     def reset(self, obs, env):
         self.expert.reset()

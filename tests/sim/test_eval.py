@@ -109,3 +109,19 @@ def test_chain_runs_policies_in_order(tmp_path, cli):
 def test_chain_needs_two_checkpoints(cli, tmp_path):
     code, _, err = cli("eval", "--chain", "--checkpoint", tmp_path, "--out", tmp_path / "c.json")
     assert code != 0 and "two or more" in err
+
+
+def test_expert_chain_completes_both_tasks(cli, tmp_path):
+    # The scripted experts chain: the microwave expert starts wherever the slide-cabinet expert left the arm.
+    out = tmp_path / "chain.json"
+    code, _, err = cli("eval", "--chain", "--expert", "--task", "slide cabinet", "--task", "microwave",
+                       "--episodes", "2", "--seed", "3", "--out", out)
+    assert code == 0, err
+    report = json.loads(out.read_text())
+    assert report["agent"] == "expert" and report["tasks"] == ["slide cabinet", "microwave"]
+    assert report["completed"] == [2, 2] and report["reached"] == {"1": 1.0, "2": 1.0}
+
+
+def test_expert_chain_needs_two_tasks(cli, tmp_path):
+    code, _, err = cli("eval", "--chain", "--expert", "--task", "microwave", "--out", tmp_path / "c.json")
+    assert code != 0 and "two or more --task" in err and not (tmp_path / "c.json").exists()

@@ -128,11 +128,6 @@ def test_expert_actions_lie_in_the_action_bounds(env):
         env.step(action)
 
 
-def test_expert_refuses_another_task(env):
-    with pytest.raises(ValueError):
-        make_expert("slide cabinet", env)
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("task", TASKS)
 def test_expert_succeeds(task):

@@ -15,7 +15,7 @@ Expert = ScriptedExpert
 
 
 def make_expert(task: str, env: KitchenEnv, controller: ControllerConfig | None = None) -> Expert:
-    """The scripted expert for `task`, acting on `env` (whose task it must be)."""
+    """The scripted expert for `task`, acting on `env` (which may score another task, as in a chain)."""
     if task not in EXPERTS:
         raise ValueError(f"no expert for task {task!r}; experts exist for: {', '.join(EXPERTS)}")
     return EXPERTS[task](env, controller)

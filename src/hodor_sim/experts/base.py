@@ -82,8 +82,7 @@ class ScriptedExpert:
     posture: ClassVar[tuple[float, ...] | None] = None
 
     def __init__(self, env: KitchenEnv, controller: ControllerConfig | None = None) -> None:
-        if env.task != self.task:
-            raise ValueError(f"{type(self).__name__} solves {self.task!r}, env runs {env.task!r}")
+        # The script reads its own task's objects, whatever task the env scores, so experts chain.
         self.env = env
         self.controller = CartesianController(env, controller)
         self._posture = None if self.posture is None else np.array(self.posture)
