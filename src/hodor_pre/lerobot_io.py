@@ -44,8 +44,12 @@ class LeRobotSource:
 
 def quiet_video_logs() -> None:
     """Silence what lerobot's dependencies print on every episode, so progress bars and errors stay readable."""
+    import av
     import datasets
 
+    # lerobot hands libav's log back to FFmpeg's own printer after each encode, which prints the mp4
+    # muxer's notes ("Starting second pass: moving the moov atom ...") on every episode; errors still show.
+    av.logging.set_libav_level(av.logging.ERROR)
     # lerobot logs a long traceback when torchcodec cannot load FFmpeg, then falls back to PyAV, which works.
     logging.getLogger("lerobot.utils.import_utils").setLevel(logging.ERROR)
     os.environ.setdefault("SVT_LOG", "1")  # the AV1 encoder prints its whole configuration per episode
