@@ -21,7 +21,7 @@ from pathlib import Path
 
 import torch
 
-from hodor_schemas import spec_from_cache
+from hodor_schemas import pack_cache, spec_from_cache
 from hodor_schemas.synthetic import make_synthetic_cache
 from hodor_train.config import TrainConfig, policy_config_for_cache
 from hodor_train.data import CacheData, open_training_cache
@@ -73,6 +73,7 @@ def main() -> None:
             start = time.perf_counter()
             cache = make_synthetic_cache(tmp / "bench.zarr", lengths=(50,) * args.episodes, entities=("a", "b", "c", "d"),
                                          max_parts=8, scene_dim=768, slot_dim=768, mask_size=(4, 4))
+            pack_cache(cache)  # as precompute leaves a finished cache
             print(f"synthetic cache: {args.episodes * 50} frames, 2 cameras, K=4, M=8, D=768 ({time.perf_counter() - start:.0f} s to write)")
         figures: dict[str, float] = {}
         for load in ("memory", "stream"):
