@@ -99,6 +99,12 @@ class PrecomputeConfig:
         used = {self.backbone} | ({self.detector, self.sam} if self.masks == "sam" else set())
         return not used & {TINY, TINY_OWLV2}
 
+    @property
+    def uses_simulator(self) -> bool:
+        """Simulator masks or rendered frames: the dataset must be a `hodor sim record` recording, whose
+        per-frame physics states are read."""
+        return self.masks == "simulator" or self.frames == "render"
+
     def to_dict(self) -> dict:
         return to_jsonable(self)
 

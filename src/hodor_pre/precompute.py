@@ -99,18 +99,19 @@ class Pipeline:
     """The models, loaded once, and the encoder built on them."""
 
     def __init__(self, cfg: PrecomputeConfig, plan: EntityPlan, sim_meta: dict | None = None):
-        """sim_meta: the recording's metadata (camera, image size), needed for simulator masks."""
+        """sim_meta: the recording's metadata (camera, image size), needed for simulator masks or frames."""
         torch.manual_seed(cfg.seed)
         self.timer = StageTimer()
         self.models: dict[str, dict] = {}
         with self.timer("load_models"):
+            # The kitchen's MuJoCo model, built once for both simulator masks and rendered frames.
+            self.sim_model = _kitchen_model(sim_meta) if cfg.uses_simulator else None
             self.backbone = load_backbone(cfg.backbone, cfg.device, cfg.input_size, seed=cfg.seed)
             self.models["backbone"] = self.backbone.provenance.as_dict()
             self.source = self._simulator_source(sim_meta, plan) if cfg.masks == "simulator" else self._sam_source(cfg, plan)
         self.encoder = SlotTreeEncoder(
             self.backbone, self.source, len(plan.entities), cfg.parts, cfg.mask_size, cfg.store_dense, timer=self.timer
         )
-        self.needs_sim_state = cfg.masks == "simulator" or cfg.frames == "render"
 
     def _sam_source(self, cfg: PrecomputeConfig, plan: EntityPlan) -> SamTrackSource:
         sam, provenance = load_sam(cfg.sam, cfg.device, seed=cfg.seed + 1)
@@ -130,7 +131,7 @@ class Pipeline:
         from hodor_sim.objects import KitchenMasks
 
         self.models["masks"] = {"id": "mujoco-segmentation", "env": meta["env"], **meta["versions"]}
-        masks = KitchenMasks(_kitchen_model(meta), plan.entities, CameraConfig.from_dict(meta["camera"]), meta["image_size"])
+        masks = KitchenMasks(self.sim_model, plan.entities, CameraConfig.from_dict(meta["camera"]), meta["image_size"])
         return SimulatorSource(masks, timer=self.timer)
 
 
@@ -190,7 +191,7 @@ def run_precompute(
     }
     fingerprint = fingerprint_of(identity)
     resume = _resumable(out, fingerprint, overwrite)
-    sim_meta = _simulator_meta(src, required=cfg.masks == "simulator" or cfg.frames == "render")
+    sim_meta = _simulator_meta(src, required=cfg.uses_simulator)
     # Models load before anything is written, so a model that cannot load leaves the output as it was.
     pipeline = Pipeline(cfg, plan, sim_meta)
     if resume:
@@ -248,13 +249,13 @@ def _encode_all(src, root_group, pipeline: Pipeline, plan: EntityPlan, boxes, cf
         from hodor_sim.objects import KitchenFrames
 
         meta = root_group.attrs["simulator"]
-        renderer = KitchenFrames(_kitchen_model(meta), CameraConfig.from_dict(meta["camera"]), meta["image_size"])
+        renderer = KitchenFrames(pipeline.sim_model, CameraConfig.from_dict(meta["camera"]), meta["image_size"])
     bar = tqdm(total=int(sum(lengths[p] for p in todo)) * len(src.cameras), unit="frame", desc="precompute", dynamic_ncols=True)
     try:
         for pos in todo:
             ep = src.episodes[pos]
             rows = episode_rows(root_group, pos)
-            states = lerobot_io.read_column(src, ep, SIM_STATE) if pipeline.needs_sim_state else None
+            states = lerobot_io.read_column(src, ep, SIM_STATE) if cfg.uses_simulator else None
             for cam in src.cameras:
                 if renderer is not None:
                     with pipeline.timer("render_frames"):
