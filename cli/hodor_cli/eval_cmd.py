@@ -50,19 +50,19 @@ def eval_cmd(
     from tqdm import tqdm
 
     from hodor_sim.evaluate import ExpertAgent, evaluate, evaluate_chain
-    from hodor_sim.kitchen import KitchenConfig
 
     if chain:
         if expert:
-            env_config = _kitchen_config(KitchenConfig, tasks[0], scene, render=False)
+            env_config = _kitchen_config(tasks[0], scene, render=False)
             make_agents = lambda env: [ExpertAgent(env, t) for t in tasks]  # noqa: E731
             stamps = None
         else:
             policies = [_load_policy(c, device) for c in checkpoints]
             tasks = [p["task"] for p in policies]
-            if any(p["render"] != policies[0]["render"] for p in policies):
+            configs = [_kitchen_config(tasks[0], scene, sim=p["sim"]) for p in policies]
+            if any(c != configs[0] for c in configs):
                 raise HodorError("the chained policies were trained with different cameras or image sizes")
-            env_config = _kitchen_config(KitchenConfig, tasks[0], scene, **policies[0]["render"])
+            env_config = configs[0]
             make_agents = lambda _env: [p["agent"] for p in policies]  # noqa: E731
             stamps = [p["stamp"] for p in policies]
         with tqdm(total=episodes, unit="episode", desc=f"chain {' -> '.join(tasks)}", dynamic_ncols=True) as bar:
@@ -78,11 +78,11 @@ def eval_cmd(
     task = tasks[0]
     stamp: dict = {"checkpoint": None, "for_results": True, "not_a_result": None}
     if expert:
-        env_config = _kitchen_config(KitchenConfig, task, scene, render=video is not None)
+        env_config = _kitchen_config(task, scene, render=video is not None)
         make_agent = ExpertAgent
     else:
         loaded = _load_policy(checkpoints[0], device, task)
-        env_config = _kitchen_config(KitchenConfig, task, scene, **loaded["render"])
+        env_config = _kitchen_config(task, scene, sim=loaded["sim"])
         make_agent = lambda _env: loaded["agent"]  # noqa: E731
         stamp = loaded["stamp"]
         if loaded["task"] != task:
@@ -103,10 +103,9 @@ def eval_cmd(
 
 
 def _load_policy(checkpoint: Path, device: str, task: str | None = None) -> dict:
-    """A policy, its online encoder and agent, the render settings it was trained with, and its stamp."""
+    """A policy, its online encoder and agent, its recording's simulator record (camera, image size), and its stamp."""
     from hodor_pre.online import OnlineEncoder
     from hodor_sim.evaluate import PolicyAgent
-    from hodor_sim.kitchen import CameraConfig
     from hodor_sim.objects import TASK_TEXT
     from hodor_train.checkpoint import resolve_checkpoint
     from hodor_train.policy import HodorPolicy
@@ -117,11 +116,9 @@ def _load_policy(checkpoint: Path, device: str, task: str | None = None) -> dict
     sim = (meta.get("encoder") or {}).get("simulator")
     if not sim:
         raise HodorError(f"{checkpoint} was not trained on a simulator recording: `hodor eval` needs one made by `hodor sim record`")
-    camera = CameraConfig.from_dict(sim["camera"])
     agent = PolicyAgent(policy, OnlineEncoder(meta["encoder"], device=dev), TASK_TEXT[task or sim["task"]])
     return {
-        "task": sim["task"], "agent": agent,
-        "render": {"render": True, "image_size": sim["image_size"], "camera": camera, "init_noise": sim["init_noise"]},
+        "task": sim["task"], "agent": agent, "sim": sim,
         "stamp": {"checkpoint": str(resolve_checkpoint(checkpoint)), "for_results": bool(meta.get("for_results")),
                   "not_a_result": meta.get("not_a_result"), "trained_task": sim["task"]},
     }
@@ -135,14 +132,18 @@ def _check_task(name: str) -> None:
 
 
 def _write(out: Path, report: dict) -> None:
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(out.name + ".partial")
-    tmp.write_text(json.dumps(report, indent=2))
-    tmp.replace(out)
+    from hodor_sim.files import write_text_atomic
+
+    write_text_atomic(out, json.dumps(report, indent=2))
 
 
-def _kitchen_config(cls, task: str, scene: str, **kwargs):
+def _kitchen_config(task: str, scene: str, sim: dict | None = None, render: bool = True):
+    """The evaluation env: rendered as the policy's recording (`sim`) was, or, for the expert, with the defaults."""
+    from hodor_sim.kitchen import KitchenConfig
+
     try:
-        return cls(task=task, scene=scene, action_noise=0.0, **kwargs)
+        if sim is not None:
+            return KitchenConfig.for_recording(sim, task, scene)
+        return KitchenConfig(task=task, scene=scene, render=render, action_noise=0.0)
     except ValueError as exc:
         raise HodorError(str(exc)) from None

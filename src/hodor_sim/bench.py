@@ -27,6 +27,8 @@ from pathlib import Path
 
 from hodor_schemas import HodorError
 
+from .files import write_text_atomic
+
 EVAL_SEED = 100_000
 """First seed of the evaluation episodes; recordings use seeds from 0, so no evaluation start was demonstrated."""
 
@@ -138,7 +140,7 @@ def eval_job(run: Run, out: str, profile: Profile) -> float:
     from hodor_train.policy import HodorPolicy
 
     from .evaluate import PolicyAgent, evaluate
-    from .kitchen import CameraConfig, KitchenConfig
+    from .kitchen import KitchenConfig
     from .objects import TASK_TEXT
 
     target = run.eval_path(Path(out))
@@ -152,19 +154,13 @@ def eval_job(run: Run, out: str, profile: Profile) -> float:
         policy = HodorPolicy.from_pretrained(folder / "checkpoints" / f"step-{step}")
         meta = policy.metadata["encoder"]
         encoder = encoder or OnlineEncoder(meta)  # the same cache, so the same encoder, for every checkpoint
-        sim = meta["simulator"]
-        camera = CameraConfig.from_dict(sim["camera"])
         results[str(step)] = {}
         for scene in profile.scenes:
-            env_config = KitchenConfig(task=run.task, scene=scene, image_size=sim["image_size"], camera=camera,
-                                       init_noise=sim["init_noise"], action_noise=0.0)
+            env_config = KitchenConfig.for_recording(meta["simulator"], run.task, scene)
             result = evaluate(lambda _env: PolicyAgent(policy, encoder, TASK_TEXT[run.task]), env_config, profile.rollouts,
                               EVAL_SEED, max_steps=profile.max_steps)
             results[str(step)][scene] = result.as_dict()
-    target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = target.with_name(target.name + ".partial")
-    tmp.write_text(json.dumps({"run": asdict(run), "checkpoints": results}, indent=1))
-    tmp.replace(target)
+    write_text_atomic(target, json.dumps({"run": asdict(run), "checkpoints": results}, indent=1))
     return time.perf_counter() - start
 
 

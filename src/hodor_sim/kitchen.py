@@ -136,6 +136,13 @@ class KitchenConfig:
         """Plain data for dataset metadata."""
         return {**asdict(self), "camera": self.camera.as_dict()}
 
+    @classmethod
+    def for_recording(cls, sim: dict, task: str, scene: str = "ind") -> "KitchenConfig":
+        """An evaluation env (rendering, no action noise) with the camera, image size and initial-state noise
+        of a recording: `sim` is the `simulator` record a cache and its checkpoints carry."""
+        return cls(task=task, scene=scene, image_size=sim["image_size"], camera=CameraConfig.from_dict(sim["camera"]),
+                   render=True, init_noise=sim["init_noise"], action_noise=0.0)
+
     def __post_init__(self) -> None:
         if self.task not in TASKS:
             raise ValueError(f"unknown task {self.task!r}; valid tasks: {', '.join(TASKS)}")

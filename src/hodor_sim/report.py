@@ -13,6 +13,7 @@ import json
 import math
 from pathlib import Path
 
+from .files import write_text_atomic
 from .stats import detectable_difference, wilson_interval
 
 
@@ -150,10 +151,8 @@ def plot(results: dict, profile, path: Path) -> None:
 def write_report(profile, evals: list[dict], out: Path, timings: dict) -> dict:
     command = f"hodor bench kitchen --profile {profile.name} --out {out}"
     results = {**aggregate(profile, evals), "timings_s": timings, "command": command, "profile_settings": _profile_dict(profile)}
-    for name, text in (("results.json", json.dumps(results, indent=1)), ("results.md", markdown(results, profile, timings, command))):
-        tmp = out / f"{name}.partial"
-        tmp.write_text(text)
-        tmp.replace(out / name)
+    write_text_atomic(out / "results.json", json.dumps(results, indent=1))
+    write_text_atomic(out / "results.md", markdown(results, profile, timings, command))
     plot(results, profile, out / "success_vs_demos.png")
     return results
 
