@@ -18,6 +18,7 @@ cameras/<key>/parts/parent (T,P) int16 (-1 where invalid)   parts/mask (T,P,h,w)
 cameras/<key>/dense/feature (T,gh,gw,D) float16   (only with --store-dense)
 ```
 T is every frame of the cached episodes in dataset order, K the number of entities, P = K x M part slots.
+The per-camera arrays are defined once, in the slot table of slots.py (SLOT_ARRAYS); this list shows them.
 Boxes are x0, y0, x1, y1 normalised to [0, 1]. Masks are stored at `mask_size` (h, w), nearest-neighbour
 resized from the camera's frames, for drawing only: features were pooled at full resolution.
 
@@ -40,18 +41,10 @@ import numpy as np
 import zarr
 
 from .errors import CacheError
+from .slots import BOX_DTYPE, FEATURE_DTYPE, PARENT_DTYPE  # noqa: F401  (kept importable from here)
+from .slots import SLOT_ARRAYS, SlotArray, array_path
 
 SCHEMA_VERSION = 1
-FEATURE_DTYPE = np.float16
-BOX_DTYPE = np.float32
-PARENT_DTYPE = np.int16
-
-# (level, array) pairs that every camera group holds; dense is optional.
-CAMERA_ARRAYS = (
-    ("scene", "feature"), ("scene", "box"),
-    ("objects", "feature"), ("objects", "box"), ("objects", "valid"), ("objects", "mask"),
-    ("parts", "feature"), ("parts", "box"), ("parts", "valid"), ("parts", "parent"), ("parts", "mask"),
-)
 
 
 @dataclass(frozen=True)
@@ -133,27 +126,24 @@ def _per_frame_chunk(shape: tuple[int, ...]) -> tuple[int, ...]:
     return (1, *shape[1:])
 
 
+def slot_dims(spec: CacheSpec, cam: CameraSpec) -> dict[str, int]:
+    """The size of every dimension name of the slot table (slots.py) for one camera of a cache."""
+    h, w = spec.mask_size
+    dims = {"T": spec.num_frames, "K": spec.num_objects, "P": spec.num_parts, "Ds": cam.scene_dim, "D": cam.slot_dim, "h": h, "w": w}
+    if cam.dense_grid is not None:
+        dims["gh"], dims["gw"] = cam.dense_grid
+    return dims
+
+
+def camera_arrays(spec: CacheSpec, cam: CameraSpec) -> list[tuple[SlotArray, tuple[int, ...]]]:
+    """The arrays one camera's group holds (dense only when the camera stores a patch grid), with their shapes."""
+    dims = slot_dims(spec, cam)
+    return [(a, a.shape_for(dims)) for a in SLOT_ARRAYS if not a.optional or cam.dense_grid is not None]
+
+
 def camera_array_shapes(spec: CacheSpec, cam: CameraSpec) -> dict[tuple[str, str], tuple[tuple[int, ...], Any]]:
     """Shape and dtype of every per-camera array, keyed by (level, name)."""
-    T, K, P = spec.num_frames, spec.num_objects, spec.num_parts
-    h, w = spec.mask_size
-    shapes: dict[tuple[str, str], tuple[tuple[int, ...], Any]] = {
-        ("scene", "feature"): ((T, cam.scene_dim), FEATURE_DTYPE),
-        ("scene", "box"): ((T, 4), BOX_DTYPE),
-        ("objects", "feature"): ((T, K, cam.slot_dim), FEATURE_DTYPE),
-        ("objects", "box"): ((T, K, 4), BOX_DTYPE),
-        ("objects", "valid"): ((T, K), np.bool_),
-        ("objects", "mask"): ((T, K, h, w), np.bool_),
-        ("parts", "feature"): ((T, P, cam.slot_dim), FEATURE_DTYPE),
-        ("parts", "box"): ((T, P, 4), BOX_DTYPE),
-        ("parts", "valid"): ((T, P), np.bool_),
-        ("parts", "parent"): ((T, P), PARENT_DTYPE),
-        ("parts", "mask"): ((T, P, h, w), np.bool_),
-    }
-    if cam.dense_grid is not None:
-        gh, gw = cam.dense_grid
-        shapes[("dense", "feature")] = ((T, gh, gw, cam.slot_dim), FEATURE_DTYPE)
-    return shapes
+    return {(a.level, a.name): (shape, a.dtype) for a, shape in camera_arrays(spec, cam)}
 
 
 def _stats(x: np.ndarray) -> dict[str, np.ndarray]:
@@ -172,7 +162,8 @@ def _stats(x: np.ndarray) -> dict[str, np.ndarray]:
 def create_cache(path: str | Path, spec: CacheSpec, frames: FrameData, attrs: dict[str, Any]) -> zarr.Group:
     """Create a cache with every array preallocated and the frame-level arrays filled.
 
-    Per-camera arrays start as invalid slots (zero features, valid False, parent -1); `episodes/done` is
+    Per-camera arrays start as invalid slots (their fill in slots.SLOT_ARRAYS: zero features, valid False,
+    parent -1); `episodes/done` is
     False everywhere. `attrs["layout_complete"]` is set last, so a cache whose creation was interrupted is
     recognisable and can be created again.
     """
@@ -203,11 +194,10 @@ def create_cache(path: str | Path, spec: CacheSpec, frames: FrameData, attrs: di
             put(f"stats/{key}/{stat}", value, chunks=(max(1, value.shape[0]),))
 
     for cam in spec.cameras:
-        for (level, name), (shape, dtype) in camera_array_shapes(spec, cam).items():
-            fill = -1 if name == "parent" else 0
+        for a, shape in camera_arrays(spec, cam):
             root.create_array(
-                f"cameras/{cam.key}/{level}/{name}", shape=shape, dtype=dtype,
-                chunks=_per_frame_chunk(shape), fill_value=np.array(fill, dtype=dtype).item(),
+                array_path(cam.key, a.level, a.name), shape=shape, dtype=a.dtype,
+                chunks=_per_frame_chunk(shape), fill_value=a.fill_value,
             )
 
     root.attrs.update(

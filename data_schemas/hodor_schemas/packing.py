@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import zarr
 
-from .layout import CAMERA_ARRAYS
+from .slots import SLOT_ARRAYS, camera_group
 
 TARGET_CHUNK_BYTES = 1 << 20
 COPY_FRAMES = 4096
@@ -73,8 +73,8 @@ def pack_cache(path: str | Path) -> None:
     if root.attrs.get("packed"):
         return
     for camera in root.attrs["cameras"]:
-        base = path / "cameras" / camera
-        names = [f"{level}/{name}" for level, name in CAMERA_ARRAYS] + (["dense/feature"] if (base / "dense").exists() else [])
-        for name in names:
-            _pack_array(base / name)
+        base = path / camera_group(camera)
+        for a in SLOT_ARRAYS:
+            if not a.optional or (base / a.level).exists():
+                _pack_array(base / a.path)
     root.attrs["packed"] = True

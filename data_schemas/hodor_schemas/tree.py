@@ -11,7 +11,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 import zarr
 
-from .layout import BOX_DTYPE, FEATURE_DTYPE, PARENT_DTYPE
+from .slots import SLOT_ARRAYS, camera_group
 
 
 @dataclass
@@ -43,42 +43,25 @@ class SlotTree:
         return SlotTree(**out)
 
 
-# Cache array (level, name) for every SlotTree field, and the dtype it is stored in.
-TREE_ARRAYS: dict[str, tuple[str, str, type]] = {
-    "scene_feature": ("scene", "feature", FEATURE_DTYPE),
-    "scene_box": ("scene", "box", BOX_DTYPE),
-    "object_feature": ("objects", "feature", FEATURE_DTYPE),
-    "object_box": ("objects", "box", BOX_DTYPE),
-    "object_valid": ("objects", "valid", np.bool_),
-    "object_mask": ("objects", "mask", np.bool_),
-    "part_feature": ("parts", "feature", FEATURE_DTYPE),
-    "part_box": ("parts", "box", BOX_DTYPE),
-    "part_valid": ("parts", "valid", np.bool_),
-    "part_parent": ("parts", "parent", PARENT_DTYPE),
-    "part_mask": ("parts", "mask", np.bool_),
-    "dense_feature": ("dense", "feature", FEATURE_DTYPE),
-}
-
-
 def write_tree(root: zarr.Group, camera: str, rows: slice, tree: SlotTree) -> None:
     """Write a run of frames' trees into rows of a camera's arrays (shapes are checked by zarr)."""
-    group = root[f"cameras/{camera}"]
-    for name, (level, array, dtype) in TREE_ARRAYS.items():
-        value = getattr(tree, name)
+    group = root[camera_group(camera)]
+    for a in SLOT_ARRAYS:
+        value = getattr(tree, a.field)
         if value is None:
-            if level == "dense" and "dense" in group:
-                raise ValueError("this cache stores dense features: the tree must carry dense_feature")
+            if a.optional and a.level in group:
+                raise ValueError(f"this cache stores {a.level} features: the tree must carry {a.field}")
             continue
-        if level == "dense" and "dense" not in group:
+        if a.optional and a.level not in group:
             continue
-        group[f"{level}/{array}"][rows] = np.asarray(value).astype(dtype, copy=False)
+        group[a.path][rows] = np.asarray(value).astype(a.dtype, copy=False)
 
 
 def read_tree(root: zarr.Group, camera: str, rows: slice = slice(None), masks: bool = False) -> SlotTree:
     """Read a run of frames' trees (masks only when asked: they are the largest arrays)."""
-    group = root[f"cameras/{camera}"]
+    group = root[camera_group(camera)]
     values = {}
-    for name, (level, array, _) in TREE_ARRAYS.items():
-        wanted = masks or array != "mask"
-        values[name] = group[f"{level}/{array}"][rows] if wanted and f"{level}/{array}" in group else None
+    for a in SLOT_ARRAYS:
+        wanted = masks or not a.drawing
+        values[a.field] = group[a.path][rows] if wanted and a.path in group else None
     return SlotTree(**values)

@@ -11,18 +11,10 @@ from dataclasses import dataclass
 from typing import Any
 
 from hodor_schemas import CacheSpec, HodorError
+from hodor_schemas.slots import LEVELS
 
-LEVELS = ("scene", "objects", "parts", "dense")
-"""Slot-tree levels a camera can feed the policy. `dense` is the patch grid (the paper's dense baseline)."""
-
-LEVEL_FIELDS: dict[str, tuple[str, ...]] = {
-    "scene": ("scene_feature", "scene_box"),
-    "objects": ("object_feature", "object_box", "object_valid"),
-    "parts": ("part_feature", "part_box", "part_valid", "part_parent"),
-    "dense": ("dense_feature",),
-}
-"""The `SlotTree` fields each level reads."""
-
+# LEVELS, the slot-tree levels a camera can feed the policy, and the `SlotTree` fields each of them reads
+# (slots.LEVEL_FIELDS) come from the slot table. `dense` is the patch grid (the paper's dense baseline).
 HEAD_HIDDEN = {"concat": (512, 256, 128), "cls": (1024, 1024)}
 """The paper's MLP head widths: concat of all tokens in simulation, CLS token on the real robot."""
 

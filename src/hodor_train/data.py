@@ -26,10 +26,10 @@ import torch
 import zarr
 
 from hodor_schemas import CacheError, open_cache
-from hodor_schemas.tree import TREE_ARRAYS
+from hodor_schemas.slots import LEVEL_FIELDS, field_path
 
 from .cache_io import RowReader, contiguous_runs, default_workers
-from .config import LEVEL_FIELDS, PolicyConfig, TrainConfig
+from .config import PolicyConfig, TrainConfig
 from .policy import Batch
 
 
@@ -177,7 +177,7 @@ class CacheData:
         self.cfg = cfg
         # (camera, SlotTree field) -> zarr path of every per-camera array the policy reads.
         self.paths = {
-            (cam.key, name): f"cameras/{cam.key}/{TREE_ARRAYS[name][0]}/{TREE_ARRAYS[name][1]}"
+            (cam.key, name): field_path(cam.key, name)
             for cam in policy.cameras for level in cam.levels for name in LEVEL_FIELDS[level]
         }
         self.action = root["frames/action"][:]  # (T, A) float32

@@ -6,7 +6,7 @@ is one more token, and a learned CLS token is prepended. A self-attention encode
 with invalid and padded slots masked out, and an MLP head maps the result to H future actions.
 
 A batch, as `forward` and `predict` read it (B frames; the fields of each camera are those of its levels,
-see config.LEVEL_FIELDS, with the shapes of `SlotTree` plus a leading B):
+see hodor_schemas.slots.LEVEL_FIELDS, with the shapes of `SlotTree` plus a leading B):
 
     batch["trees"][camera_key]["object_feature"]  (B, K, D) ... as in SlotTree
     batch["state"]           (B, S)       unnormalised, when the policy has a state token
@@ -29,10 +29,10 @@ from safetensors.torch import load_file, save_file
 from torch import nn
 
 from hodor_schemas import HodorError, SlotTree
-from hodor_schemas.layout import BOX_DTYPE, FEATURE_DTYPE
+from hodor_schemas.slots import LEVEL_FIELDS, SLOT_FIELDS
 
 from .checkpoint import CONFIG_NAME, MODEL_NAME, resolve_checkpoint, write_json
-from .config import LEVEL_FIELDS, PolicyConfig
+from .config import PolicyConfig
 from .normalize import Normalizer
 
 Batch = dict[str, Any]
@@ -299,10 +299,9 @@ class HodorPolicy(nn.Module):
             fields = {}
             for name in (n for level in cam.levels for n in LEVEL_FIELDS[level]):
                 value = np.asarray(getattr(tree, name))
-                if name.endswith("_feature"):
-                    value = value.astype(FEATURE_DTYPE)
-                elif name.endswith("_box"):
-                    value = value.astype(BOX_DTYPE)
+                stored = SLOT_FIELDS[name].dtype
+                if np.issubdtype(stored, np.floating):  # features and boxes; flags and parent indices are exact as given
+                    value = value.astype(stored)
                 fields[name] = torch.from_numpy(np.ascontiguousarray(value)[None]).to(device)
             batch["trees"][cam.key] = fields
         if c.state_dim:
