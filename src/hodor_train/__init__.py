@@ -2,6 +2,7 @@
 
 - `config`: PolicyConfig (what rebuilds a policy) and TrainConfig (how it is trained).
 - `data`: the cache as training and validation batches (in memory or streamed); `cache_io` reads it.
+- `batch`: the `Batch` the loader produces and the policy reads, and `batch_to`.
 - `normalize`: action and state normalisation, kept in the policy's buffers.
 - `policy`: HodorPolicy, the slot-token transformer, with `from_pretrained`, `reset` and `select_action`.
 - `train`: the training loop; `checkpoint`: the run folder and checkpoint files.

@@ -28,9 +28,9 @@ import zarr
 from hodor_schemas import CacheError, open_cache
 from hodor_schemas.slots import LEVEL_FIELDS, field_path
 
+from .batch import Batch
 from .cache_io import RowReader, contiguous_runs, default_workers
 from .config import PolicyConfig, TrainConfig
-from .policy import Batch
 
 
 def open_training_cache(path: str | Path) -> zarr.Group:
@@ -273,9 +273,3 @@ class CacheData:
             slots = self._gather(rows) if self.in_memory else {k: v[i:i + B] for k, v in self.val_slots.items()}
             yield self.make_batch(rows, slots)
 
-
-def batch_to(batch: Batch, device: torch.device) -> Batch:
-    """Move every tensor of a (nested) batch to `device`."""
-    if isinstance(batch, dict):
-        return {k: batch_to(v, device) for k, v in batch.items()}
-    return batch.to(device, non_blocking=True)

@@ -5,13 +5,7 @@ embeddings for its level (the scene; object i; the parts of object i) and its ca
 is one more token, and a learned CLS token is prepended. A self-attention encoder runs over the token set,
 with invalid and padded slots masked out, and an MLP head maps the result to H future actions.
 
-A batch, as `forward` and `predict` read it (B frames; the fields of each camera are those of its levels,
-see hodor_schemas.slots.LEVEL_FIELDS, with the shapes of `SlotTree` plus a leading B):
-
-    batch["trees"][camera_key]["object_feature"]  (B, K, D) ... as in SlotTree
-    batch["state"]           (B, S)       unnormalised, when the policy has a state token
-    batch["action"]          (B, H, A)    unnormalised targets (training only)
-    batch["action_is_pad"]   (B, H) bool  targets past the episode's end (training only)
+`forward` and `predict` read a `Batch` of B frames (its fields: see batch.py).
 """
 
 from __future__ import annotations
@@ -31,11 +25,10 @@ from torch import nn
 from hodor_schemas import HodorError, SlotTree
 from hodor_schemas.slots import LEVEL_FIELDS, SLOT_FIELDS
 
+from .batch import Batch
 from .checkpoint import CONFIG_NAME, MODEL_NAME, resolve_checkpoint, write_json
 from .config import PolicyConfig
 from .normalize import Normalizer
-
-Batch = dict[str, Any]
 
 
 class SelfAttention(nn.Module):

@@ -22,9 +22,10 @@ from safetensors.torch import load_file
 
 from hodor_schemas import HodorError, spec_from_cache, to_jsonable
 
+from .batch import batch_to
 from .checkpoint import CONFIG_NAME, MODEL_NAME, TRAINING_STATE, load_training_state, replace_dir, save_training_state, write_json
 from .config import PolicyConfig, TrainConfig
-from .data import CacheData, batch_to, open_training_cache
+from .data import CacheData, open_training_cache
 from .policy import HodorPolicy, masked_mse
 
 ENCODER_ATTRS = (
