@@ -8,6 +8,10 @@ import typer
 from hodor_schemas.errors import HodorError
 
 from .base import app, parse_episodes
+from .options import ConfigOptions
+
+TRAIN = ConfigOptions("hodor_train.config", "TrainConfig")
+POLICY = ConfigOptions("hodor_train.config", "PolicyConfig")
 
 # Options that a resumed run may change; everything else is fixed by the run's config.json.
 RESUMABLE = {"cache", "out", "steps", "log_every", "val_every", "save_every", "device", "load", "read_workers", "progress", "resume", "overwrite"}
@@ -20,40 +24,44 @@ LOOP = {"steps", "batch_size", "lr", "min_lr_ratio", "warmup_steps", "weight_dec
 @app.command("train")
 def train(
     ctx: typer.Context,
-    cache: Optional[Path] = typer.Option(None, "--cache", help="Slot-tree cache made by `hodor precompute` (with --resume: defaults to the run's)."),
-    out: Path = typer.Option(..., "--out", help="Run folder: metrics.jsonl, tb/, config.json, checkpoints/{last,step-N}/."),
-    steps: int = typer.Option(10_000, help="Total optimisation steps. With --resume, a larger value extends the run: the cosine decay is stretched to the new total (the rate goes up to the longer schedule's value at the current step) and warm-up is not repeated."),
-    batch_size: int = typer.Option(64, help="Frames per batch."),
-    lr: float = typer.Option(3e-4, help="Peak AdamW learning rate."),
-    min_lr_ratio: float = typer.Option(0.1, help="The cosine decay ends at lr x this."),
-    warmup_steps: int = typer.Option(-1, help="Linear warm-up steps; -1 means 5% of --steps."),
-    weight_decay: float = typer.Option(0.01, help="AdamW weight decay on linear-layer weights."),
-    grad_clip: float = typer.Option(1.0, help="Clip the gradient norm to this; 0 disables clipping."),
-    seed: int = typer.Option(0, help="Seed of Python, NumPy, torch, the episode split and the data order."),
-    val_fraction: float = typer.Option(0.1, help="Fraction of episodes held out for validation."),
-    val_frames: int = typer.Option(4096, help="At most this many validation frames, evenly spaced."),
-    log_every: int = typer.Option(10, help="Steps between rows of metrics.jsonl."),
-    val_every: int = typer.Option(500, help="Steps between validations (and the last step)."),
-    save_every: int = typer.Option(1000, help="Steps between checkpoints/step-N/ (and the last step)."),
-    device: str = typer.Option("auto", help="auto, cpu, cuda or cuda:N."),
-    amp: bool = typer.Option(True, "--amp/--no-amp", help="bfloat16 mixed precision on CUDA (ignored on the CPU)."),
-    load: str = typer.Option("auto", help="memory: read the cache into memory; stream: read it by blocks; auto: memory when it fits."),
-    read_workers: int = typer.Option(-1, help="Processes that read the cache; 0 reads in this process; -1: one per core beyond two, at most 8."),
+    cache: Optional[Path] = TRAIN("cache", "--cache", default=None, extra_help="With --resume: defaults to the run's."),
+    out: Path = TRAIN("out", "--out", extra_help="Holds metrics.jsonl, tb/, config.json, checkpoints/{last,step-N}/."),
+    steps: int = TRAIN("steps", extra_help=(
+        "The cosine decay is stretched to the new total (the rate goes up to the longer schedule's value at the current "
+        "step) and warm-up is not repeated.")),
+    batch_size: int = TRAIN("batch_size", help="Frames per batch."),
+    lr: float = TRAIN("lr"),
+    min_lr_ratio: float = TRAIN("min_lr_ratio"),
+    warmup_steps: int = TRAIN("warmup_steps"),
+    weight_decay: float = TRAIN("weight_decay"),
+    grad_clip: float = TRAIN("grad_clip"),
+    seed: int = TRAIN("seed"),
+    val_fraction: float = TRAIN("val_fraction"),
+    val_frames: int = TRAIN("val_frames"),
+    log_every: int = TRAIN("log_every"),
+    val_every: int = TRAIN("val_every"),
+    save_every: int = TRAIN("save_every"),
+    device: str = TRAIN("device"),
+    amp: bool = TRAIN("amp", "--amp/--no-amp"),
+    load: str = TRAIN("load"),
+    read_workers: int = TRAIN("read_workers"),
     levels: str = typer.Option("scene,objects,parts", help="Levels fed to the policy: scene (the DINOv2-CLS baseline), scene,objects (no parts), scene,objects,parts, or dense (the patch grid, when the cache stores it)."),
     camera_levels: Optional[list[str]] = typer.Option(None, "--camera-levels", help="CAMERA=LEVELS for one camera, for example wrist=scene; repeatable. Other cameras use --levels."),
     cameras: Optional[str] = typer.Option(None, help="Comma-separated cameras to use (full keys or their last part); default all."),
     state: bool = typer.Option(True, "--state/--no-state", help="Feed the proprioceptive state as a token, when the cache has one."),
     objects: Optional[str] = typer.Option(None, help="Comma-separated entities of the cache whose object and part slots the policy reads (default all): e.g. the task's object from a cache of every object."),
-    episodes: Optional[str] = typer.Option(None, help="Dataset episodes to train and validate on, like 0-4 (default all): learning curves over the number of demonstrations from one cache."),
-    head: str = typer.Option("concat", help="concat: MLP over all output tokens (paper, simulation); cls: MLP over the CLS output (paper, real robot)."),
-    hidden: Optional[str] = typer.Option(None, help="Comma-separated hidden widths of the head; default 512,256,128 for concat, 1024,1024 for cls."),
-    width: int = typer.Option(256, help="Token width."),
-    layers: int = typer.Option(1, help="Self-attention layers."),
-    heads: int = typer.Option(8, help="Attention heads."),
-    dropout: float = typer.Option(0.1, help="Dropout in the attention encoder."),
-    horizon: int = typer.Option(1, help="Actions predicted per step (action chunking)."),
-    n_action_steps: int = typer.Option(0, help="Predicted actions executed by select_action before predicting again; 0 means --horizon."),
-    normalization: str = typer.Option("mean_std", help="Action and state normalisation: mean_std or min_max."),
+    episodes: Optional[str] = TRAIN("episodes", default=None, extra_help=(
+        "Given like 0-4 or 0,2,5-7: learning curves over the number of demonstrations from one cache.")),
+    head: str = POLICY("head"),
+    hidden: Optional[str] = POLICY("head_hidden", "--hidden", default=None, extra_help=(
+        "Comma-separated, for example 512,256,128 (concat's) or 1024,1024 (cls's).")),
+    width: int = POLICY("width"),
+    layers: int = POLICY("layers"),
+    heads: int = POLICY("heads", help="Attention heads."),
+    dropout: float = POLICY("dropout"),
+    horizon: int = POLICY("horizon"),
+    n_action_steps: int = POLICY("n_action_steps"),
+    normalization: str = POLICY("normalization"),
     resume: bool = typer.Option(False, "--resume", help="Continue the run in --out where it stopped (optimizer, schedule, RNG and data order included)."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Delete the run in --out and start again."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
