@@ -8,14 +8,15 @@ import re
 import pytest
 import typer.main
 
-from hodor_cli import train_cmd
+from hodor_cli import precompute_cmd, train_cmd
 from hodor_cli.base import app
 from hodor_cli.options import ConfigOptions
 
-COMMANDS = {"train": train_cmd.train}
-CONFIGS = {"train": ("hodor_train.config:TrainConfig", "hodor_train.config:PolicyConfig")}
-OWN = {"train": {"cameras"}}
-"""Options named like a field that are not that field: train's --cameras picks cameras of the cache by name."""
+COMMANDS = {"train": train_cmd.train, "precompute": precompute_cmd.precompute}
+CONFIGS = {"train": ("hodor_train.config:TrainConfig", "hodor_train.config:PolicyConfig"), "precompute": ("hodor_pre.config:PrecomputeConfig",)}
+OWN = {"train": {"cameras"}, "precompute": {"device"}}
+"""Options named like a field that are not that field: train's --cameras picks cameras of the cache by name,
+precompute's --device may be auto, resolved by the CLI."""
 
 
 def imported(path: str) -> type:

@@ -6,6 +6,12 @@ from typing import Optional
 import typer
 
 from .base import app, parse_episodes
+from .options import ConfigOptions
+
+# An option left out (None) keeps the preset's value. --device is the CLI's own: auto resolves to cuda or cpu.
+PRECOMPUTE = ConfigOptions("hodor_pre.config", "PrecomputeConfig")
+AUTO_MASKS = ConfigOptions("hodor_pre.segmentation", "AutoMaskConfig")
+PARTS = ConfigOptions("hodor_pre.parts", "PartRules")
 
 
 def resolve_device(device: str) -> str:
@@ -21,28 +27,28 @@ def precompute(
     dataset: str = typer.Option(..., help="LeRobot dataset folder (format v3.0), or a hub repo id with --root."),
     out: Path = typer.Option(..., help="Zarr cache to write (resumed if it exists with the same settings)."),
     root: Optional[Path] = typer.Option(None, help="Local folder of a hub dataset given by repo id."),
-    preset: str = typer.Option("paper", help="paper (the paper's models), tiny-random (random tiny models, plumbing only), offline (simulator datasets)."),
+    preset: str = PRECOMPUTE("preset", help="paper (the paper's models), tiny-random (random tiny models, plumbing only), offline (simulator datasets)."),
     episodes: Optional[str] = typer.Option(None, help="Episodes to cache, like 0,2,5-7 (default: all)."),
     cameras: Optional[str] = typer.Option(None, help="Comma-separated camera keys (default: every observation.images.*)."),
-    objects: Optional[str] = typer.Option(None, help="Entity names 'a,b', or 'all' for every object SAM proposes (no task conditioning). Default: named from each episode's task text."),
-    max_objects: Optional[int] = typer.Option(None, help="K with --objects all."),
-    entity_model: Optional[str] = typer.Option(None, help="Instruction-tuned LLM (hub id or path) that names the task-relevant objects."),
-    boxes: Optional[Path] = typer.Option(None, help="JSON of hand-annotated first-frame boxes, used instead of the detector."),
-    frames: Optional[str] = typer.Option(None, help="dataset: the dataset's frames; render: re-render them from the stored simulator states (simulator recordings; the offline preset's default)."),
-    backbone: Optional[str] = typer.Option(None, help="Backbone: DINOv2 hub id or path, mobilenet_v2-imagenet, tiny-random."),
-    input_size: Optional[int] = typer.Option(None, help="Square input size of the backbone."),
-    detector: Optional[str] = typer.Option(None, help="Grounding DINO or OWLv2 hub id or path."),
-    box_threshold: Optional[float] = typer.Option(None, help="Minimum detector score for an entity to be found."),
-    sam: Optional[str] = typer.Option(None, help="SAM: vit_b, vit_l, vit_h (official checkpoints) or a checkpoint path."),
-    points_per_side: Optional[int] = typer.Option(None, help="Point grid of SAM's automatic masks (part candidates)."),
-    max_parts: Optional[int] = typer.Option(None, help="M: part slots per object."),
-    part_inside: Optional[float] = typer.Option(None, help="Fraction of a mask's area inside an object for it to be a part."),
-    redetect_every: Optional[int] = typer.Option(None, help="Re-detect every k frames and correct the tracks (0: never)."),
-    mask_size: Optional[int] = typer.Option(None, help="Square size at which masks are stored for inspect-tree."),
-    store_dense: bool = typer.Option(False, "--store-dense", help="Also store the patch grid (dense-feature baseline)."),
-    batch_size: Optional[int] = typer.Option(None, help="Frames per backbone and SAM encoder call."),
+    objects: Optional[str] = PRECOMPUTE("objects"),
+    max_objects: Optional[int] = PRECOMPUTE("max_objects", default=None),
+    entity_model: Optional[str] = PRECOMPUTE("entity_model"),
+    boxes: Optional[Path] = PRECOMPUTE("boxes_file", default=None),
+    frames: Optional[str] = PRECOMPUTE("frames", default=None, extra_help="The offline preset's default is render."),
+    backbone: Optional[str] = PRECOMPUTE("backbone", default=None),
+    input_size: Optional[int] = PRECOMPUTE("input_size", default=None, extra_help="Given here as one side: a square."),
+    detector: Optional[str] = PRECOMPUTE("detector", default=None),
+    box_threshold: Optional[float] = PRECOMPUTE("box_threshold", default=None),
+    sam: Optional[str] = PRECOMPUTE("sam", default=None),
+    points_per_side: Optional[int] = AUTO_MASKS("points_per_side", default=None, extra_help="Of SAM's automatic masks, which propose the part candidates."),
+    max_parts: Optional[int] = PARTS("max_parts", default=None),
+    part_inside: Optional[float] = PARTS("inside", default=None),
+    redetect_every: Optional[int] = PRECOMPUTE("redetect_every", default=None),
+    mask_size: Optional[int] = PRECOMPUTE("mask_size", default=None, extra_help="Given here as one side: a square."),
+    store_dense: bool = PRECOMPUTE("store_dense", "--store-dense"),
+    batch_size: Optional[int] = PRECOMPUTE("batch_size", default=None),
     device: str = typer.Option("auto", help="cpu, cuda, cuda:N, or auto."),
-    seed: Optional[int] = typer.Option(None, help="Seed (tiny-random weights, sampling)."),
+    seed: Optional[int] = PRECOMPUTE("seed", default=None),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing cache made with other settings."),
 ) -> None:
     """Encode every frame and camera of a LeRobot dataset into a three-level slot tree (scene, objects, parts)."""
