@@ -132,7 +132,7 @@ def _check_task(name: str) -> None:
 
 
 def _write(out: Path, report: dict) -> None:
-    from hodor_sim.files import write_text_atomic
+    from hodor_schemas.files import write_text_atomic
 
     write_text_atomic(out, json.dumps(report, indent=2))
 

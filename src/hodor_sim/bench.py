@@ -26,8 +26,7 @@ from multiprocessing import get_context
 from pathlib import Path
 
 from hodor_schemas import HodorError
-
-from .files import write_text_atomic
+from hodor_schemas.files import write_text_atomic
 
 EVAL_SEED = 100_000
 """First seed of the evaluation episodes; recordings use seeds from 0, so no evaluation start was demonstrated."""

@@ -13,7 +13,8 @@ import json
 import math
 from pathlib import Path
 
-from .files import write_text_atomic
+from hodor_schemas.files import atomic_path, write_text_atomic
+
 from .stats import detectable_difference, wilson_interval
 
 
@@ -142,10 +143,9 @@ def plot(results: dict, profile, path: Path) -> None:
     handles, labels = axes[0][0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=9, frameon=False)
     fig.tight_layout(rect=(0, 0.07, 1, 1))
-    tmp = path.with_name(path.stem + ".partial.png")
-    fig.savefig(tmp, dpi=110)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110)
     plt.close(fig)
-    tmp.replace(path)
 
 
 def write_report(profile, evals: list[dict], out: Path, timings: dict) -> dict:

@@ -10,14 +10,14 @@ RUN/checkpoints/last/           the latest checkpoint, plus training_state/ for 
     training_state/state.safetensors   optimizer moments (optimizer.<param>.<name>) and torch RNG states
     training_state/state.json          step, loop state, optimizer param groups, Python and NumPy RNG states
 ```
-Everything is safetensors or JSON: no pickles.
+Everything is safetensors or JSON: no pickles. Checkpoints are written in a temporary folder moved into place
+complete (hodor_schemas.files.replace_dir); JSON files are written atomically (write_json_atomic).
 """
 
 from __future__ import annotations
 
 import json
 import random
-import shutil
 from pathlib import Path
 from typing import Any
 
@@ -26,6 +26,7 @@ import torch
 from safetensors.torch import load_file, save_file
 
 from hodor_schemas import HodorError
+from hodor_schemas.files import write_json_atomic
 
 MODEL_NAME = "model.safetensors"
 CONFIG_NAME = "config.json"
@@ -43,20 +44,6 @@ def resolve_checkpoint(path: str | Path) -> Path:
     raise HodorError(f"{path} holds no {MODEL_NAME} + {CONFIG_NAME}, nor checkpoints/last/: pass a run folder or a checkpoint folder")
 
 
-def write_json(path: Path, obj: Any) -> None:
-    path.write_text(json.dumps(obj, indent=2, sort_keys=False) + "\n")
-
-
-def replace_dir(tmp: Path, dest: Path) -> None:
-    """Move a fully written folder into place, so an interrupted save never leaves a half checkpoint."""
-    old = dest.with_name(dest.name + ".old")
-    if dest.exists():
-        dest.rename(old)
-    tmp.rename(dest)
-    if old.exists():
-        shutil.rmtree(old)
-
-
 def save_training_state(folder: Path, step: int, optimizer: torch.optim.Optimizer, loop: dict[str, Any]) -> None:
     """Everything beyond the weights that makes a resumed run continue exactly: optimizer and RNG states,
     and `loop`, the training loop's own JSON state (for example its unlogged loss sum)."""
@@ -68,7 +55,7 @@ def save_training_state(folder: Path, step: int, optimizer: torch.optim.Optimize
         tensors["rng.cuda"] = torch.stack(torch.cuda.get_rng_state_all())
     save_file(tensors, str(folder / "state.safetensors"))
     np_state = np.random.get_state()
-    write_json(folder / "state.json", {
+    write_json_atomic(folder / "state.json", {
         "step": step,
         "loop": loop,
         "param_groups": opt["param_groups"],

@@ -23,10 +23,11 @@ from safetensors.torch import load_file, save_file
 from torch import nn
 
 from hodor_schemas import HodorError, SlotTree
+from hodor_schemas.files import write_json_atomic
 from hodor_schemas.slots import LEVEL_FIELDS, SLOT_FIELDS
 
 from .batch import Batch
-from .checkpoint import CONFIG_NAME, MODEL_NAME, resolve_checkpoint, write_json
+from .checkpoint import CONFIG_NAME, MODEL_NAME, resolve_checkpoint
 from .config import PolicyConfig
 from .normalize import Normalizer
 
@@ -313,7 +314,7 @@ class HodorPolicy(nn.Module):
         metadata = metadata or {}
         tensors = {k: v.detach().contiguous().cpu() for k, v in self.state_dict().items()}
         save_file(tensors, str(folder / MODEL_NAME), metadata={"format": "pt", "for_results": str(metadata.get("for_results", True)).lower()})
-        write_json(folder / CONFIG_NAME, {"format": "hodor-policy", "format_version": 1, "policy": self.config.to_dict(), **metadata})
+        write_json_atomic(folder / CONFIG_NAME, {"format": "hodor-policy", "format_version": 1, "policy": self.config.to_dict(), **metadata})
 
     @classmethod
     def from_pretrained(cls, path: str | Path, device: str | torch.device = "cpu") -> "HodorPolicy":

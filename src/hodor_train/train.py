@@ -21,9 +21,10 @@ import zarr
 from safetensors.torch import load_file
 
 from hodor_schemas import HodorError, spec_from_cache, to_jsonable
+from hodor_schemas.files import replace_dir, write_json_atomic
 
 from .batch import batch_to
-from .checkpoint import CONFIG_NAME, MODEL_NAME, TRAINING_STATE, load_training_state, replace_dir, save_training_state, write_json
+from .checkpoint import CONFIG_NAME, MODEL_NAME, TRAINING_STATE, load_training_state, save_training_state
 from .config import PolicyConfig, TrainConfig
 from .data import CacheData, open_training_cache
 from .policy import HodorPolicy, masked_mse
@@ -267,7 +268,7 @@ def train(cfg: TrainConfig, policy_cfg: PolicyConfig, *, resume: bool = False, o
         run_config["resumed"] = [*saved.get("resumed", []), {"from_step": step, "steps": cfg.steps, "command": command}]
         run_config["command"] = saved.get("command")
         log(f"resuming {out} at step {step} of {cfg.steps}")
-    write_json(out / CONFIG_NAME, run_config)
+    write_json_atomic(out / CONFIG_NAME, run_config)
     if not meta["for_results"]:
         (out / "NOT_A_RESULT.txt").write_text(meta["not_a_result"] + "\n")
         log(f"warning: this run is not a result: {meta['not_a_result']}")
