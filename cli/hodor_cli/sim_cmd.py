@@ -41,8 +41,8 @@ def record_cmd(
 
     if task not in TASKS:
         raise HodorError(f"unknown task {task!r}: choose one of {', '.join(TASKS)}")
-    cfg = RecordConfig(task=task, episodes=episodes, seed=seed, image_size=image_size, init_noise=init_noise,
-                       action_noise=action_noise, max_attempts=max_attempts)
+    cfg = RecordConfig.for_task(task, episodes, max_attempts, seed=seed, image_size=image_size, init_noise=init_noise,
+                                action_noise=action_noise)
     with tqdm(total=episodes, unit="episode", desc=f"record {task}", dynamic_ncols=True) as bar:
         def progress(summary):
             bar.n = summary.kept

@@ -176,7 +176,7 @@ def prepare_task(task: str, profile: Profile, out: Path, echo) -> tuple[Path, di
     data = out / "data" / slug(task)
     if not data.exists():
         start = time.perf_counter()
-        summary = record(RecordConfig(task=task, episodes=max(profile.demo_counts), seed=0), data)
+        summary = record(RecordConfig.for_task(task, max(profile.demo_counts), seed=0), data)
         timings["record"] = time.perf_counter() - start
         echo(f"{task}: recorded {summary.kept} demonstrations in {summary.attempts} attempts ({timings['record']:.0f} s)")
     cache = out / "cache" / f"{slug(task)}.zarr"

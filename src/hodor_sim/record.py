@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import json
 import shutil
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -23,7 +23,7 @@ import numpy as np
 from hodor_schemas import HodorError
 
 from . import SIM_META
-from .kitchen import ACTION_DIM, STATE_DIM, CameraConfig, KitchenConfig, KitchenEnv
+from .kitchen import ACTION_DIM, STATE_DIM, KitchenConfig, KitchenEnv
 from .objects import TASK_TEXT
 
 CAMERA_KEY = "observation.images.scene"
@@ -33,16 +33,14 @@ KITCHEN_FPS = 12
 
 @dataclass
 class RecordConfig:
-    task: str
+    ACTION_NOISE = 0.05  # not a field (no annotation)
+    """Recording's action noise unless one is given (standard deviation, action units): how demonstrations vary."""
+
+    kitchen: KitchenConfig
+    """The env the demonstrations are recorded in: the task, image size, camera, initial-state and action noise,
+    and the base seed (attempt k starts from seed + k)."""
     episodes: int
     """Successful episodes to keep."""
-    seed: int = 0
-    image_size: int = 224
-    camera: CameraConfig = field(default_factory=CameraConfig)
-    init_noise: float = 0.05
-    """Half-width (rad) of the uniform noise on the arm's initial joint positions."""
-    action_noise: float = 0.05
-    """Standard deviation of the Gaussian noise added to executed actions."""
     max_attempts: int | None = None
     """Give up after this many attempts (default: 3 x episodes + 5)."""
     video_crf: int = 20
@@ -52,8 +50,15 @@ class RecordConfig:
     def __post_init__(self) -> None:
         if self.episodes < 1:
             raise HodorError("--episodes must be at least 1")
+        if not self.kitchen.render or self.kitchen.scene != "ind":
+            raise HodorError("demonstrations are recorded with rendering on, in the default kitchen (scene ind)")
         if self.max_attempts is None:
             self.max_attempts = 3 * self.episodes + 5
+
+    @classmethod
+    def for_task(cls, task: str, episodes: int, max_attempts: int | None = None, **kitchen) -> "RecordConfig":
+        """A recording of `task` in a `KitchenConfig` of the other `kitchen` fields, with ACTION_NOISE unless given."""
+        return cls(KitchenConfig(task=task, **{"action_noise": cls.ACTION_NOISE, **kitchen}), episodes, max_attempts)
 
 
 @dataclass
@@ -91,28 +96,26 @@ def record(cfg: RecordConfig, out: str | Path, overwrite: bool = False, progress
             raise HodorError(f"{out} already exists: choose another --out or pass --overwrite")
         shutil.rmtree(out)
     quiet_video_logs()
-    env = KitchenEnv(KitchenConfig(
-        task=cfg.task, image_size=cfg.image_size, camera=cfg.camera, init_noise=cfg.init_noise,
-        action_noise=cfg.action_noise, seed=cfg.seed,
-    ))
-    expert = make_expert(cfg.task, env)
+    kitchen = cfg.kitchen
+    env = KitchenEnv(kitchen)
+    expert = make_expert(kitchen.task, env)
     # Episodes are written to a scratch folder and moved into place at the end, so an interrupted
     # recording never leaves a dataset that looks complete.
     scratch = out.with_name(out.name + ".partial")
     shutil.rmtree(scratch, ignore_errors=True)
     dataset = LeRobotDataset.create(
-        f"hodor/kitchen-{cfg.task.replace(' ', '-')}", fps=KITCHEN_FPS, features=_features(cfg.image_size, env.sim_state().size),
+        f"hodor/kitchen-{kitchen.task.replace(' ', '-')}", fps=KITCHEN_FPS, features=_features(kitchen.image_size, env.sim_state().size),
         root=scratch, use_videos=True, rgb_encoder=RGBEncoderConfig(crf=cfg.video_crf),
     )
     summary = RecordSummary(kept=0, attempts=0, seeds=[], steps=[])
     try:
         while summary.kept < cfg.episodes and summary.attempts < cfg.max_attempts:
-            seed = cfg.seed + summary.attempts
+            seed = kitchen.seed + summary.attempts
             summary.attempts += 1
             frames = _rollout(env, expert, seed)
             if frames is not None:
                 for frame in frames:
-                    dataset.add_frame({**frame, "task": TASK_TEXT[cfg.task]})
+                    dataset.add_frame({**frame, "task": TASK_TEXT[kitchen.task]})
                 dataset.save_episode()
                 summary.kept += 1
                 summary.seeds.append(seed)
@@ -125,13 +128,13 @@ def record(cfg: RecordConfig, out: str | Path, overwrite: bool = False, progress
     if summary.kept < cfg.episodes:
         shutil.rmtree(scratch, ignore_errors=True)
         raise HodorError(
-            f"the {cfg.task} expert succeeded in {summary.kept} of {summary.attempts} attempts, fewer than the "
+            f"the {kitchen.task} expert succeeded in {summary.kept} of {summary.attempts} attempts, fewer than the "
             f"{cfg.episodes} episodes asked for: lower --action-noise or raise --max-attempts"
         )
     meta = {
-        "env": "FrankaKitchen-v1", "task": cfg.task, "task_text": TASK_TEXT[cfg.task], "camera_key": CAMERA_KEY,
-        "camera": cfg.camera.as_dict(), "image_size": cfg.image_size, "seed": cfg.seed, "init_noise": cfg.init_noise,
-        "action_noise": cfg.action_noise, "video_crf": cfg.video_crf, "episode_seeds": summary.seeds,
+        "env": "FrankaKitchen-v1", "task": kitchen.task, "task_text": TASK_TEXT[kitchen.task], "camera_key": CAMERA_KEY,
+        "camera": kitchen.camera.as_dict(), "image_size": kitchen.image_size, "seed": kitchen.seed, "init_noise": kitchen.init_noise,
+        "action_noise": kitchen.action_noise, "video_crf": cfg.video_crf, "episode_seeds": summary.seeds,
         "episode_steps": summary.steps, "attempts": summary.attempts, "state_spec": "mjSTATE_PHYSICS",
         "fps": KITCHEN_FPS, "env_dt": env.dt, "versions": _versions(),
     }

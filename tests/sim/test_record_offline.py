@@ -32,6 +32,11 @@ def test_recording_opens_as_a_lerobot_dataset(recorded):
     meta = json.loads((out / "meta/hodor_sim.json").read_text())
     assert meta["task"] == TASK and meta["image_size"] == 96 and len(meta["episode_seeds"]) == 2
     assert meta["camera"]["distance"] > 0 and meta["action_noise"] == 0.05
+    assert meta["seed"] == 3 and meta["init_noise"] == 0.05 and meta["video_crf"] == 20 and meta["camera"]["type"] == "free"
+    assert set(meta) == {
+        "env", "task", "task_text", "camera_key", "camera", "image_size", "seed", "init_noise", "action_noise", "video_crf",
+        "episode_seeds", "episode_steps", "attempts", "state_spec", "fps", "env_dt", "versions",
+    }
     # Only successes are kept: each episode ends on its first successful step.
     success = ds.hf_dataset.with_format("numpy")[:]["next.success"].ravel()
     ends = np.cumsum(ds.meta.episodes["length"]) - 1
@@ -42,6 +47,20 @@ def test_existing_output_is_refused(recorded, cli):
     out, _ = recorded
     code, _, err = cli("sim", "record", "--task", TASK, "--episodes", "1", "--out", out)
     assert code != 0 and "already exists" in err
+
+
+def test_record_config_holds_the_kitchen_config():
+    from hodor_schemas import HodorError
+    from hodor_sim.kitchen import KitchenConfig
+    from hodor_sim.record import RecordConfig
+
+    cfg = RecordConfig.for_task(TASK, 4, image_size=96)
+    assert cfg.kitchen == KitchenConfig(task=TASK, image_size=96, action_noise=0.05) and cfg.max_attempts == 17
+    assert RecordConfig.for_task(TASK, 1, 3, action_noise=0.1, seed=7).kitchen.action_noise == 0.1
+    with pytest.raises(HodorError, match="at least 1"):
+        RecordConfig.for_task(TASK, 0)
+    with pytest.raises(HodorError, match="default kitchen"):
+        RecordConfig(KitchenConfig(task=TASK, render=False), 1)
 
 
 def test_unknown_task(cli, tmp_path):
