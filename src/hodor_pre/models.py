@@ -2,7 +2,7 @@
 library call; `tiny-random` builds a small randomly initialised model of the same class from a config.
 
 The tiny models exist for tests and smoke runs only. They go through the same adapters as the real ones
-(`Backbone`, `BoxSegmenter`, `Detector`), so a test exercises the code a real run executes.
+(`Backbone`, `FrameSegmenter`, `Detector`), so a test exercises the code a real run executes.
 """
 
 from __future__ import annotations

@@ -3,10 +3,10 @@
 One `SamPredictor` embeds each frame once; the same embedding answers the box prompts of the first frame
 and the point grid of the automatic mask generator.
 
-`PartProposer` is the library's `SamAutomaticMaskGenerator` for a single full-frame crop, batched and kept
-on tensors: the library encodes every surviving mask to RLE and concatenates Python lists, which costs
-more than the model on small images; the filters, thresholds and NMS here are the library's own
-functions, applied in the same order, and a test checks the masks equal the library's.
+`FrameSegmenter.automatic_masks` is the library's `SamAutomaticMaskGenerator` for a single full-frame
+crop, batched and kept on tensors: the library encodes every surviving mask to RLE and concatenates
+Python lists, which costs more than the model on small images; the filters, thresholds and NMS here are
+the library's own functions, applied in the same order, and a test checks the masks equal the library's.
 """
 
 from __future__ import annotations
