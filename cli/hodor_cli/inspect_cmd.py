@@ -26,7 +26,7 @@ def inspect_tree(
 
     One frame: --frame F --out tree.png. A contact sheet: --sheet --out sheet.png. A video: --video ep.mp4.
     """
-    from hodor_pre.inspect_tree import inspect_tree as run
+    from hodor_pre.viewers.tree_figure import inspect_tree as run
 
     for line in run(cache, episode, frame, out, video, sheet, frames, count, camera, dataset, fps):
         typer.echo(line)
@@ -40,7 +40,7 @@ def inspect_cache(
     """Summarise a cache: episodes, frames, cameras, entities, how often each object is valid, parts per object, lost spans, and what made it."""
     import json
 
-    from hodor_pre.inspect_cache import format_summary, summarize
+    from hodor_pre.viewers.cache_summary import format_summary, summarize
 
     summary = summarize(cache)
     typer.echo(json.dumps(summary, indent=2) if as_json else format_summary(summary))

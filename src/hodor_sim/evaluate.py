@@ -16,6 +16,8 @@ from typing import Protocol
 
 import numpy as np
 
+from hodor_pre.viewers.video import write_mp4
+
 from .kitchen import KitchenConfig, KitchenEnv, task_success
 
 EXPERT_STEPS = {"microwave": 82, "slide cabinet": 57, "hinge cabinet": 93, "light switch": 41, "bottom burner": 75}
@@ -122,7 +124,7 @@ def evaluate(
             result.per_episode.append(EpisodeResult(seed=seed + i, success=bool(success), steps=steps))
             result.successes += int(success)
             if frames is not None:
-                write_video(Path(video_dir) / f"episode-{i:03d}-seed-{seed + i}-{'success' if success else 'failure'}.mp4", frames)
+                write_mp4(Path(video_dir) / f"episode-{i:03d}-seed-{seed + i}-{'success' if success else 'failure'}.mp4", frames, fps=12)
             if progress is not None:
                 progress(result)
     finally:
@@ -178,17 +180,3 @@ def evaluate_chain(make_agents, tasks: list[str], env_config: KitchenConfig, epi
         env.close()
     result.wall_time_s = time.perf_counter() - start
     return result
-
-
-def write_video(path: Path, frames: list[np.ndarray], fps: int = 12) -> None:
-    """An mp4 of RGB frames, written to a temporary name first so a failed run leaves no partial file."""
-    import cv2
-
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.stem + ".partial.mp4")
-    h, w = frames[0].shape[:2]
-    writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
-    for frame in frames:
-        writer.write(np.ascontiguousarray(frame[..., ::-1]))
-    writer.release()
-    tmp.replace(path)

@@ -10,10 +10,11 @@ import numpy as np
 import pytest
 import zarr
 
-from hodor_pre.inspect_cache import CacheView, false_runs
-from hodor_pre.inspect_tree import (
-    ALPHA, BANNER, EpisodeSlots, FramePainter, FrameSource, draw_overlay, font, object_colour, part_shade, write_png,
-)
+from hodor_pre.viewers.cache_summary import CacheView, false_runs
+from hodor_pre.viewers.drawing import ALPHA, BANNER, font, object_colour, part_shade
+from hodor_pre.viewers.painting import EpisodeSlots, FramePainter, draw_overlay
+from hodor_pre.viewers.tree_figure import FrameSource, write_png
+from hodor_pre.viewers.video import write_mp4
 from hodor_pre.toy_dataset import ToyDatasetConfig, write_toy_dataset
 
 TOP, WRIST = "observation.images.top", "observation.images.wrist"
@@ -161,6 +162,23 @@ def test_failed_write_leaves_nothing(known, tmp_path, monkeypatch):
     assert list(tmp_path.iterdir()) == []
 
 
+def test_write_mp4_pads_to_even_and_leaves_nothing_on_failure(tmp_path):
+    rng = np.random.default_rng(0)
+    frames = [rng.integers(0, 255, (31, 45, 3), np.uint8) for _ in range(3)]
+    assert write_mp4(tmp_path / "v.mp4", iter(frames), fps=4) == 3
+    video = cv2.VideoCapture(str(tmp_path / "v.mp4"))
+    ok, first = video.read()
+    assert ok and first.shape == (32, 46, 3) and int(video.get(cv2.CAP_PROP_FRAME_COUNT)) == 3
+
+    def failing():
+        yield frames[0]
+        raise OSError("disk full")
+
+    with pytest.raises(OSError):
+        write_mp4(tmp_path / "w.mp4", failing(), fps=4)
+    assert [p.name for p in tmp_path.iterdir()] == ["v.mp4"]
+
+
 def _lost_spans(valid, active, episodes, starts, lengths):
     spans = []
     for pos, (s, n) in enumerate(zip(starts, lengths)):
@@ -242,6 +260,9 @@ def test_errors(known, cli, tmp_path):
     assert "--frames" in _one_line_error(cli, *base, "--episode", 1, "--sheet", "--frames", "3:99")
     assert "--frame F" in _one_line_error(cli, *base, "--episode", 1)
     assert "does not exist" in _one_line_error(cli, "inspect-cache", tmp_path / "none.zarr")
+    assert "--fps 0 must be positive" in _one_line_error(cli, "inspect-tree", "--cache", known, "--episode", 1, "--video", tmp_path / "x.mp4", "--fps", 0)
+    (tmp_path / "file").write_text("")
+    assert "a file stands where" in _one_line_error(cli, *base[:-1], tmp_path / "file" / "x.png", "--episode", 1, "--frame", 0)
     assert not png.exists()
 
 
