@@ -6,10 +6,10 @@ from typing import Optional
 
 import typer
 
+from hodor_schemas.devices import resolve_device
 from hodor_schemas.errors import HodorError
 
 from .base import app
-from .precompute_cmd import resolve_device
 from .sim_cmd import check_env
 
 

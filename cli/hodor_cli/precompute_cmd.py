@@ -5,6 +5,8 @@ from typing import Optional
 
 import typer
 
+from hodor_schemas.devices import resolve_device
+
 from .base import app, parse_episodes
 from .options import ConfigOptions
 
@@ -12,14 +14,6 @@ from .options import ConfigOptions
 PRECOMPUTE = ConfigOptions("hodor_pre.config", "PrecomputeConfig")
 AUTO_MASKS = ConfigOptions("hodor_pre.segmentation", "AutoMaskConfig")
 PARTS = ConfigOptions("hodor_pre.parts", "PartRules")
-
-
-def resolve_device(device: str) -> str:
-    if device != "auto":
-        return device
-    import torch
-
-    return "cuda" if torch.cuda.is_available() else "cpu"
 
 
 @app.command("precompute")
@@ -63,7 +57,7 @@ def precompute(
             "boxes_file": str(boxes) if boxes else None, "frames": frames, "backbone": backbone, "input_size": square(input_size),
             "detector": detector, "box_threshold": box_threshold, "sam": sam, "redetect_every": redetect_every,
             "mask_size": square(mask_size), "store_dense": store_dense or None, "batch_size": batch_size,
-            "device": resolve_device(device), "seed": seed,
+            "device": str(resolve_device(device)), "seed": seed,
             "auto_masks": {"points_per_side": points_per_side},
             "parts": {"max_parts": max_parts, "inside": part_inside},
         },

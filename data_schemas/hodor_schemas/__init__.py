@@ -1,5 +1,6 @@
 """The HODOR slot-tree cache schema: layout, versions and validation, shared by precompute and training."""
 
+from .devices import resolve_device
 from .errors import CacheError, HodorError
 from .layout import (
     SCHEMA_VERSION,
@@ -18,5 +19,5 @@ from .tree import SlotTree, read_tree, write_tree
 
 __all__ = [
     "SCHEMA_VERSION", "CacheError", "HodorError", "CacheSpec", "CameraSpec", "FrameData", "SlotTree", "camera_array_shapes",
-    "create_cache", "episode_rows", "open_cache", "pack_cache", "read_tree", "spec_from_cache", "to_jsonable", "write_tree",
+    "create_cache", "episode_rows", "open_cache", "pack_cache", "read_tree", "resolve_device", "spec_from_cache", "to_jsonable", "write_tree",
 ]

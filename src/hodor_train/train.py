@@ -20,7 +20,7 @@ import torch
 import zarr
 from safetensors.torch import load_file
 
-from hodor_schemas import HodorError, spec_from_cache, to_jsonable
+from hodor_schemas import HodorError, resolve_device, spec_from_cache, to_jsonable
 from hodor_schemas.files import replace_dir, write_json_atomic
 
 from .batch import batch_to
@@ -65,15 +65,6 @@ def seed_everything(seed: int) -> None:
     random.seed(seed)
     np.random.seed(seed)
     torch.manual_seed(seed)
-
-
-def resolve_device(name: str) -> torch.device:
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    device = torch.device(name)
-    if device.type == "cuda" and not torch.cuda.is_available():
-        raise HodorError(f"--device {name}: no CUDA device is available here; use --device cpu")
-    return device
 
 
 def provenance(root: zarr.Group, cache: str) -> dict[str, Any]:
