@@ -1,7 +1,9 @@
-"""The HODOR slot-tree cache schema: layout, versions and validation, shared by precompute and training."""
+"""The HODOR slot-tree cache schema, shared by precompute and training: the slot-layout table (slots), the
+cache layout, versions and validation (layout), packing, SlotTree; plus atomic output files and --device."""
 
 from .devices import resolve_device
 from .errors import CacheError, HodorError
+from .files import atomic_path, replace_dir, write_json_atomic, write_text_atomic
 from .layout import (
     SCHEMA_VERSION,
     CacheSpec,
@@ -15,9 +17,12 @@ from .layout import (
     to_jsonable,
 )
 from .packing import pack_cache
+from .slots import SLOT_ARRAYS, SlotArray, array_path, field_path
 from .tree import SlotTree, read_tree, write_tree
 
 __all__ = [
-    "SCHEMA_VERSION", "CacheError", "HodorError", "CacheSpec", "CameraSpec", "FrameData", "SlotTree", "camera_array_shapes",
-    "create_cache", "episode_rows", "open_cache", "pack_cache", "read_tree", "resolve_device", "spec_from_cache", "to_jsonable", "write_tree",
+    "SCHEMA_VERSION", "SLOT_ARRAYS", "CacheError", "HodorError", "CacheSpec", "CameraSpec", "FrameData", "SlotArray", "SlotTree",
+    "array_path", "atomic_path", "camera_array_shapes", "create_cache", "episode_rows", "field_path", "open_cache", "pack_cache",
+    "read_tree", "replace_dir", "resolve_device", "spec_from_cache", "to_jsonable", "write_json_atomic", "write_text_atomic",
+    "write_tree",
 ]
