@@ -56,6 +56,23 @@ def quiet_video_logs() -> None:
     datasets.disable_progress_bars()
 
 
+def save_episode(dataset) -> None:
+    """`dataset.save_episode()`, leaving this thread's CPU scheduling as it was.
+
+    lerobot encodes video with SVT-AV1, which, run as root, switches the calling thread to the real-time
+    policy `SCHED_FIFO` at priority 99 and leaves it there ("Svt[warn]: Failed to set thread priority" is the
+    only sign). Everything the process does afterwards, and every process it starts, would then run real-time:
+    two such processes at full load on a 2-core machine leave the rest of the system about 5 % of the CPU, and
+    `nice` cannot help. Every recording path saves its episodes through this function.
+    """
+    policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
+    try:
+        dataset.save_episode()
+    finally:
+        if (os.sched_getscheduler(0), os.sched_getparam(0)) != (policy, param):
+            os.sched_setscheduler(0, policy, param)
+
+
 def _check_local(root: Path) -> None:
     info_path = root / "meta" / "info.json"
     if not info_path.is_file():

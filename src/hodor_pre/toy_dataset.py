@@ -63,7 +63,7 @@ def write_toy_dataset(root: str | Path, config: ToyDatasetConfig = ToyDatasetCon
     """Write the dataset to `root` (which must not exist) and return it."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    from .lerobot_io import quiet_video_logs
+    from .lerobot_io import quiet_video_logs, save_episode
 
     quiet_video_logs()
     root = Path(root)
@@ -95,6 +95,6 @@ def write_toy_dataset(root: str | Path, config: ToyDatasetConfig = ToyDatasetCon
                 }
             )
             state = state + 0.1 * action
-        ds.save_episode()
+        save_episode(ds)
     ds.finalize()
     return root

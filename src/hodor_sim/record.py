@@ -86,7 +86,7 @@ def record(cfg: RecordConfig, out: str | Path, overwrite: bool = False, progress
     from lerobot.configs.video import RGBEncoderConfig
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    from hodor_pre.lerobot_io import quiet_video_logs
+    from hodor_pre.lerobot_io import quiet_video_logs, save_episode
 
     from .experts import make_expert
 
@@ -116,7 +116,7 @@ def record(cfg: RecordConfig, out: str | Path, overwrite: bool = False, progress
             if frames is not None:
                 for frame in frames:
                     dataset.add_frame({**frame, "task": TASK_TEXT[kitchen.task]})
-                dataset.save_episode()
+                save_episode(dataset)
                 summary.kept += 1
                 summary.seeds.append(seed)
                 summary.steps.append(len(frames))

@@ -1,6 +1,7 @@
 """Recording kitchen demonstrations as a LeRobot dataset, and the offline preset's simulator masks."""
 
 import json
+import os
 
 import numpy as np
 import pytest
@@ -41,6 +42,11 @@ def test_recording_opens_as_a_lerobot_dataset(recorded):
     success = ds.hf_dataset.with_format("numpy")[:]["next.success"].ravel()
     ends = np.cumsum(ds.meta.episodes["length"]) - 1
     assert success[ends].all() and success.sum() == 2
+
+
+def test_recording_leaves_the_process_time_shared(recorded):
+    # As root (CI), lerobot's AV1 encoder would leave the recording process under SCHED_FIFO.
+    assert os.sched_getscheduler(0) not in (os.SCHED_FIFO, os.SCHED_RR)
 
 
 def test_existing_output_is_refused(recorded, cli):
