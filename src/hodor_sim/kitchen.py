@@ -6,16 +6,14 @@
   * action noise added inside `step`, from a generator seeded with the episode seed,
   * observations `{"state": (9,) float32, "image": (H, W, 3) uint8}` rendered from one free
     camera that sees all five task objects,
-  * the full physics state (`sim_state`) and `restore_state`, so that another module can put a
-    model into a recorded state and re-render it (for example segmentation masks),
+  * the full physics state (`sim_state`), which `hodor_sim.rendering.restore_state` puts a model back
+    into to re-render it (for example segmentation masks),
   * a scene (`KitchenConfig.scene`): `ind`, the default kitchen, or one of the out-of-distribution
     variants of `hodor_sim.scenes` that change only what the task does not need.
 """
 
 from __future__ import annotations
 
-import atexit
-import weakref
 from dataclasses import asdict, dataclass, field
 
 import farama_notifications
@@ -30,6 +28,7 @@ import mujoco
 import numpy as np
 from gymnasium_robotics.envs.franka_kitchen.kitchen_env import BONUS_THRESH, OBS_ELEMENT_GOALS, OBS_ELEMENT_INDICES
 
+from .rendering import CameraConfig, get_state, make_renderer, restore_state
 from .scenes import apply_scene, check_scene
 
 gym.register_envs(gymnasium_robotics)
@@ -41,9 +40,6 @@ STATE_DIM = 9  # 7 arm joint positions + 2 finger positions
 ACTION_DIM = 9  # joint velocities in [-1, 1], arm then fingers
 ACTION_LOW, ACTION_HIGH = -1.0, 1.0
 
-# The physics state: qpos, qvel and actuator activations; enough to re-render exactly.
-STATE_SPEC = mujoco.mjtState.mjSTATE_PHYSICS
-
 # Step caps per task: about 1.5 times the longest expert episode measured over 40 seeds
 # with action noise 0.1 (scripts/expert_check.py: 132, 72, 166, 54 and 103 steps), so that
 # a policy may be somewhat slower than its demonstrations.
@@ -54,49 +50,6 @@ DEFAULT_MAX_STEPS = {
     "light switch": 100,
     "bottom burner": 150,
 }
-
-
-@dataclass
-class CameraConfig:
-    """A MuJoCo free camera, stored as plain data so it can go into dataset metadata.
-
-    The default frames the microwave, both upper cabinets, the light switch and the burner
-    knobs, closed and open, with the robot. The env's own view (distance 2.2, elevation -35,
-    look-at (-0.2, 0.5, 2.0)) cuts off the cabinets' tops and much of the slide cabinet;
-    this one looks 0.2 m higher, from 0.1 m further back and 5 deg less steeply. At 224x224
-    the burner knob covers about 100 pixels and the light switch's lever about 45.
-
-    Attributes:
-        distance: distance from the look-at point, metres.
-        azimuth: rotation about the world z axis, degrees.
-        elevation: pitch, degrees (negative looks down).
-        lookat: world point the camera looks at, metres.
-    """
-
-    distance: float = 2.3
-    azimuth: float = 70.0
-    elevation: float = -30.0
-    lookat: tuple[float, float, float] = (-0.25, 0.5, 2.2)
-
-    def to_mjv(self) -> mujoco.MjvCamera:
-        camera = mujoco.MjvCamera()
-        camera.type = mujoco.mjtCamera.mjCAMERA_FREE
-        camera.distance = self.distance
-        camera.azimuth = self.azimuth
-        camera.elevation = self.elevation
-        camera.lookat[:] = self.lookat
-        return camera
-
-    def __post_init__(self) -> None:
-        self.lookat = tuple(float(v) for v in self.lookat)  # JSON gives a list; equality needs one type
-
-    def as_dict(self) -> dict:
-        return {**asdict(self), "lookat": list(self.lookat), "type": "free"}
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "CameraConfig":
-        """The inverse of `as_dict` (as stored in a recording's metadata)."""
-        return cls(**{k: v for k, v in d.items() if k != "type"})
 
 
 @dataclass
@@ -163,75 +116,6 @@ def task_success(task: str, data: mujoco.MjData) -> bool:
     """The env's completion test: the task's joints within BONUS_THRESH (norm) of the goal."""
     achieved = data.qpos[OBS_ELEMENT_INDICES[task]]
     return bool(np.linalg.norm(achieved - OBS_ELEMENT_GOALS[task]) < BONUS_THRESH)
-
-
-def get_state(model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
-    """The physics state of `data` as a float64 vector (layout `STATE_SPEC`)."""
-    state = np.empty(mujoco.mj_stateSize(model, STATE_SPEC), dtype=np.float64)
-    mujoco.mj_getState(model, data, state, STATE_SPEC)
-    return state
-
-
-def restore_state(model: mujoco.MjModel, data: mujoco.MjData, state: np.ndarray) -> None:
-    """Put `data` into a state from `get_state`/`KitchenEnv.sim_state` and recompute kinematics."""
-    state = np.asarray(state, dtype=np.float64)
-    expected = mujoco.mj_stateSize(model, STATE_SPEC)
-    if state.shape != (expected,):
-        raise ValueError(f"state must have shape ({expected},), got {state.shape}")
-    mujoco.mj_setState(model, data, state, STATE_SPEC)
-    mujoco.mj_forward(model, data)
-
-
-class Renderer(mujoco.Renderer):
-    """`mujoco.Renderer` that frees its GL objects in its own context, and before the interpreter exits.
-
-    MuJoCo 3.3's `close` (also run by `__del__`) frees the GL context first and the render context after,
-    so the render context is freed in whichever context is current: another renderer's, whose buffers
-    it then destroys (its next frames come out garbled). Evaluation keeps several renderers alive (the
-    camera's and the segmentation's), so each one frees its own objects here. Renderers still open at
-    exit are closed by an atexit hook, while the GL bindings they need still exist.
-    """
-
-    def __init__(self, *args, **kwargs) -> None:
-        super().__init__(*args, **kwargs)
-        _OPEN_RENDERERS.add(self)
-
-    def close(self) -> None:
-        if getattr(self, "_mjr_context", None) is not None:
-            if self._gl_context:
-                self._gl_context.make_current()
-            self._mjr_context.free()
-            self._mjr_context = None
-        if getattr(self, "_gl_context", None):
-            self._gl_context.free()
-            self._gl_context = None
-
-
-_OPEN_RENDERERS: weakref.WeakSet[Renderer] = weakref.WeakSet()
-
-
-@atexit.register
-def _close_open_renderers() -> None:
-    for renderer in list(_OPEN_RENDERERS):
-        renderer.close()
-
-
-def make_renderer(model: mujoco.MjModel, image_size: int) -> mujoco.Renderer:
-    """A `mujoco.Renderer` with the kitchen's slow defaults switched off.
-
-    The kitchen asks for 4096^2 shadow maps, 8x multisampling and a 2560x1920 offscreen
-    buffer, which renders at 1-2 fps on a CPU. Shadows, multisampling and reflections off and a
-    buffer of the render size bring it to about 30 fps at 224x224. This edits `model`'s
-    visual settings, which only rendering reads.
-    """
-    model.light_castshadow[:] = 0
-    model.vis.quality.shadowsize = 0
-    model.vis.quality.offsamples = 0
-    model.vis.global_.offwidth = image_size
-    model.vis.global_.offheight = image_size
-    renderer = Renderer(model, image_size, image_size)
-    renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
-    return renderer
 
 
 class KitchenEnv:
@@ -349,7 +233,7 @@ class KitchenEnv:
         return self._observation(env_obs), float(reward), success, info
 
     def sim_state(self) -> np.ndarray:
-        """The full physics state (float64, layout `STATE_SPEC`); see `restore_state`."""
+        """The full physics state (float64, layout `rendering.STATE_SPEC`); see `restore_state`."""
         return get_state(self.model, self.data)
 
     def render(self) -> np.ndarray:

@@ -20,7 +20,7 @@ import numpy as np
 
 from hodor_schemas import HodorError
 
-from .kitchen import CameraConfig, make_renderer
+from .rendering import CameraConfig, make_renderer, restore_state
 
 # Object name -> bodies whose subtrees make it up, in the fixed order of `--objects all`.
 KITCHEN_OBJECTS: dict[str, tuple[str, ...]] = {
@@ -109,8 +109,6 @@ class KitchenMasks:
 
     def render(self, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Physics state -> object masks (K, H, W) bool and part masks (num_parts, H, W) bool."""
-        from .kitchen import restore_state
-
         restore_state(self.model, self.data, state)
         self.renderer.update_scene(self.data, self.camera)
         seg = self.renderer.render()  # (H, W, 2): object id and object type per pixel
@@ -137,8 +135,6 @@ class KitchenFrames:
 
     def render(self, state: np.ndarray) -> np.ndarray:
         """Physics state -> (H, W, 3) uint8 RGB."""
-        from .kitchen import restore_state
-
         restore_state(self.model, self.data, state)
         self.renderer.update_scene(self.data, self.camera)
         return self.renderer.render().copy()

@@ -24,12 +24,10 @@ simulation state is never written after a reset, so stored states re-render and 
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
+import mujoco
 import numpy as np
 
-if TYPE_CHECKING:  # importing mujoco here would fix its GL backend before kitchen.py picks one
-    import mujoco
+from .objects import geom_table
 
 # Scene name -> one-line description (what `--scene` help shows).
 SCENES: dict[str, str] = {
@@ -84,8 +82,6 @@ def _open_doors(model: mujoco.MjModel, task: str, qpos: np.ndarray) -> None:
 
 
 def _recolor(model: mujoco.MjModel, task: str, qpos: np.ndarray) -> None:
-    from .objects import geom_table  # objects imports kitchen, which imports this module
-
     task_geoms = geom_table(model, [task]).geom_object >= 0
     robot_root = model.body_rootid[model.body("panda0_link0").id]
     robot_geoms = model.body_rootid[model.geom_bodyid] == robot_root

@@ -1,0 +1,135 @@
+"""Rendering and state primitives of the kitchen's MuJoCo model, shared by the env and the mask renderers.
+
+  * `CameraConfig`: the one fixed free camera, stored as plain data so it can go into dataset metadata,
+  * `get_state` / `restore_state`: the full physics state (layout `STATE_SPEC`), so that a model can be
+    put into a recorded state and re-rendered exactly (frames, segmentation masks),
+  * `make_renderer`: a `Renderer` with the kitchen's slow rendering defaults switched off, which frees
+    its GL objects in its own context.
+
+`hodor_sim.kitchen` (the env) and `hodor_sim.objects` (object masks and frames of stored states) both
+build on these; this module imports neither.
+"""
+
+from __future__ import annotations
+
+import atexit
+import weakref
+from dataclasses import asdict, dataclass
+
+import mujoco
+import numpy as np
+
+# The physics state: qpos, qvel and actuator activations; enough to re-render exactly.
+STATE_SPEC = mujoco.mjtState.mjSTATE_PHYSICS
+
+
+@dataclass
+class CameraConfig:
+    """A MuJoCo free camera, stored as plain data so it can go into dataset metadata.
+
+    The default frames the microwave, both upper cabinets, the light switch and the burner
+    knobs, closed and open, with the robot. The env's own view (distance 2.2, elevation -35,
+    look-at (-0.2, 0.5, 2.0)) cuts off the cabinets' tops and much of the slide cabinet;
+    this one looks 0.2 m higher, from 0.1 m further back and 5 deg less steeply. At 224x224
+    the burner knob covers about 100 pixels and the light switch's lever about 45.
+
+    Attributes:
+        distance: distance from the look-at point, metres.
+        azimuth: rotation about the world z axis, degrees.
+        elevation: pitch, degrees (negative looks down).
+        lookat: world point the camera looks at, metres.
+    """
+
+    distance: float = 2.3
+    azimuth: float = 70.0
+    elevation: float = -30.0
+    lookat: tuple[float, float, float] = (-0.25, 0.5, 2.2)
+
+    def to_mjv(self) -> mujoco.MjvCamera:
+        camera = mujoco.MjvCamera()
+        camera.type = mujoco.mjtCamera.mjCAMERA_FREE
+        camera.distance = self.distance
+        camera.azimuth = self.azimuth
+        camera.elevation = self.elevation
+        camera.lookat[:] = self.lookat
+        return camera
+
+    def __post_init__(self) -> None:
+        self.lookat = tuple(float(v) for v in self.lookat)  # JSON gives a list; equality needs one type
+
+    def as_dict(self) -> dict:
+        return {**asdict(self), "lookat": list(self.lookat), "type": "free"}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "CameraConfig":
+        """The inverse of `as_dict` (as stored in a recording's metadata)."""
+        return cls(**{k: v for k, v in d.items() if k != "type"})
+
+
+def get_state(model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
+    """The physics state of `data` as a float64 vector (layout `STATE_SPEC`)."""
+    state = np.empty(mujoco.mj_stateSize(model, STATE_SPEC), dtype=np.float64)
+    mujoco.mj_getState(model, data, state, STATE_SPEC)
+    return state
+
+
+def restore_state(model: mujoco.MjModel, data: mujoco.MjData, state: np.ndarray) -> None:
+    """Put `data` into a state from `get_state`/`KitchenEnv.sim_state` and recompute kinematics."""
+    state = np.asarray(state, dtype=np.float64)
+    expected = mujoco.mj_stateSize(model, STATE_SPEC)
+    if state.shape != (expected,):
+        raise ValueError(f"state must have shape ({expected},), got {state.shape}")
+    mujoco.mj_setState(model, data, state, STATE_SPEC)
+    mujoco.mj_forward(model, data)
+
+
+class Renderer(mujoco.Renderer):
+    """`mujoco.Renderer` that frees its GL objects in its own context, and before the interpreter exits.
+
+    MuJoCo 3.3's `close` (also run by `__del__`) frees the GL context first and the render context after,
+    so the render context is freed in whichever context is current: another renderer's, whose buffers
+    it then destroys (its next frames come out garbled). Evaluation keeps several renderers alive (the
+    camera's and the segmentation's), so each one frees its own objects here. Renderers still open at
+    exit are closed by an atexit hook, while the GL bindings they need still exist.
+    """
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        _OPEN_RENDERERS.add(self)
+
+    def close(self) -> None:
+        if getattr(self, "_mjr_context", None) is not None:
+            if self._gl_context:
+                self._gl_context.make_current()
+            self._mjr_context.free()
+            self._mjr_context = None
+        if getattr(self, "_gl_context", None):
+            self._gl_context.free()
+            self._gl_context = None
+
+
+_OPEN_RENDERERS: weakref.WeakSet[Renderer] = weakref.WeakSet()
+
+
+@atexit.register
+def _close_open_renderers() -> None:
+    for renderer in list(_OPEN_RENDERERS):
+        renderer.close()
+
+
+def make_renderer(model: mujoco.MjModel, image_size: int) -> mujoco.Renderer:
+    """A `mujoco.Renderer` with the kitchen's slow defaults switched off.
+
+    The kitchen asks for 4096^2 shadow maps, 8x multisampling and a 2560x1920 offscreen
+    buffer, which renders at 1-2 fps on a CPU. Shadows, multisampling and reflections off and a
+    buffer of the render size bring it to about 30 fps at 224x224. This edits `model`'s
+    visual settings, which only rendering reads.
+    """
+    model.light_castshadow[:] = 0
+    model.vis.quality.shadowsize = 0
+    model.vis.quality.offsamples = 0
+    model.vis.global_.offwidth = image_size
+    model.vis.global_.offheight = image_size
+    renderer = Renderer(model, image_size, image_size)
+    renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
+    return renderer
