@@ -3,12 +3,8 @@
 For every task of the profile: record demonstrations once (`hodor sim record`), precompute one cache of
 every simulator object with the `offline` preset (one backbone pass shared by all representations), then
 train each representation on the first n demonstrations for each demonstration count and seed, and
-evaluate every periodic checkpoint closed loop in each scene. Representations (REPRESENTATIONS):
-
-- `hodor`: scene, the task's object and its parts (the full slot tree);
-- `no-parts`: scene and the task's object ("multi-level" without parts);
-- `scene-only`: the scene feature alone (the global-feature baseline);
-- `no-task-conditioning`: scene, every simulator object and their parts instead of the task's.
+evaluate every periodic checkpoint closed loop in each scene. The representations (`hodor` and its three
+ablations) are those of `hodor_sim.representations.REPRESENTATIONS`.
 
 All rollouts of a task start from the same seeds (EVAL_SEED + i), in every scene, for every policy. Each
 finished piece (dataset, cache, training run, evaluation) is kept in `DIR`, and a rerun skips it, so an
@@ -28,15 +24,11 @@ from pathlib import Path
 from hodor_schemas import HodorError
 from hodor_schemas.files import write_text_atomic
 
+from .report import write_report
+from .representations import REPRESENTATIONS
+
 EVAL_SEED = 100_000
 """First seed of the evaluation episodes; recordings use seeds from 0, so no evaluation start was demonstrated."""
-
-REPRESENTATIONS: dict[str, dict[str, str]] = {
-    "hodor": {"levels": "scene,objects,parts", "objects": "task"},
-    "no-parts": {"levels": "scene,objects", "objects": "task"},
-    "scene-only": {"levels": "scene", "objects": "task"},
-    "no-task-conditioning": {"levels": "scene,objects,parts", "objects": "all"},
-}
 
 
 @dataclass(frozen=True)
@@ -192,8 +184,6 @@ def prepare_task(task: str, profile: Profile, out: Path, echo) -> tuple[Path, di
 def run_bench(profile: Profile, out: str | Path, echo=print) -> dict:
     """Everything the profile asks for; returns the results (also written to out/results.json)."""
     from tqdm import tqdm
-
-    from .report import write_report
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

@@ -15,6 +15,7 @@ from pathlib import Path
 
 from hodor_schemas.files import atomic_path, write_text_atomic
 
+from .representations import REPRESENTATIONS
 from .stats import detectable_difference, wilson_interval
 
 
@@ -79,8 +80,6 @@ def _fmt(cell: dict) -> str:
 
 
 def markdown(results: dict, profile, timings: dict, command: str) -> str:
-    from .bench import REPRESENTATIONS
-
     lines = [
         f"# Franka Kitchen bench, profile `{profile.name}`", "",
         f"Command: `{command}`", "",
@@ -118,8 +117,6 @@ def plot(results: dict, profile, path: Path) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from .bench import REPRESENTATIONS
 
     tasks, scenes = profile.tasks, profile.scenes
     fig, axes = plt.subplots(len(tasks), len(scenes), figsize=(4.2 * len(scenes), 3.4 * len(tasks)), squeeze=False, sharey=True)
