@@ -59,7 +59,7 @@ def eval_cmd(
         else:
             policies = [_load_policy(c, device) for c in checkpoints]
             tasks = [p["task"] for p in policies]
-            configs = [_kitchen_config(tasks[0], scene, sim=p["sim"]) for p in policies]
+            configs = [_kitchen_config(tasks[0], scene, policy=p["policy"]) for p in policies]
             if any(c != configs[0] for c in configs):
                 raise HodorError("the chained policies were trained with different cameras or image sizes")
             env_config = configs[0]
@@ -82,7 +82,7 @@ def eval_cmd(
         make_agent = ExpertAgent
     else:
         loaded = _load_policy(checkpoints[0], device, task)
-        env_config = _kitchen_config(task, scene, sim=loaded["sim"])
+        env_config = _kitchen_config(task, scene, policy=loaded["policy"])
         make_agent = lambda _env: loaded["agent"]  # noqa: E731
         stamp = loaded["stamp"]
         if loaded["task"] != task:
@@ -103,24 +103,17 @@ def eval_cmd(
 
 
 def _load_policy(checkpoint: Path, device: str, task: str | None = None) -> dict:
-    """A policy, its online encoder and agent, its recording's simulator record (camera, image size), and its stamp."""
-    from hodor_pre.online import OnlineEncoder
-    from hodor_sim.evaluate import PolicyAgent
-    from hodor_sim.objects import TASK_TEXT
+    """A policy loaded for evaluation (`hodor_sim.agents.PolicyCheckpoint`), its agent for `task` (default: the
+    trained task), and its stamp."""
+    from hodor_sim.agents import load_policy
     from hodor_train.checkpoint import resolve_checkpoint
-    from hodor_train.policy import HodorPolicy
 
-    dev = resolve_device(device)
-    policy = HodorPolicy.from_pretrained(checkpoint, device=dev)
+    policy = load_policy(checkpoint, resolve_device(device))
     meta = policy.metadata
-    sim = (meta.get("encoder") or {}).get("simulator")
-    if not sim:
-        raise HodorError(f"{checkpoint} was not trained on a simulator recording: `hodor eval` needs one made by `hodor sim record`")
-    agent = PolicyAgent(policy, OnlineEncoder(meta["encoder"], device=dev), TASK_TEXT[task or sim["task"]])
     return {
-        "task": sim["task"], "agent": agent, "sim": sim,
+        "task": policy.task, "agent": policy.agent(task), "policy": policy,
         "stamp": {"checkpoint": str(resolve_checkpoint(checkpoint)), "for_results": bool(meta.get("for_results")),
-                  "not_a_result": meta.get("not_a_result"), "trained_task": sim["task"]},
+                  "not_a_result": meta.get("not_a_result"), "trained_task": policy.task},
     }
 
 
@@ -137,13 +130,13 @@ def _write(out: Path, report: dict) -> None:
     write_text_atomic(out, json.dumps(report, indent=2))
 
 
-def _kitchen_config(task: str, scene: str, sim: dict | None = None, render: bool = True):
-    """The evaluation env: rendered as the policy's recording (`sim`) was, or, for the expert, with the defaults."""
+def _kitchen_config(task: str, scene: str, policy=None, render: bool = True):
+    """The evaluation env: rendered as the `policy`'s recording was, or, for the expert, with the defaults."""
     from hodor_sim.kitchen import KitchenConfig
 
     try:
-        if sim is not None:
-            return KitchenConfig.for_recording(sim, task, scene)
+        if policy is not None:
+            return policy.env_config(task, scene)
         return KitchenConfig(task=task, scene=scene, render=render, action_noise=0.0)
     except ValueError as exc:
         raise HodorError(str(exc)) from None

@@ -127,12 +127,8 @@ def train_job(run: Run, cache: str, out: str, profile: Profile) -> float:
 
 def eval_job(run: Run, out: str, profile: Profile) -> float:
     """Evaluate every periodic checkpoint of a run in every scene; writes the run's evaluation JSON."""
-    from hodor_pre.online import OnlineEncoder
-    from hodor_train.policy import HodorPolicy
-
-    from .evaluate import PolicyAgent, evaluate
-    from .kitchen import KitchenConfig
-    from .objects import TASK_TEXT
+    from .agents import load_policy
+    from .evaluate import evaluate
 
     target = run.eval_path(Path(out))
     if target.is_file():
@@ -142,13 +138,12 @@ def eval_job(run: Run, out: str, profile: Profile) -> float:
     encoder = None
     results: dict[str, dict] = {}
     for step in profile.checkpoint_steps:
-        policy = HodorPolicy.from_pretrained(folder / "checkpoints" / f"step-{step}")
-        meta = policy.metadata["encoder"]
-        encoder = encoder or OnlineEncoder(meta)  # the same cache, so the same encoder, for every checkpoint
+        # The same cache, so the same encoder, for every checkpoint: the first one's is passed on.
+        loaded = load_policy(folder / "checkpoints" / f"step-{step}", encoder=encoder)
+        encoder = loaded.encoder
         results[str(step)] = {}
         for scene in profile.scenes:
-            env_config = KitchenConfig.for_recording(meta["simulator"], run.task, scene)
-            result = evaluate(lambda _env: PolicyAgent(policy, encoder, TASK_TEXT[run.task]), env_config, profile.rollouts,
+            result = evaluate(lambda _env: loaded.agent(run.task), loaded.env_config(run.task, scene), profile.rollouts,
                               EVAL_SEED, max_steps=profile.max_steps)
             results[str(step)][scene] = result.as_dict()
     write_text_atomic(target, json.dumps({"run": asdict(run), "checkpoints": results}, indent=1))

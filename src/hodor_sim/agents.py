@@ -1,0 +1,65 @@
+"""A trained checkpoint as an evaluation agent: its policy, the online encoder that feeds it, and its env.
+
+`load_policy` is what `hodor eval` and the bench's evaluation jobs both load a checkpoint with. The bench
+evaluates several checkpoints of one run, trained on one cache, and passes the first one's encoder on to
+the next ones instead of building the same encoder again.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from hodor_pre.online import OnlineEncoder
+from hodor_schemas import HodorError
+from hodor_train.policy import HodorPolicy
+
+from .evaluate import PolicyAgent
+from .kitchen import KitchenConfig
+from .objects import TASK_TEXT
+
+
+@dataclass
+class PolicyCheckpoint:
+    """A policy loaded for closed-loop evaluation in the kitchen."""
+
+    policy: HodorPolicy
+    encoder: OnlineEncoder
+    """Builds the policy's slot trees from rendered frames, as precompute built its training cache."""
+    sim: dict
+    """The `simulator` record of the recording the policy was trained on (task, camera, image size, noise)."""
+
+    @property
+    def task(self) -> str:
+        """The task the policy was trained on."""
+        return self.sim["task"]
+
+    @property
+    def metadata(self) -> dict:
+        """The checkpoint's config.json besides the policy settings (encoder record, provenance, step, ...)."""
+        return self.policy.metadata
+
+    def agent(self, task: str | None = None) -> PolicyAgent:
+        """An agent that gives the policy `task`'s text (default: the trained task's)."""
+        return PolicyAgent(self.policy, self.encoder, TASK_TEXT[task or self.task])
+
+    def env_config(self, task: str | None = None, scene: str = "ind") -> KitchenConfig:
+        """The evaluation env of `task` (default: the trained task) in `scene`, rendered as the recording was."""
+        return KitchenConfig.for_recording(self.sim, task or self.task, scene)
+
+
+def load_policy(checkpoint: str | Path, device="cpu", encoder: OnlineEncoder | None = None) -> PolicyCheckpoint:
+    """Load a checkpoint folder, or a run folder (its last checkpoint), for evaluation on `device`.
+
+    The online encoder is built from the checkpoint's encoder record, unless `encoder` is given: one
+    already built for a checkpoint trained on the same cache (the caller vouches for that), which is
+    then shared. Raises a one-line HodorError for a policy not trained on a simulator recording.
+    """
+    policy = HodorPolicy.from_pretrained(checkpoint, device=device)
+    meta = policy.metadata
+    sim = (meta.get("encoder") or {}).get("simulator")
+    if not sim:
+        raise HodorError(f"{checkpoint} was not trained on a simulator recording: `hodor eval` needs one made by `hodor sim record`")
+    if encoder is None:
+        encoder = OnlineEncoder(meta["encoder"], device=device)
+    return PolicyCheckpoint(policy, encoder, sim)
