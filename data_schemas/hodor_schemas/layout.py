@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 import zarr
 
-from .errors import CacheError
+from .errors import CacheError, HodorError, InterruptedCacheError
 from .slots import BOX_DTYPE, FEATURE_DTYPE, PARENT_DTYPE  # noqa: F401  (kept importable from here)
 from .slots import SLOT_ARRAYS, SlotArray, array_path
 
@@ -83,14 +83,22 @@ class CacheSpec:
     """(h, w) at which object and part masks are stored for drawing."""
 
     def __post_init__(self) -> None:
-        if len(self.episodes) != len(self.lengths) or not self.episodes:
-            raise ValueError("episodes and lengths must be non-empty and of equal length")
-        if min(self.lengths) < 1:
-            raise ValueError("every episode needs at least one frame")
+        if len(self.episodes) != len(self.lengths):
+            raise ValueError("episodes and lengths must be of equal length")
+        if self.max_parts < 0 or self.state_dim < 0:  # PartRules checks --max-parts; a shape is never negative
+            raise ValueError(f"max_parts and state_dim must be >= 0, got {self.max_parts} and {self.state_dim}")
+        # The rest follows from the dataset and the options a user chose.
+        if not self.episodes:
+            raise HodorError("a cache needs at least one episode: select one or more of the dataset's episodes with --episodes")
+        empty = [ep for ep, n in zip(self.episodes, self.lengths) if n < 1]
+        if empty:
+            raise HodorError(f"episode {empty[0]} has no frames: leave it out with --episodes")
         if not self.cameras:
-            raise ValueError("a cache needs at least one camera")
-        if self.max_parts < 0 or self.action_dim < 1 or self.state_dim < 0:
-            raise ValueError("max_parts >= 0, action_dim >= 1 and state_dim >= 0 are required")
+            raise HodorError("a cache needs at least one camera: pass --cameras with one of the dataset's observation.images.* keys")
+        if min(self.mask_size) < 1:
+            raise HodorError(f"--mask-size {self.mask_size[0]} must be at least 1 (pixels of the stored masks)")
+        if self.action_dim < 1:
+            raise HodorError("the dataset's `action` feature has no dimensions: a behaviour-cloning cache needs actions")
 
     @property
     def num_frames(self) -> int:
@@ -170,7 +178,10 @@ def create_cache(path: str | Path, spec: CacheSpec, frames: FrameData, attrs: di
     T = spec.num_frames
     for name in ("episode_index", "frame_index", "timestamp", "action", "state"):
         if len(getattr(frames, name)) != T:
-            raise ValueError(f"frames.{name} has {len(getattr(frames, name))} rows, expected {T}")
+            raise HodorError(
+                f"the dataset's frame table has {len(getattr(frames, name))} rows of {name} but its episode metadata "
+                f"counts {T} frames: the dataset is inconsistent; re-record or re-convert it"
+            )
     root = zarr.open_group(str(path), mode="w", zarr_format=3)
 
     def put(name: str, data: np.ndarray, chunks: tuple[int, ...] | None = None) -> None:
@@ -224,7 +235,8 @@ def create_cache(path: str | Path, spec: CacheSpec, frames: FrameData, attrs: di
 def open_cache(path: str | Path, mode: str = "r", require_complete: bool = True) -> zarr.Group:
     """Open a cache and check that this code can read it.
 
-    Raises CacheError with a one-line message naming the problem and the fix.
+    Raises CacheError with a one-line message naming the problem and the fix; InterruptedCacheError (a
+    CacheError) for a cache whose creation was interrupted, which can be created again from scratch.
     """
     path = Path(path)
     if not path.exists():
@@ -242,7 +254,7 @@ def open_cache(path: str | Path, mode: str = "r", require_complete: bool = True)
             "re-run hodor precompute to rebuild it"
         )
     if not root.attrs.get("layout_complete", False):
-        raise CacheError(f"{path} was interrupted while being created: re-run the same hodor precompute command")
+        raise InterruptedCacheError(f"{path} was interrupted while being created: re-run the same hodor precompute command")
     if require_complete:
         done = root["episodes/done"][:]
         if not done.all():
