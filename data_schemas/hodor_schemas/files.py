@@ -1,4 +1,5 @@
-"""Writing output files so that an interrupted run never leaves a partial one where a finished one belongs.
+"""Writing output files so that an interrupted run never leaves a partial one where a finished one belongs, and
+reading the toolkit's own JSON files back.
 
 Every output of the toolkit (results, reports, plots, drawings, videos, checkpoint folders) is written under a
 temporary name beside its destination and moved into place only once complete.
@@ -13,6 +14,8 @@ import shutil
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
+
+from .errors import HodorError, describe
 
 
 @contextlib.contextmanager
@@ -29,6 +32,20 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
+
+
+@contextlib.contextmanager
+def writable(option: str, path: str | Path) -> Iterator[None]:
+    """A destination the user cannot write to (a file where a folder should be, no permission), met by the
+    writes inside the block, as a one-line HodorError naming the option that gave it."""
+    try:
+        yield
+    except IsADirectoryError:
+        raise HodorError(f"cannot write {option} {path}: it is a folder; pass a file path") from None
+    except (FileExistsError, NotADirectoryError):  # mkdir of its folder, or a write through it, met a file
+        raise HodorError(f"cannot write {option} {path}: a file stands where one of its folders should be; pass a path in a folder") from None
+    except PermissionError:
+        raise HodorError(f"cannot write {option} {path}: permission denied; pass a path in a folder you can write to") from None
 
 
 def write_text_atomic(path: str | Path, text: str) -> None:
@@ -49,3 +66,17 @@ def replace_dir(tmp: str | Path, dest: str | Path) -> None:
     tmp.rename(dest)
     if old.exists():
         shutil.rmtree(old)
+
+
+def read_json(path: str | Path, fix: str) -> Any:
+    """The JSON value in `path`; a file that is missing or not JSON (damaged, truncated, hand-edited) is a
+    one-line HodorError that ends in `fix`."""
+    path = Path(path)
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise HodorError(f"{path} does not exist: {fix}") from None
+    except OSError as exc:  # a folder, no permission
+        raise HodorError(f"{path} cannot be read ({describe(exc, 80)}): {fix}") from None
+    except ValueError as exc:  # JSONDecodeError, UnicodeDecodeError
+        raise HodorError(f"{path} is not valid JSON ({describe(exc, 80)}): {fix}") from None

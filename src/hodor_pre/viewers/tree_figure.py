@@ -12,14 +12,13 @@ This module reads the frames (`FrameSource`) and writes the pictures: PNG or JPG
 
 from __future__ import annotations
 
-import contextlib
 from pathlib import Path
 
 import cv2
 import numpy as np
 
 from hodor_schemas import HodorError
-from hodor_schemas.files import atomic_path
+from hodor_schemas.files import atomic_path, writable
 
 from .cache_summary import NOT_A_RESULT, CacheView
 from .drawing import Canvas
@@ -91,19 +90,6 @@ def write_video(path: Path, painter: FramePainter, source: FrameSource, frames: 
     return write_mp4(path, drawn(), fps)
 
 
-@contextlib.contextmanager
-def _writable(option: str, path: Path):
-    """A destination the user cannot write to (a file where a folder should be, no permission) as a one-line error."""
-    try:
-        yield
-    except IsADirectoryError:
-        raise HodorError(f"cannot write {option} {path}: it is a folder; pass a file path") from None
-    except (FileExistsError, NotADirectoryError):  # mkdir of its folder, or a write through it, met a file
-        raise HodorError(f"cannot write {option} {path}: a file stands where one of its folders should be; pass a path in a folder") from None
-    except PermissionError:
-        raise HodorError(f"cannot write {option} {path}: permission denied; pass a path in a folder you can write to") from None
-
-
 def parse_frames(spec: str, length: int) -> list[int]:
     """'a:b' (stop exclusive, either end may be left out) -> frames a..b-1 of an episode of `length` frames."""
     try:
@@ -152,18 +138,18 @@ def inspect_tree(
         picks = sorted(set(np.linspace(run[0], run[-1], min(count, len(run))).round().astype(int).tolist()))
         painter = FramePainter(view, slots, SHEET_FIT)
         images = {cam: source.frames(cam, picks) for cam in cameras}
-        with _writable("--out", out):
+        with writable("--out", out):
             h, w = write_png(out, sheet(painter, picks, images))
         written.append(f"wrote {out} ({w}x{h}): contact sheet of episode {episode}, frames {', '.join(map(str, picks))}")
     elif out is not None:
         painter = FramePainter(view, slots)
         images = {cam: source.frames(cam, [frame])[0] for cam in cameras}
-        with _writable("--out", out):
+        with writable("--out", out):
             h, w = write_png(out, painter.frame(frame, images))
         written.append(f"wrote {out} ({w}x{h}): episode {episode}, frame {frame}")
     if video is not None:
         rate = fps or float((view.attrs.get("dataset") or {}).get("fps") or 10)
-        with _writable("--video", video):
+        with writable("--video", video):
             n = write_video(video, FramePainter(view, slots), source, run, rate)
         written.append(f"wrote {video}: episode {episode}, frames {run[0]}:{run[-1] + 1} ({n} frames at {rate:g} fps)")
     if not view.for_results:
