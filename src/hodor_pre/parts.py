@@ -14,6 +14,8 @@ from dataclasses import dataclass
 
 import torch
 
+from hodor_schemas import HodorError
+
 
 @dataclass(frozen=True)
 class PartRules:
@@ -25,8 +27,12 @@ class PartRules:
     """M: part slots per object."""
 
     def __post_init__(self) -> None:
-        if not 0 <= self.inside < 1 or not 0 < self.same_iou <= 1 or self.max_parts < 0:
-            raise ValueError("need 0 <= inside < 1, 0 < same_iou <= 1 and max_parts >= 0")
+        if not 0 <= self.inside < 1:
+            raise HodorError(f"--part-inside {self.inside:g} must be in [0, 1): the fraction of a part that lies inside its object")
+        if not 0 < self.same_iou <= 1:
+            raise HodorError(f"part rule same_iou {self.same_iou:g} must be in (0, 1]")
+        if self.max_parts < 0:
+            raise HodorError(f"--max-parts {self.max_parts} must be 0 (no part slots) or more")
 
 
 @dataclass

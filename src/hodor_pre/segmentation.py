@@ -98,8 +98,10 @@ class AutoMaskConfig:
     box_nms_thresh: float = 0.7
 
     def __post_init__(self) -> None:
-        if self.points_per_side < 1 or self.points_per_batch < 1:
-            raise ValueError("points_per_side and points_per_batch must be positive")
+        if self.points_per_side < 1:
+            raise HodorError(f"--points-per-side {self.points_per_side} must be at least 1")
+        if self.points_per_batch < 1:
+            raise HodorError(f"automatic-mask points_per_batch {self.points_per_batch} must be at least 1")
 
 
 @dataclass

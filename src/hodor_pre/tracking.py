@@ -23,6 +23,8 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 
+from hodor_schemas import HodorError
+
 
 @dataclass
 class TrackerConfig:
@@ -46,18 +48,15 @@ class TrackerConfig:
     spread thin over the frame instead of staying on one region."""
 
     def __post_init__(self):
-        if self.topk < 1:
-            raise ValueError(f"topk must be >= 1, got {self.topk}")
-        if self.radius < 0:
-            raise ValueError(f"radius must be >= 0, got {self.radius}")
-        if self.n_last_frames < 0:
-            raise ValueError(f"n_last_frames must be >= 0, got {self.n_last_frames}")
-        if self.temperature <= 0:
-            raise ValueError(f"temperature must be > 0, got {self.temperature}")
-        if not 0 <= self.min_area_ratio <= 1:
-            raise ValueError(f"min_area_ratio must be in [0, 1], got {self.min_area_ratio}")
-        if not 0 <= self.min_confidence <= 1:
-            raise ValueError(f"min_confidence must be in [0, 1], got {self.min_confidence}")
+        checks = (
+            ("topk", self.topk >= 1, ">= 1"), ("radius", self.radius >= 0, ">= 0"),
+            ("n_last_frames", self.n_last_frames >= 0, ">= 0"), ("temperature", self.temperature > 0, "> 0"),
+            ("min_area_ratio", 0 <= self.min_area_ratio <= 1, "in [0, 1]"),
+            ("min_confidence", 0 <= self.min_confidence <= 1, "in [0, 1]"),
+        )
+        for name, ok, rule in checks:
+            if not ok:
+                raise HodorError(f"tracker setting {name} must be {rule}, got {getattr(self, name)}")
 
 
 def _window(gh: int, gw: int, radius: int) -> torch.Tensor:

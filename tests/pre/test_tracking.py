@@ -12,6 +12,7 @@ import torch
 import torch.nn.functional as F
 
 from hodor_pre.tracking import LabelPropagationTracker, TrackerConfig, mask_iou
+from hodor_schemas import HodorError
 
 GRID, DIM, NOISE = 16, 32, 0.3
 
@@ -173,5 +174,5 @@ def test_outputs_shapes_dtype_determinism_and_initially_invalid_objects():
      ("min_confidence", -0.1)],
 )
 def test_config_validation(field, value):
-    with pytest.raises(ValueError):
+    with pytest.raises(HodorError, match=field):
         TrackerConfig(**{field: value})
