@@ -106,6 +106,8 @@ def _mobilenet_checkpoint():
 
 def load_backbone(name: str, device: str, input_size: tuple[int, int], seed: int = 0) -> Backbone:
     """`facebook/dinov2-*` (hub id or local dir), `mobilenet_v2-imagenet`, or `tiny-random` (a small DINOv2)."""
+    if min(input_size) < 1:
+        raise HodorError(f"--input-size {input_size[0]} must be positive (for example 224)")
     if name == MOBILENET_V2:
         import torchvision
 

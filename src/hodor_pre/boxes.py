@@ -10,12 +10,12 @@ without a box is not found on that episode's first frame (an invalid slot).
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 
 from hodor_schemas import HodorError
+from hodor_schemas.files import read_json
 
 
 class BoxAnnotations:
@@ -25,17 +25,15 @@ class BoxAnnotations:
     @classmethod
     def load(cls, path: str | Path) -> "BoxAnnotations":
         path = Path(path)
+        table = read_json(path, "pass --boxes a JSON file of first-frame boxes (its format: hodor_pre/boxes.py)")
         try:
-            table = json.loads(path.read_text())
-        except FileNotFoundError:
-            raise HodorError(f"boxes file {path} does not exist") from None
-        except json.JSONDecodeError as exc:
-            raise HodorError(f"boxes file {path} is not valid JSON (line {exc.lineno}): see `hodor precompute --help`") from None
-        for ep, cams in table.items():
-            for cam, boxes in (cams or {}).items():
-                for name, box in (boxes or {}).items():
-                    if len(box) != 4 or not all(0 <= v <= 1 for v in box) or box[2] <= box[0] or box[3] <= box[1]:
-                        raise HodorError(f"box of {name!r} (episode {ep}, camera {cam}) in {path} must be [x0, y0, x1, y1] fractions with x0 < x1, y0 < y1")
+            for ep, cams in table.items():
+                for cam, boxes in (cams or {}).items():
+                    for name, box in (boxes or {}).items():
+                        if len(box) != 4 or not all(0 <= v <= 1 for v in box) or box[2] <= box[0] or box[3] <= box[1]:
+                            raise HodorError(f"box of {name!r} (episode {ep}, camera {cam}) in {path} must be [x0, y0, x1, y1] fractions with x0 < x1, y0 < y1")
+        except (AttributeError, TypeError):  # a list or a number where the format has an object or a box
+            raise HodorError(f"boxes file {path} must map episode -> camera -> entity -> [x0, y0, x1, y1], with '*' for any episode or camera (see hodor_pre/boxes.py)") from None
         return cls(table)
 
     def boxes(self, episode: int, camera: str, entities: list[str], frame_size: tuple[int, int]) -> np.ndarray:

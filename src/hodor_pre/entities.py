@@ -291,8 +291,10 @@ class LLMEntityExtractor:
     ) -> LLMEntityExtractor:
         from transformers import AutoModelForCausalLM, AutoTokenizer
 
-        tokenizer = AutoTokenizer.from_pretrained(model_id_or_path)
-        model = AutoModelForCausalLM.from_pretrained(model_id_or_path).to(device).eval()
+        from .models import hf_from_pretrained
+
+        tokenizer = hf_from_pretrained(AutoTokenizer, model_id_or_path, "entity model tokenizer")
+        model = hf_from_pretrained(AutoModelForCausalLM, model_id_or_path, "entity model").to(device).eval()
         return cls(TransformersGenerator(model, tokenizer, device, max_new_tokens))
 
     def __call__(self, task: str) -> list[str]:

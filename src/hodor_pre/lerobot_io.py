@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from hodor_schemas import FrameData, HodorError
+from hodor_schemas.errors import describe
 
 CONVERTER = "python -m lerobot.scripts.convert_dataset_v21_to_v30"
 
@@ -79,8 +80,8 @@ def _check_local(root: Path) -> None:
         raise HodorError(f"{root} is not a LeRobot dataset (no meta/info.json): point --dataset at a dataset folder")
     try:
         version = json.loads(info_path.read_text())["codebase_version"]
-    except (json.JSONDecodeError, KeyError):
-        raise HodorError(f"{info_path} is not a valid LeRobot info.json (no codebase_version)") from None
+    except (ValueError, KeyError, TypeError):  # not JSON (JSONDecodeError, UnicodeDecodeError), or no such key
+        raise HodorError(f"{info_path} is not a valid LeRobot info.json (no codebase_version): point --dataset at a LeRobot dataset folder") from None
     if not str(version).startswith("v3"):
         raise HodorError(
             f"{root} is a LeRobot {version} dataset; hodor reads v3.0: convert it with "
@@ -105,12 +106,7 @@ def open_lerobot(dataset: str, root: str | Path | None, episodes: list[int] | No
             _check_local(root_path)
     else:
         raise HodorError(f"dataset {dataset!r} does not exist: pass a LeRobot dataset folder, or a hub repo id with --root DIR")
-    try:
-        meta = LeRobotDatasetMetadata(repo_id, root=root_path)
-    except HodorError:
-        raise
-    except Exception as exc:
-        raise HodorError(f"cannot open dataset {dataset!r} ({type(exc).__name__}: {str(exc).splitlines()[0][:150]})") from None
+    meta = _lerobot(dataset, lambda: LeRobotDatasetMetadata(repo_id, root=root_path))
 
     available = list(range(meta.total_episodes))
     if episodes is None:
@@ -118,6 +114,8 @@ def open_lerobot(dataset: str, root: str | Path | None, episodes: list[int] | No
     bad = sorted(set(episodes) - set(available))
     if bad:
         raise HodorError(f"episodes {bad} are not in {dataset} (it has episodes 0-{meta.total_episodes - 1})")
+    if not episodes:
+        raise HodorError(f"--episodes selects no episode: name one or more of {dataset}'s episodes 0-{meta.total_episodes - 1}, like 0,2,5-7")
     all_cameras = list(meta.camera_keys)
     if not all_cameras:
         raise HodorError(f"{dataset} has no camera features (observation.images.*)")
@@ -127,8 +125,22 @@ def open_lerobot(dataset: str, root: str | Path | None, episodes: list[int] | No
         raise HodorError(f"unknown camera {unknown[0]!r}: {dataset} has cameras {', '.join(all_cameras)}")
     if "action" not in meta.features:
         raise HodorError(f"{dataset} has no `action` feature: a behaviour-cloning cache needs actions")
-    ds = LeRobotDataset(repo_id, root=root_path, episodes=episodes, video_backend="pyav")
+    ds = _lerobot(dataset, lambda: LeRobotDataset(repo_id, root=root_path, episodes=episodes, video_backend="pyav"))
     return LeRobotSource(dataset=ds, repo_id=repo_id, root=root_path, episodes=episodes, cameras=cameras)
+
+
+def _lerobot(dataset: str, open_with):
+    """`open_with()`, a lerobot call that reads (or fetches) the dataset, with its failures as one-line errors:
+    damaged or missing files, a hub that cannot be reached, a repo id that does not exist."""
+    try:
+        return open_with()
+    except HodorError:
+        raise
+    except Exception as exc:
+        raise HodorError(
+            f"cannot open dataset {dataset!r} ({describe(exc)}): check that it is a complete LeRobot v3.0 dataset "
+            "(for a hub repo id, that it exists and the hub is reachable)"
+        ) from None
 
 
 def episode_task(src: LeRobotSource, episode: int) -> str:
@@ -185,7 +197,7 @@ def decode_frames(src: LeRobotSource, episode: int, camera: str, timestamps: np.
         except Exception as exc:
             raise HodorError(
                 f"the {camera} video of episode {episode} ({path.name}) cannot be decoded "
-                f"({type(exc).__name__}: {str(exc).splitlines()[0][:120]}): re-encode or re-record that episode"
+                f"({describe(exc, 120)}): re-encode or re-record that episode"
             ) from None
         return frames.permute(0, 2, 3, 1).numpy()
     start, stop = episode_rows(src, episode)

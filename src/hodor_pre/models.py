@@ -15,6 +15,7 @@ from pathlib import Path
 import torch
 
 from hodor_schemas import HodorError
+from hodor_schemas.errors import describe
 
 TINY = "tiny-random"
 
@@ -59,7 +60,7 @@ def hf_from_pretrained(cls, name: str, what: str, **kwargs):
         return cls.from_pretrained(name, **kwargs)
     except (OSError, ValueError) as exc:
         raise HodorError(
-            f"cannot load {what} {name!r} ({str(exc).splitlines()[0][:160]}): "
+            f"cannot load {what} {name!r} ({describe(exc, 160)}): "
             "pass a local directory with the weights, or run where the Hugging Face hub is reachable"
         ) from None
 

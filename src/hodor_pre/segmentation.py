@@ -18,6 +18,7 @@ import numpy as np
 import torch
 
 from hodor_schemas import HodorError
+from hodor_schemas.errors import describe
 
 from .models import TINY, Provenance, build_tiny, file_sha256, model_dir
 
@@ -81,7 +82,13 @@ def load_sam(name: str, device: str, seed: int = 0):
     model_type, path = resolve_sam_checkpoint(name)
     # segment-anything's builder calls torch.load without map_location; build empty and load here instead.
     sam = sam_model_registry[model_type](checkpoint=None)
-    sam.load_state_dict(torch.load(path, map_location="cpu", weights_only=True))
+    try:
+        sam.load_state_dict(torch.load(path, map_location="cpu", weights_only=True))
+    except Exception as exc:  # not a checkpoint, damaged, or another model's weights
+        raise HodorError(
+            f"SAM checkpoint {path} cannot be loaded as SAM {model_type} ({describe(exc)}): "
+            "pass an official segment-anything checkpoint (vit_b, vit_l, vit_h) under its official file name"
+        ) from None
     return sam.to(device).eval(), Provenance(id=f"sam-{model_type}", sha256=file_sha256(path))
 
 
