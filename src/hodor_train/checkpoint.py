@@ -16,7 +16,6 @@ complete (hodor_schemas.files.replace_dir); JSON files are written atomically (w
 
 from __future__ import annotations
 
-import json
 import random
 from pathlib import Path
 from typing import Any
@@ -26,11 +25,14 @@ import torch
 from safetensors.torch import load_file, save_file
 
 from hodor_schemas import HodorError
-from hodor_schemas.files import write_json_atomic
+from hodor_schemas.errors import describe
+from hodor_schemas.files import read_json, write_json_atomic
 
 MODEL_NAME = "model.safetensors"
 CONFIG_NAME = "config.json"
 TRAINING_STATE = "training_state"
+DAMAGED = "the checkpoint is damaged; pass another one of the run (checkpoints/step-N) or train it again"
+"""The fix of every error about a checkpoint file that exists but cannot be read."""
 
 
 def resolve_checkpoint(path: str | Path) -> Path:
@@ -42,6 +44,26 @@ def resolve_checkpoint(path: str | Path) -> Path:
     if not path.exists():
         raise HodorError(f"checkpoint {path} does not exist: pass a run folder (hodor train --out) or one of its checkpoints/*")
     raise HodorError(f"{path} holds no {MODEL_NAME} + {CONFIG_NAME}, nor checkpoints/last/: pass a run folder or a checkpoint folder")
+
+
+def read_tensors(path: Path) -> dict[str, torch.Tensor]:
+    """A safetensors file's tensors; a missing or damaged file is a one-line HodorError."""
+    try:
+        return load_file(str(path))
+    except Exception as exc:  # FileNotFoundError, SafetensorError (truncated or not safetensors)
+        raise HodorError(f"{path} cannot be read ({describe(exc, 100)}): {DAMAGED}") from None
+
+
+def load_weights(module: torch.nn.Module, path: Path) -> None:
+    """Load a checkpoint's weights into `module`; weights of another architecture are a one-line HodorError."""
+    tensors = read_tensors(path)
+    try:
+        module.load_state_dict(tensors)
+    except RuntimeError as exc:  # missing, unexpected or differently shaped tensors
+        raise HodorError(
+            f"{path} holds the weights of another policy ({describe(exc, 100)}): its {CONFIG_NAME} and {MODEL_NAME} "
+            "come from different checkpoints; pass a checkpoint folder as training wrote it"
+        ) from None
 
 
 def save_training_state(folder: Path, step: int, optimizer: torch.optim.Optimizer, loop: dict[str, Any]) -> None:
@@ -68,8 +90,8 @@ def load_training_state(folder: Path, optimizer: torch.optim.Optimizer) -> tuple
     """Restore the optimizer and the RNGs saved by save_training_state; returns (step, loop state)."""
     if not (folder / "state.json").is_file():
         raise HodorError(f"{folder} is missing: the run cannot be resumed; start it again with --overwrite")
-    meta = json.loads((folder / "state.json").read_text())
-    tensors = load_file(str(folder / "state.safetensors"))
+    meta = read_json(folder / "state.json", DAMAGED)
+    tensors = read_tensors(folder / "state.safetensors")
     state: dict[int, dict[str, torch.Tensor]] = {}
     for key, value in tensors.items():
         kind, *rest = key.split(".")

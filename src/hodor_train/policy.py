@@ -10,7 +10,6 @@ with invalid and padded slots masked out, and an MLP head maps the result to H f
 
 from __future__ import annotations
 
-import json
 from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,15 +18,15 @@ from typing import Any
 import numpy as np
 import torch
 import torch.nn.functional as F
-from safetensors.torch import load_file, save_file
+from safetensors.torch import save_file
 from torch import nn
 
 from hodor_schemas import HodorError, SlotTree
-from hodor_schemas.files import write_json_atomic
+from hodor_schemas.files import read_json, write_json_atomic
 from hodor_schemas.slots import LEVEL_FIELDS, SLOT_FIELDS
 
 from .batch import Batch
-from .checkpoint import CONFIG_NAME, MODEL_NAME, resolve_checkpoint
+from .checkpoint import CONFIG_NAME, DAMAGED, MODEL_NAME, load_weights, resolve_checkpoint
 from .config import PolicyConfig
 from .normalize import Normalizer
 
@@ -323,10 +322,10 @@ class HodorPolicy(nn.Module):
         The rest of config.json (encoder settings, provenance, training step, ...) is kept in `.metadata`.
         """
         folder = resolve_checkpoint(path)
-        meta = json.loads((folder / CONFIG_NAME).read_text())
-        if meta.get("format") != "hodor-policy" or meta.get("format_version") != 1:
-            raise HodorError(f"{folder / CONFIG_NAME} is not a version-1 hodor policy config")
+        meta = read_json(folder / CONFIG_NAME, DAMAGED)
+        if not isinstance(meta, dict) or meta.get("format") != "hodor-policy" or meta.get("format_version") != 1:
+            raise HodorError(f"{folder / CONFIG_NAME} is not a version-1 hodor policy config: pass a checkpoint written by hodor train")
         policy = cls(PolicyConfig.from_dict(meta.pop("policy")))
-        policy.load_state_dict(load_file(str(folder / MODEL_NAME)))
+        load_weights(policy, folder / MODEL_NAME)
         policy.metadata = {k: v for k, v in meta.items() if k not in ("format", "format_version")}
         return policy.to(device).eval()
