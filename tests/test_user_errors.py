@@ -1,0 +1,97 @@
+"""What a user can get wrong leaves the library as a HodorError: the CLI prints it as one line and exits 2
+(any other exception exits 1), and callers decide by the error's type, never by its message."""
+
+import json
+
+import pytest
+import zarr
+
+from hodor_schemas import CacheError, HodorError, InterruptedCacheError, open_cache
+from hodor_schemas.synthetic import make_synthetic_cache
+
+WRIST = "observation.images.wrist"
+PRECOMPUTE = ["--preset", "tiny-random", "--objects", "red block", "--episodes", "1", "--cameras", WRIST]
+
+
+def user_error(result, *needles) -> str:
+    """The single `error:` line of a command that failed with a HodorError (exit code 2)."""
+    code, _, err = result
+    lines = err.strip().splitlines()
+    assert code == 2 and len(lines) == 1 and lines[0].startswith("error: ") and "Traceback" not in err, err
+    for needle in needles:
+        assert needle in lines[0], lines[0]
+    return lines[0]
+
+
+@pytest.mark.parametrize(
+    "option, value, needle",
+    [
+        ("--device", "tpu:x", "--device 'tpu:x' is not a device"),
+        ("--episodes", "5-3", "--episodes selects no episode"),
+        ("--max-parts", "-1", "--max-parts -1"),
+        ("--part-inside", "1.5", "--part-inside 1.5"),
+        ("--points-per-side", "0", "--points-per-side 0"),
+        ("--input-size", "0", "--input-size 0"),
+        ("--mask-size", "0", "--mask-size 0"),
+    ],
+)
+def test_bad_precompute_option_is_a_one_line_user_error(cli, toy_dataset, tmp_path, option, value, needle):
+    out = tmp_path / "c.zarr"
+    user_error(cli("precompute", "--dataset", toy_dataset, "--out", out, *PRECOMPUTE, option, value), needle)
+    assert not out.exists()
+
+
+def test_unreadable_model_files_are_user_errors(cli, toy_dataset, tmp_path):
+    sam = tmp_path / "sam_vit_b_01ec64.pth"
+    sam.write_bytes(b"not a checkpoint")
+    run = ("precompute", "--dataset", toy_dataset, "--out", tmp_path / "c.zarr")
+    user_error(cli(*run, *PRECOMPUTE, "--sam", sam), "SAM checkpoint", "official segment-anything checkpoint")
+    user_error(cli(*run, "--preset", "tiny-random", "--entity-model", tmp_path / "no-model"), "cannot load entity model")
+    user_error(cli(*run, *PRECOMPUTE, "--boxes", tmp_path), "cannot be read", "--boxes")
+    (tmp_path / "boxes.json").write_text("[1, 2]")
+    user_error(cli(*run, *PRECOMPUTE, "--boxes", tmp_path / "boxes.json"), "must map episode -> camera -> entity")
+
+
+def test_damaged_checkpoint_is_a_user_error(cli, tmp_path):
+    folder = tmp_path / "ckpt"
+    folder.mkdir()
+    (folder / "model.safetensors").write_bytes(b"\0" * 16)
+    (folder / "config.json").write_text('{"format": "hodor-policy", ')  # cut off while copying
+    user_error(cli("eval", "--checkpoint", folder, "--task", "microwave", "--out", tmp_path / "r.json"),
+               "config.json is not valid JSON", "checkpoint is damaged")
+
+
+def test_train_on_an_unknown_device_is_a_user_error(cli, tmp_path):
+    cache = make_synthetic_cache(tmp_path / "c.zarr", lengths=(3, 2))
+    user_error(cli("train", "--cache", cache, "--out", tmp_path / "run", "--device", "cuda:x"), "--device 'cuda:x'")
+
+
+def test_weights_of_another_policy_are_a_user_error(tmp_path):
+    from hodor_schemas import spec_from_cache
+    from hodor_train.config import policy_config_for_cache
+    from hodor_train.policy import HodorPolicy
+
+    spec = spec_from_cache(open_cache(make_synthetic_cache(tmp_path / "c.zarr", lengths=(3, 2))))
+    small, large = (HodorPolicy(policy_config_for_cache(spec, width=w, heads=2, head_hidden=(32,))) for w in (32, 64))
+    small.save_pretrained(tmp_path / "a")
+    large.save_pretrained(tmp_path / "b")
+    (tmp_path / "b" / "model.safetensors").replace(tmp_path / "a" / "model.safetensors")
+    with pytest.raises(HodorError, match="holds the weights of another policy") as err:
+        HodorPolicy.from_pretrained(tmp_path / "a")
+    assert "\n" not in str(err.value)
+    (tmp_path / "a" / "model.safetensors").write_bytes(b"truncated")
+    with pytest.raises(HodorError, match="cannot be read .*checkpoint is damaged"):
+        HodorPolicy.from_pretrained(tmp_path / "a")
+
+
+def test_an_interrupted_cache_has_its_own_type(tmp_path):
+    cache = make_synthetic_cache(tmp_path / "c.zarr", lengths=(3, 2))
+    zarr.open_group(str(cache), mode="r+").attrs["layout_complete"] = False
+    with pytest.raises(InterruptedCacheError, match="interrupted while being created") as err:
+        open_cache(cache, require_complete=False)
+    assert isinstance(err.value, CacheError)  # callers that catch CacheError keep working
+    zarr.open_group(str(cache), mode="r+").attrs["layout_complete"] = True
+    (cache / "zarr.json").write_text(json.dumps({"not": "zarr"}))
+    with pytest.raises(CacheError) as err:
+        open_cache(cache)
+    assert not isinstance(err.value, InterruptedCacheError)
