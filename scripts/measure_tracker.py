@@ -42,7 +42,8 @@ from hodor_pre.models import MOBILENET_V2
 from hodor_pre.tracking import LabelPropagationTracker, TrackerConfig, mask_iou
 from hodor_sim.kitchen import TASKS, CameraConfig, KitchenEnv
 from hodor_sim.objects import KITCHEN_OBJECTS, KitchenMasks
-from hodor_sim.record import RecordConfig, read_sim_meta, record
+from hodor_sim.record import RecordConfig, record
+from hodor_sim.replay import KitchenReplay
 
 DEFAULT = "default"
 
@@ -150,7 +151,7 @@ def markdown(rows: list[dict]) -> str:
 
 def measure(args, datasets: list[Path], configs: list[tuple[str, TrackerConfig]]) -> list[dict]:
     backbones = {size: load_backbone(MOBILENET_V2, "cpu", (size, size)) for size in args.input_size}
-    metas = [read_sim_meta(path) for path in datasets]
+    metas = [KitchenReplay.read_recording(path) for path in datasets]  # recorded above
     tallies: dict[tuple, Tally] = defaultdict(Tally)
     bar = tqdm(total=sum(len(m["episode_steps"]) for m in metas), unit="episode", desc="track", dynamic_ncols=True)
     for path, meta in zip(datasets, metas):

@@ -112,6 +112,23 @@ class CacheSpec:
     def num_parts(self) -> int:
         return len(self.entities) * self.max_parts
 
+    def layout_attrs(self) -> dict[str, Any]:
+        """The root attributes that describe the per-camera arrays (also fields of the encoder record)."""
+        return {
+            "schema_version": SCHEMA_VERSION,
+            "cameras": [c.key for c in self.cameras],
+            "entities": list(self.entities),
+            "max_parts": self.max_parts,
+            "mask_size": list(self.mask_size),
+            "feature_dims": {
+                c.key: {
+                    "scene": c.scene_dim, "slot": c.slot_dim, "image_size": list(c.image_size),
+                    "dense_grid": list(c.dense_grid) if c.dense_grid else None,
+                }
+                for c in self.cameras
+            },
+        }
+
 
 @dataclass
 class FrameData:
@@ -211,23 +228,7 @@ def create_cache(path: str | Path, spec: CacheSpec, frames: FrameData, attrs: di
                 chunks=_per_frame_chunk(shape), fill_value=a.fill_value,
             )
 
-    root.attrs.update(
-        {
-            **attrs,
-            "schema_version": SCHEMA_VERSION,
-            "cameras": [c.key for c in spec.cameras],
-            "entities": list(spec.entities),
-            "max_parts": spec.max_parts,
-            "mask_size": list(spec.mask_size),
-            "feature_dims": {
-                c.key: {
-                    "scene": c.scene_dim, "slot": c.slot_dim, "image_size": list(c.image_size),
-                    "dense_grid": list(c.dense_grid) if c.dense_grid else None,
-                }
-                for c in spec.cameras
-            },
-        }
-    )
+    root.attrs.update({**attrs, **spec.layout_attrs()})
     root.attrs["layout_complete"] = True
     return root
 

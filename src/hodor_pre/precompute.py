@@ -18,31 +18,20 @@ import numpy as np
 import torch
 import zarr
 
-from hodor_schemas import CacheError, CacheSpec, CameraSpec, HodorError, create_cache, episode_rows, open_cache, pack_cache, write_tree
+from hodor_schemas import (
+    CacheError, CacheSpec, CameraSpec, EncoderRecord, HodorError, create_cache, episode_rows, field_path, open_cache, pack_cache,
+    write_tree,
+)
 
 from . import lerobot_io
-from .backbone import load_backbone
 from .boxes import BoxAnnotations
 from .config import PrecomputeConfig, fingerprint_of
-from .detection import load_detector
-from .encoder import EpisodeStart, SlotTreeEncoder, StageTimer
-from .entities import LLMEntityExtractor, dataset_entities, extract_entities, slot_validity
-from .segmentation import FrameSegmenter, load_sam
-from .sim_source import SIM_STATE, SimulatorSource
-from .sources import SamTrackSource
+from .encoder import EpisodeStart
+from .entities import dataset_entities, slot_validity
+from .pipeline import EntityPlan, Pipeline, make_extractor
+from .replay import STATE_KEY, Replay, find_recording, open_replay
 
 ALL_OBJECTS = "all"
-
-
-@dataclass
-class EntityPlan:
-    """Slot order for the dataset and, per episode, which slots its task involves."""
-
-    entities: list[str]
-    active: dict[int, np.ndarray]  # episode -> (K,) bool
-    mode: str = "task"
-    """`task` (named from each task's text), `named` (--objects a,b) or `all` (no task conditioning: every
-    simulator object, or with SAM masks every object SAM proposes on the first frame)."""
 
 
 @dataclass
@@ -58,16 +47,9 @@ class Summary:
     warnings: list[str] = field(default_factory=list)
 
 
-def make_extractor(cfg: PrecomputeConfig):
-    """The entity extractor the settings name: the built-in rules, or an LLM with the paper's prompt."""
-    return LLMEntityExtractor.from_pretrained(cfg.entity_model, device=cfg.device) if cfg.entity_model else extract_entities
-
-
-def plan_entities(src: lerobot_io.LeRobotSource, cfg: PrecomputeConfig) -> EntityPlan:
+def plan_entities(src: lerobot_io.LeRobotSource, cfg: PrecomputeConfig, replay: Replay | None = None) -> EntityPlan:
     if cfg.objects == ALL_OBJECTS and cfg.masks == "simulator":
-        from hodor_sim.objects import KITCHEN_OBJECTS
-
-        entities = list(KITCHEN_OBJECTS)  # every simulator object, in its fixed order
+        entities = replay.all_objects()  # every simulator object, in its fixed order
         return EntityPlan(entities, {ep: np.ones(len(entities), bool) for ep in src.episodes}, mode="all")
     if cfg.objects == ALL_OBJECTS:
         entities = [f"object {i + 1}" for i in range(cfg.max_objects)]
@@ -95,65 +77,20 @@ def _frame_size(src: lerobot_io.LeRobotSource, camera: str) -> tuple[int, int]:
     return int(shape[0]), int(shape[1])
 
 
-class Pipeline:
-    """The models, loaded once, and the encoder built on them."""
-
-    def __init__(self, cfg: PrecomputeConfig, plan: EntityPlan, sim_meta: dict | None = None):
-        """sim_meta: the recording's metadata (camera, image size), needed for simulator masks or frames."""
-        torch.manual_seed(cfg.seed)
-        self.timer = StageTimer()
-        self.models: dict[str, dict] = {}
-        with self.timer("load_models"):
-            # The kitchen's MuJoCo model, built once for both simulator masks and rendered frames.
-            self.sim_model = _kitchen_model(sim_meta) if cfg.uses_simulator else None
-            self.backbone = load_backbone(cfg.backbone, cfg.device, cfg.input_size, seed=cfg.seed)
-            self.models["backbone"] = self.backbone.provenance.as_dict()
-            self.source = self._simulator_source(sim_meta, plan) if cfg.masks == "simulator" else self._sam_source(cfg, plan)
-        self.encoder = SlotTreeEncoder(
-            self.backbone, self.source, len(plan.entities), cfg.parts, cfg.mask_size, cfg.store_dense, timer=self.timer
-        )
-
-    def _sam_source(self, cfg: PrecomputeConfig, plan: EntityPlan) -> SamTrackSource:
-        sam, provenance = load_sam(cfg.sam, cfg.device, seed=cfg.seed + 1)
-        self.models["sam"] = provenance.as_dict()
-        detector = None
-        propose = plan.mode == "all"  # SAM's first-frame proposals fill the slots
-        if not propose and (cfg.boxes_file is None or cfg.redetect_every):
-            detector = load_detector(cfg.detector, cfg.device, cfg.box_threshold, seed=cfg.seed + 2)
-            self.models["detector"] = detector.provenance.as_dict()
-        return SamTrackSource(
-            FrameSegmenter(sam, cfg.auto_masks), cfg.tracker, plan.entities, detector,
-            propose=propose, redetect_every=cfg.redetect_every, proposal_inside=cfg.parts.inside, timer=self.timer,
-        )
-
-    def _simulator_source(self, meta: dict, plan: EntityPlan) -> SimulatorSource:
-        from hodor_sim.kitchen import CameraConfig
-        from hodor_sim.objects import KitchenMasks
-
-        self.models["masks"] = {"id": "mujoco-segmentation", "env": meta["env"], **meta["versions"]}
-        masks = KitchenMasks(self.sim_model, plan.entities, CameraConfig.from_dict(meta["camera"]), meta["image_size"])
-        return SimulatorSource(masks, timer=self.timer)
-
-
-def _kitchen_model(meta: dict):
-    from hodor_sim.kitchen import KitchenEnv
-
-    return KitchenEnv(task=meta["task"], render=False).model  # only the model is needed, to render states
-
-
-def _simulator_meta(src: lerobot_io.LeRobotSource, required: bool) -> dict | None:
-    """The recording's metadata when `hodor sim record` made the dataset (camera, image size, task), else None;
-    simulator masks and rendered frames require it."""
-    from hodor_sim import SIM_META
-
-    if not required and not (src.root / SIM_META).is_file():
+def _simulator_record(src: lerobot_io.LeRobotSource, required: bool) -> dict | None:
+    """The recording's simulator record (simulator, camera, image size, task) when an installed simulator
+    recorded the dataset, else None; simulator masks and rendered frames require one."""
+    record = find_recording(src.root)
+    if record is None:
+        if required:
+            raise HodorError(
+                f"{src.root} was not recorded by an installed simulator (such as `hodor sim record`): the offline "
+                "preset re-renders stored simulator states; use --preset paper for other datasets"
+            )
         return None
-    from hodor_sim.record import read_sim_meta
-
-    meta = read_sim_meta(src.root)
-    if required and src.cameras != [meta["camera_key"]]:
-        raise HodorError(f"the simulator renders camera {meta['camera_key']} only: pass --cameras {meta['camera_key']}")
-    return meta
+    if required and src.cameras != [record["camera_key"]]:
+        raise HodorError(f"the simulator renders camera {record['camera_key']} only: pass --cameras {record['camera_key']}")
+    return record
 
 
 def _resumable(out: Path, fingerprint: str, overwrite: bool) -> bool:
@@ -182,7 +119,10 @@ def run_precompute(
     start_time = time.perf_counter()
     out = Path(out)
     src = lerobot_io.open_lerobot(dataset, root, episodes, cameras)
-    plan = plan_entities(src, cfg)
+    sim_record = _simulator_record(src, required=cfg.uses_simulator)
+    # The simulator is built once, for simulator masks and rendered frames alike.
+    replay = open_replay(sim_record) if cfg.uses_simulator else None
+    plan = plan_entities(src, cfg, replay)
     boxes = BoxAnnotations.load(cfg.boxes_file) if cfg.boxes_file else None
     frames = lerobot_io.read_frame_table(src)
     lengths = [int(src.meta.episodes[ep]["length"]) for ep in src.episodes]
@@ -191,9 +131,8 @@ def run_precompute(
     }
     fingerprint = fingerprint_of(identity)
     resume = _resumable(out, fingerprint, overwrite)
-    sim_meta = _simulator_meta(src, required=cfg.uses_simulator)
     # Models load before anything is written, so a model that cannot load leaves the output as it was.
-    pipeline = Pipeline(cfg, plan, sim_meta)
+    pipeline = Pipeline(cfg, plan, replay)
     if resume:
         root_group = zarr.open_group(str(out), mode="r+")
     else:
@@ -210,21 +149,22 @@ def run_precompute(
             ),
             action_dim=frames.action.shape[1], state_dim=frames.state.shape[1], mask_size=tuple(cfg.mask_size),
         )
+        # The simulator record tells evaluation how to render exactly the frames and masks training saw.
+        record = EncoderRecord(
+            **spec.layout_attrs(), config=cfg.to_dict(), models=pipeline.models, objects_mode=plan.mode, preset=cfg.preset,
+            for_results=cfg.for_results, dataset=src.describe(), simulator=sim_record,
+        )
         attrs = {
-            "fingerprint": fingerprint, "config": cfg.to_dict(), "preset": cfg.preset, "for_results": cfg.for_results,
-            "models": pipeline.models, "dataset": src.describe(),
+            **record.to_dict(), "fingerprint": fingerprint,
             "episode_tasks": [lerobot_io.episode_task(src, ep) for ep in src.episodes],
             "episode_active": {str(ep): plan.active[ep].tolist() for ep in src.episodes},
-            "objects_mode": plan.mode,
             "created_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         }
-        if sim_meta is not None:
-            attrs["simulator"] = sim_meta  # camera and image size, so that evaluation renders what training saw
         if not cfg.for_results:
             attrs["not_for_results"] = "made with randomly initialised models (tiny-random): plumbing only, not a result"
         root_group = create_cache(out, spec, frames, attrs)
 
-    summary = _encode_all(src, root_group, pipeline, plan, boxes, cfg, echo)
+    summary = _encode_all(src, root_group, pipeline, replay, plan, boxes, cfg, echo)
     with pipeline.timer("pack"):
         pack_cache(out)  # every episode is done: rechunk for fast reading
     summary.seconds = time.perf_counter() - start_time
@@ -232,7 +172,9 @@ def run_precompute(
     return summary
 
 
-def _encode_all(src, root_group, pipeline: Pipeline, plan: EntityPlan, boxes, cfg: PrecomputeConfig, echo) -> Summary:
+def _encode_all(
+    src, root_group, pipeline: Pipeline, replay: Replay | None, plan: EntityPlan, boxes, cfg: PrecomputeConfig, echo
+) -> Summary:
     from tqdm import tqdm
 
     summary = Summary()
@@ -243,19 +185,13 @@ def _encode_all(src, root_group, pipeline: Pipeline, plan: EntityPlan, boxes, cf
         echo(f"resuming: {summary.episodes_skipped} of {len(src.episodes)} episodes already done")
     lengths = root_group["episodes/length"][:]
     timestamps = root_group["frames/timestamp"]
-    renderer = None
-    if cfg.frames == "render":
-        from hodor_sim.kitchen import CameraConfig
-        from hodor_sim.objects import KitchenFrames
-
-        meta = root_group.attrs["simulator"]
-        renderer = KitchenFrames(pipeline.sim_model, CameraConfig.from_dict(meta["camera"]), meta["image_size"])
+    renderer = replay.frames() if cfg.frames == "render" else None
     bar = tqdm(total=int(sum(lengths[p] for p in todo)) * len(src.cameras), unit="frame", desc="precompute", dynamic_ncols=True)
     try:
         for pos in todo:
             ep = src.episodes[pos]
             rows = episode_rows(root_group, pos)
-            states = lerobot_io.read_column(src, ep, SIM_STATE) if cfg.uses_simulator else None
+            states = lerobot_io.read_column(src, ep, STATE_KEY) if cfg.uses_simulator else None
             for cam in src.cameras:
                 if renderer is not None:
                     with pipeline.timer("render_frames"):
@@ -267,7 +203,7 @@ def _encode_all(src, root_group, pipeline: Pipeline, plan: EntityPlan, boxes, cf
                     task=lerobot_io.episode_task(src, ep), active=plan.active[ep],
                     boxes=boxes.boxes(ep, cam, plan.entities, images.shape[1:3]) if boxes else None,
                 )
-                extras = [{SIM_STATE: s} for s in states] if states is not None else None
+                extras = [{STATE_KEY: s} for s in states] if states is not None else None
                 torch.manual_seed(cfg.seed + ep)
                 tree = pipeline.encoder.encode_episode(images, episode, extras, batch_size=cfg.batch_size, progress=bar.update)
                 for name in pipeline.source.missing:
@@ -289,8 +225,8 @@ def _slot_statistics(root_group, src, plan: EntityPlan, summary: Summary) -> Non
     active = np.stack([plan.active[ep] for ep in src.episodes])[ep_of_row]  # (T, K)
     m = int(root_group.attrs["max_parts"])
     for cam in src.cameras:
-        valid = root_group[f"cameras/{cam}/objects/valid"][:]  # (T, K)
-        parts = root_group[f"cameras/{cam}/parts/valid"][:].reshape(len(valid), len(plan.entities), m)  # (T, K, M)
+        valid = root_group[field_path(cam, "object_valid")][:]  # (T, K)
+        parts = root_group[field_path(cam, "part_valid")][:].reshape(len(valid), len(plan.entities), m)  # (T, K, M)
         summary.found[cam] = {}
         summary.parts_per_object[cam] = {}
         for k, name in enumerate(plan.entities):

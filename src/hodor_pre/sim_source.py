@@ -1,11 +1,11 @@
-"""Object and part masks from the simulator (the `offline` preset), for datasets `hodor sim record` wrote.
+"""Object and part masks from the simulator (the `offline` preset), for simulator recordings (see replay.py).
 
-Every frame of such a dataset stores the full MuJoCo physics state (`sim.state`); re-rendering it with
-segmentation on gives exact object and part masks, where the paper's simulated experiments used
-hand-annotated object locations. The object of a task is its body subtree, its parts the object's geoms
-grouped by body and material (see hodor_sim.objects); the part rules then choose among them as they
-choose among SAM's masks. Nothing is tracked: a frame's masks depend on that frame's state alone, so an
-object out of view or hidden is an invalid slot on exactly the frames where it cannot be seen.
+Every frame of such a dataset stores the full physics state (`STATE_KEY`); re-rendering it with segmentation
+on gives exact object and part masks, where the paper's simulated experiments used hand-annotated object
+locations. Which geometry makes up an object and its parts is the simulator's business (its `MaskRenderer`);
+the part rules then choose among the parts as they choose among SAM's masks. Nothing is tracked: a frame's
+masks depend on that frame's state alone, so an object out of view or hidden is an invalid slot on exactly
+the frames where it cannot be seen.
 """
 
 from __future__ import annotations
@@ -14,17 +14,16 @@ import numpy as np
 import torch
 
 from .encoder import EpisodeStart, FrameInput, StageTimer
-
-SIM_STATE = "sim.state"
+from .replay import STATE_KEY, MaskRenderer
 
 
 class SimulatorSource:
-    def __init__(self, masks, timer: StageTimer | None = None):
-        """masks: a hodor_sim.objects.KitchenMasks over the cache's entities, same camera and size as the frames."""
+    def __init__(self, masks: MaskRenderer, timer: StageTimer | None = None):
+        """masks: the simulator's masks of the cache's entities, same camera and size as the frames."""
         self.masks = masks
         self.timer = timer or StageTimer()
         self.missing: list[str] = []
-        self._active = torch.zeros(masks.num_objects, dtype=torch.bool)
+        self._active = torch.zeros(len(masks.objects), dtype=torch.bool)
         self._parts = torch.zeros((0, 1, 1), dtype=torch.bool)
 
     def prepare(self, frames: np.ndarray) -> None:
@@ -38,7 +37,7 @@ class SimulatorSource:
 
     def follow(self, frame: FrameInput):
         with self.timer("sim_masks"):
-            objects, parts = self.masks.render(frame.extras[SIM_STATE])
+            objects, parts = self.masks.render(frame.extras[STATE_KEY])
         objects = torch.from_numpy(objects) & self._active[:, None, None]
         self._parts = torch.from_numpy(parts)
         return objects, objects.flatten(1).any(1)

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from hodor_pre.online import OnlineEncoder
-from hodor_schemas import HodorError
+from hodor_schemas import EncoderRecord, HodorError
 from hodor_train.policy import HodorPolicy
 
 from .evaluate import PolicyAgent
@@ -56,10 +56,7 @@ def load_policy(checkpoint: str | Path, device="cpu", encoder: OnlineEncoder | N
     then shared. Raises a one-line HodorError for a policy not trained on a simulator recording.
     """
     policy = HodorPolicy.from_pretrained(checkpoint, device=device)
-    meta = policy.metadata
-    sim = (meta.get("encoder") or {}).get("simulator")
-    if not sim:
+    record = EncoderRecord.from_dict(policy.metadata.get("encoder") or {})
+    if not record.simulator:
         raise HodorError(f"{checkpoint} was not trained on a simulator recording: `hodor eval` needs one made by `hodor sim record`")
-    if encoder is None:
-        encoder = OnlineEncoder(meta["encoder"], device=device)
-    return PolicyCheckpoint(policy, encoder, sim)
+    return PolicyCheckpoint(policy, encoder or OnlineEncoder(record, device=device), record.simulator)

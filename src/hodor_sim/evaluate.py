@@ -16,6 +16,7 @@ from typing import Protocol
 
 import numpy as np
 
+from hodor_pre.replay import STATE_KEY
 from hodor_pre.viewers.video import write_mp4
 
 from .kitchen import KitchenConfig, KitchenEnv, task_success
@@ -58,9 +59,7 @@ class PolicyAgent:
         self.trees = None
 
     def _extras(self, env: KitchenEnv) -> dict:
-        from hodor_pre.sim_source import SIM_STATE
-
-        return {SIM_STATE: env.sim_state()}
+        return {STATE_KEY: env.sim_state()}
 
     def reset(self, obs, env):
         self.policy.reset()

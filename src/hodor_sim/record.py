@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hodor_pre.replay import STATE_KEY
 from hodor_schemas import HodorError
 
 from . import SIM_META
@@ -77,7 +78,7 @@ def _features(image_size: int, state_size: int) -> dict:
         "next.reward": {"dtype": "float32", "shape": (1,), "names": None},
         "next.success": {"dtype": "bool", "shape": (1,), "names": None},
         "sim.applied_action": {"dtype": "float32", "shape": (ACTION_DIM,), "names": None},
-        "sim.state": {"dtype": "float64", "shape": (state_size,), "names": None},
+        STATE_KEY: {"dtype": "float64", "shape": (state_size,), "names": None},
     }
 
 
@@ -155,7 +156,7 @@ def _rollout(env: KitchenEnv, expert, seed: int) -> list[dict] | None:
         frames.append({
             CAMERA_KEY: obs["image"], "observation.state": obs["state"], "action": action,
             "next.reward": np.array([reward], np.float32), "next.success": np.array([success]),
-            "sim.applied_action": info["applied_action"], "sim.state": state,
+            "sim.applied_action": info["applied_action"], STATE_KEY: state,
         })
         if success:
             return frames
@@ -168,12 +169,3 @@ def _versions() -> dict:
     from importlib.metadata import version
 
     return {pkg: version(pkg) for pkg in ("mujoco", "gymnasium-robotics", "lerobot")}
-
-
-def read_sim_meta(root: str | Path) -> dict:
-    """The recording's metadata, or a one-line error for a dataset the simulator did not record."""
-    path = Path(root) / SIM_META
-    if not path.is_file():
-        raise HodorError(f"{root} was not recorded by `hodor sim record` (no {SIM_META}): the offline preset needs simulator datasets")
-    return json.loads(path.read_text())
-

@@ -20,7 +20,7 @@ import torch
 import zarr
 from safetensors.torch import load_file
 
-from hodor_schemas import HodorError, resolve_device, spec_from_cache, to_jsonable
+from hodor_schemas import EncoderRecord, HodorError, resolve_device, spec_from_cache, to_jsonable
 from hodor_schemas.files import replace_dir, write_json_atomic
 
 from .batch import batch_to
@@ -28,13 +28,6 @@ from .checkpoint import CONFIG_NAME, MODEL_NAME, TRAINING_STATE, load_training_s
 from .config import PolicyConfig, TrainConfig
 from .data import CacheData, open_training_cache
 from .policy import HodorPolicy, masked_mse
-
-ENCODER_ATTRS = (
-    "config", "models", "preset", "for_results", "dataset", "entities", "objects_mode", "cameras", "feature_dims",
-    "max_parts", "mask_size", "schema_version", "simulator",
-)
-"""Cache attributes copied into every checkpoint, so that evaluation can rebuild the exact encoder."""
-
 
 def lr_at(step: int, cfg: TrainConfig) -> float:
     """Learning rate of (1-based) `step`: linear warm-up, then cosine decay to lr x min_lr_ratio at cfg.steps.
@@ -69,15 +62,13 @@ def seed_everything(seed: int) -> None:
 
 def provenance(root: zarr.Group, cache: str) -> dict[str, Any]:
     """What a checkpoint records about its cache: the encoder settings and models, and whether it is a result."""
-    attrs = dict(root.attrs)
-    for_results = bool(attrs.get("for_results", False))
-    preset = attrs.get("preset")
+    record = EncoderRecord.from_dict(root.attrs)
     return {
-        "for_results": for_results,
-        "not_a_result": None if for_results else (
-            f"trained from a cache made with the {preset!r} preset, which is for plumbing and smoke tests only: never report it"
+        "for_results": record.for_results,
+        "not_a_result": None if record.for_results else (
+            f"trained from a cache made with the {record.preset!r} preset, which is for plumbing and smoke tests only: never report it"
         ),
-        "encoder": {key: attrs.get(key) for key in ENCODER_ATTRS},
+        "encoder": record.to_dict(),  # so that evaluation rebuilds the exact encoder
         "cache": {"path": str(Path(cache).resolve()), "spec": to_jsonable(spec_from_cache(root))},
     }
 

@@ -23,7 +23,8 @@ def _offline_meta(tmp_path, cli, image_size=96, task=TASK):
 def test_online_encoder_gives_precompute_slots_on_fresh_frames(tmp_path, cli):
     from hodor_pre.encoder import EpisodeStart
     from hodor_pre.online import OnlineEncoder
-    from hodor_pre.sim_source import SIM_STATE
+    from hodor_pre.replay import STATE_KEY
+    from hodor_schemas import EncoderRecord
     from hodor_sim.experts import make_expert
     from hodor_sim.kitchen import CameraConfig, KitchenEnv
 
@@ -39,13 +40,13 @@ def test_online_encoder_gives_precompute_slots_on_fresh_frames(tmp_path, cli):
         frames.append(obs["image"])
         states.append(env.sim_state())
         obs, *_ = env.step(expert.act(obs))
-    extras = [{SIM_STATE: s} for s in states]
+    extras = [{STATE_KEY: s} for s in states]
 
-    online = OnlineEncoder(attrs)
+    online = OnlineEncoder(EncoderRecord.from_dict(attrs))
     trees = [online.reset(frames[0], "turn on the light switch", extras[0])] + [online.step(f, e) for f, e in zip(frames[1:], extras[1:])]
     cam = attrs["cameras"][0]
     # The precompute path: the same pipeline, batched over the episode.
-    batched = OnlineEncoder(attrs).pipeline.encoder.encode_episode(
+    batched = OnlineEncoder(EncoderRecord.from_dict(attrs)).pipeline.encoder.encode_episode(
         np.stack(frames), EpisodeStart(task="turn on the light switch", active=np.array([True])), extras, batch_size=8
     )
     for t, tree in enumerate(trees):

@@ -1,0 +1,49 @@
+"""The kitchen as a replay for the encoder (`hodor_pre.replay.Replay`): frames and masks of stored states.
+
+Registered as the `hodor.simulators` entry point `FrankaKitchen-v1` (pyproject.toml), the name every kitchen
+recording gives as its `env`, so that precompute and the online encoder find it without importing this
+package. `read_recording` only reads a JSON file: finding out whether a dataset is a kitchen recording must not
+cost a MuJoCo import, so the kitchen modules are imported when a replay is built.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from . import SIM_META
+
+
+class KitchenReplay:
+    def __init__(self, record: dict[str, Any]):
+        """record: the recording's `meta/hodor_sim.json` (task, camera, image size, versions)."""
+        from .kitchen import KitchenEnv
+        from .objects import KITCHEN_OBJECTS
+        from .rendering import CameraConfig
+
+        self.record = record
+        self.camera_key: str = record["camera_key"]
+        self.provenance = {"id": "mujoco-segmentation", "env": record["env"], **record["versions"]}
+        self._objects = list(KITCHEN_OBJECTS)
+        self._camera = CameraConfig.from_dict(record["camera"])
+        self._size = int(record["image_size"])
+        self._model = KitchenEnv(task=record["task"], render=False).model  # only the model is needed, to render states
+
+    @classmethod
+    def read_recording(cls, root: Path) -> dict[str, Any] | None:
+        path = Path(root) / SIM_META
+        return json.loads(path.read_text()) if path.is_file() else None
+
+    def all_objects(self) -> list[str]:
+        return list(self._objects)
+
+    def frames(self):
+        from .objects import KitchenFrames
+
+        return KitchenFrames(self._model, self._camera, self._size)
+
+    def masks(self, entities: list[str]):
+        from .objects import KitchenMasks
+
+        return KitchenMasks(self._model, entities, self._camera, self._size)
