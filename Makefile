@@ -12,8 +12,11 @@ setup:
 demo: setup
 	@$(VENV)/bin/python scripts/demo.py --out $(DEMO_OUT)
 
+# The layer contracts (pyproject.toml, [tool.importlinter]) are checked before the tests.
 test: setup
+	@$(VENV)/bin/lint-imports --no-cache --no-logo
 	@$(VENV)/bin/python -m pytest -q
 
 test-fast: setup
+	@$(VENV)/bin/lint-imports --no-cache --no-logo
 	@$(VENV)/bin/python -m pytest -q -m "not slow"
