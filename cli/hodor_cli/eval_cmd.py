@@ -43,8 +43,10 @@ def eval_cmd(
         raise HodorError("several --checkpoint runs are only evaluated together with --chain")
     if not chain and len(tasks) > 1:
         raise HodorError("several --task are only evaluated together with --chain --expert")
+    from hodor_sim.kitchen import check_task
+
     for name in tasks:
-        _check_task(name)
+        check_task(name)
     if episodes < 1:
         raise HodorError("--episodes must be at least 1")
     from tqdm import tqdm
@@ -117,13 +119,6 @@ def _load_policy(checkpoint: Path, device: str, task: str | None = None) -> dict
     }
 
 
-def _check_task(name: str) -> None:
-    from hodor_sim.kitchen import TASKS
-
-    if name not in TASKS:
-        raise HodorError(f"unknown task {name!r}: choose one of {', '.join(TASKS)}")
-
-
 def _write(out: Path, report: dict) -> None:
     from hodor_schemas.files import write_text_atomic
 
@@ -134,9 +129,6 @@ def _kitchen_config(task: str, scene: str, policy=None, render: bool = True):
     """The evaluation env: rendered as the `policy`'s recording was, or, for the expert, with the defaults."""
     from hodor_sim.kitchen import KitchenConfig
 
-    try:
-        if policy is not None:
-            return policy.env_config(task, scene)
-        return KitchenConfig(task=task, scene=scene, render=render, action_noise=0.0)
-    except ValueError as exc:
-        raise HodorError(str(exc)) from None
+    if policy is not None:
+        return policy.env_config(task, scene)
+    return KitchenConfig(task=task, scene=scene, render=render, action_noise=0.0)

@@ -36,11 +36,8 @@ def record_cmd(
     check_env(env)
     from tqdm import tqdm
 
-    from hodor_sim.kitchen import TASKS
     from hodor_sim.record import RecordConfig, record
 
-    if task not in TASKS:
-        raise HodorError(f"unknown task {task!r}: choose one of {', '.join(TASKS)}")
     cfg = RecordConfig.for_task(task, episodes, max_attempts, seed=seed, image_size=image_size, init_noise=init_noise,
                                 action_noise=action_noise)
     with tqdm(total=episodes, unit="episode", desc=f"record {task}", dynamic_ncols=True) as bar:

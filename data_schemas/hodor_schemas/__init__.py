@@ -22,7 +22,8 @@ from .slots import SLOT_ARRAYS, SlotArray, array_path, field_path
 from .tree import SlotTree, read_tree, write_tree
 
 __all__ = [
-    "SCHEMA_VERSION", "SLOT_ARRAYS", "CacheError", "HodorError", "InterruptedCacheError", "CacheSpec", "CameraSpec", "EncoderRecord", "FrameData", "SlotArray", "SlotTree",
+    "SCHEMA_VERSION", "SLOT_ARRAYS", "CacheError", "HodorError", "InterruptedCacheError", "CacheSpec", "CameraSpec", "EncoderRecord",
+    "FrameData", "SlotArray", "SlotTree",
     "array_path", "atomic_path", "camera_array_shapes", "create_cache", "episode_rows", "field_path", "open_cache", "pack_cache",
     "read_tree", "replace_dir", "resolve_device", "spec_from_cache", "to_jsonable", "write_json_atomic", "write_text_atomic",
     "write_tree",

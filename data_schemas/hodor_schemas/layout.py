@@ -41,7 +41,6 @@ import numpy as np
 import zarr
 
 from .errors import CacheError, HodorError, InterruptedCacheError
-from .slots import BOX_DTYPE, FEATURE_DTYPE, PARENT_DTYPE  # noqa: F401  (kept importable from here)
 from .slots import SLOT_ARRAYS, SlotArray, array_path
 
 SCHEMA_VERSION = 1

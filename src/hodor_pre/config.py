@@ -86,6 +86,10 @@ class PrecomputeConfig:
             raise HodorError(f"frames must be 'dataset' or 'render', not {self.frames!r}")
         if self.batch_size < 1:
             raise HodorError("--batch-size must be at least 1")
+        if min(self.input_size) < 1:
+            raise HodorError(f"--input-size {self.input_size[0]} must be positive (pixels the backbone sees)")
+        if min(self.mask_size) < 1:
+            raise HodorError(f"--mask-size {self.mask_size[0]} must be at least 1 (pixels of the stored masks)")
         if self.max_objects < 1:
             raise HodorError("--max-objects must be at least 1")
         if self.redetect_every < 0:
@@ -144,13 +148,10 @@ def resolve_config(preset: str, overrides: dict) -> PrecomputeConfig:
     if preset not in PRESETS:
         raise HodorError(f"unknown preset {preset!r}: choose one of {', '.join(PRESETS)}")
     values = {"preset": preset, **PRESETS[preset]}
-    try:
-        for key, value in overrides.items():
-            if isinstance(value, dict):
-                base = values.get(key) or PrecomputeConfig.__dataclass_fields__[key].default_factory()
-                values[key] = dataclasses.replace(base, **{k: v for k, v in value.items() if v is not None})
-            elif value is not None:
-                values[key] = value
-        return PrecomputeConfig(**values)
-    except ValueError as exc:
-        raise HodorError(f"invalid setting: {exc}") from None
+    for key, value in overrides.items():
+        if isinstance(value, dict):
+            base = values.get(key) or PrecomputeConfig.__dataclass_fields__[key].default_factory()
+            values[key] = dataclasses.replace(base, **{k: v for k, v in value.items() if v is not None})
+        elif value is not None:
+            values[key] = value
+    return PrecomputeConfig(**values)

@@ -19,8 +19,8 @@ import torch
 import zarr
 
 from hodor_schemas import (
-    CacheError, CacheSpec, CameraSpec, EncoderRecord, HodorError, create_cache, episode_rows, field_path, open_cache, pack_cache,
-    write_tree,
+    CacheError, CacheSpec, CameraSpec, EncoderRecord, HodorError, InterruptedCacheError, create_cache, episode_rows, field_path,
+    open_cache, pack_cache, write_tree,
 )
 
 from . import lerobot_io
@@ -100,9 +100,9 @@ def _resumable(out: Path, fingerprint: str, overwrite: bool) -> bool:
         return False
     try:
         root = open_cache(out, require_complete=False)
-    except CacheError as exc:
-        if "interrupted while being created" in str(exc):
-            return False  # nothing in it was finished: it is made again
+    except InterruptedCacheError:
+        return False  # nothing in it was finished: it is made again
+    except CacheError:
         raise HodorError(f"{out} exists and is not a resumable hodor cache: choose another --out or pass --overwrite") from None
     if root.attrs.get("fingerprint") != fingerprint:
         raise HodorError(

@@ -28,6 +28,8 @@ import mujoco
 import numpy as np
 from gymnasium_robotics.envs.franka_kitchen.kitchen_env import BONUS_THRESH, OBS_ELEMENT_GOALS, OBS_ELEMENT_INDICES
 
+from hodor_schemas import HodorError
+
 from .rendering import CameraConfig, get_state, make_renderer, restore_state
 from .scenes import apply_scene, check_scene
 
@@ -97,19 +99,25 @@ class KitchenConfig:
                    render=True, init_noise=sim["init_noise"], action_noise=0.0)
 
     def __post_init__(self) -> None:
-        if self.task not in TASKS:
-            raise ValueError(f"unknown task {self.task!r}; valid tasks: {', '.join(TASKS)}")
+        check_task(self.task)
         check_scene(self.scene)
         if isinstance(self.camera, dict):
             self.camera = CameraConfig.from_dict(self.camera)
         if self.image_size <= 0:
-            raise ValueError(f"image_size must be positive, got {self.image_size}")
+            raise HodorError(f"--image-size {self.image_size} must be positive")
         if self.init_noise < 0 or self.action_noise < 0 or self.robot_noise_ratio < 0:
-            raise ValueError("noise levels must be non-negative")
+            raise HodorError("--init-noise and --action-noise must be 0 or more")
         if self.max_steps is None:
             self.max_steps = DEFAULT_MAX_STEPS[self.task]
         if self.max_steps <= 0:
-            raise ValueError(f"max_steps must be positive, got {self.max_steps}")
+            raise HodorError(f"--max-steps {self.max_steps} must be positive")
+
+
+def check_task(name: str) -> str:
+    """`name` if it is a kitchen task, else a one-line HodorError listing them."""
+    if name not in TASKS:
+        raise HodorError(f"unknown task {name!r}: choose one of {', '.join(TASKS)}")
+    return name
 
 
 def task_success(task: str, data: mujoco.MjData) -> bool:

@@ -19,6 +19,8 @@ from dataclasses import asdict, dataclass
 import mujoco
 import numpy as np
 
+from hodor_schemas import HodorError
+
 # The physics state: qpos, qvel and actuator activations; enough to re-render exactly.
 STATE_SPEC = mujoco.mjtState.mjSTATE_PHYSICS
 
@@ -78,7 +80,10 @@ def restore_state(model: mujoco.MjModel, data: mujoco.MjData, state: np.ndarray)
     state = np.asarray(state, dtype=np.float64)
     expected = mujoco.mj_stateSize(model, STATE_SPEC)
     if state.shape != (expected,):
-        raise ValueError(f"state must have shape ({expected},), got {state.shape}")
+        raise HodorError(
+            f"a simulator state has shape {state.shape}, this kitchen model expects ({expected},): the dataset was recorded "
+            "with another MuJoCo or gymnasium-robotics version; re-record it with hodor sim record"
+        )
     mujoco.mj_setState(model, data, state, STATE_SPEC)
     mujoco.mj_forward(model, data)
 

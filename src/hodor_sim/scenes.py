@@ -27,6 +27,8 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
+from hodor_schemas import HodorError
+
 from .objects import geom_table
 
 # Scene name -> one-line description (what `--scene` help shows).
@@ -61,9 +63,9 @@ PALETTE = np.array([
 
 
 def check_scene(name: str) -> str:
-    """`name` if it is a scene of `SCENES`, else ValueError listing them."""
+    """`name` if it is a scene of `SCENES`, else a one-line HodorError listing them."""
     if name not in SCENES:
-        raise ValueError(f"unknown scene {name!r}; valid scenes: {', '.join(SCENES)}")
+        raise HodorError(f"unknown scene {name!r}: choose one of {', '.join(SCENES)}")
     return name
 
 

@@ -4,6 +4,8 @@ import mujoco
 import numpy as np
 import pytest
 
+from hodor_schemas import HodorError
+
 from hodor_sim.experts import make_expert
 from hodor_sim.kitchen import (
     ACTION_DIM,
@@ -38,7 +40,7 @@ def rollout(env: KitchenEnv, seed: int, steps: int) -> tuple[np.ndarray, np.ndar
 
 
 def test_config_rejects_unknown_task():
-    with pytest.raises(ValueError, match="slide cabinet"):
+    with pytest.raises(HodorError, match="slide cabinet"):
         KitchenConfig(task="kettle")
 
 

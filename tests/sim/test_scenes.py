@@ -5,6 +5,8 @@ import functools
 import numpy as np
 import pytest
 
+from hodor_schemas import HodorError
+
 from hodor_sim import scenes
 from hodor_sim.kitchen import OBS_ELEMENT_INDICES, STATE_DIM, TASKS, KitchenConfig, KitchenEnv
 from hodor_sim.objects import KitchenMasks
@@ -44,7 +46,7 @@ def test_variant_leaves_the_task_object_unchanged(task, scene):
 
 
 def test_unknown_scene_lists_the_valid_ones():
-    with pytest.raises(ValueError, match="valid scenes: ind, kettle-moved"):
+    with pytest.raises(HodorError, match="choose one of ind, kettle-moved"):
         KitchenConfig(task="microwave", scene="kitchen-at-night")
 
 
