@@ -19,12 +19,19 @@ HEAD_HIDDEN = {"concat": (512, 256, 128), "cls": (1024, 1024)}
 """The paper's MLP head widths: concat of all tokens in simulation, CLS token on the real robot."""
 
 
+NO_LEVELS = "none"
+"""The levels text of a camera the policy does not read: `--levels none` leaves only the state token (the
+state-only baseline, which brackets the representations from below)."""
+
+
 def parse_levels(text: str) -> tuple[str, ...]:
-    """'scene,objects' -> ('scene', 'objects'), in the canonical order of LEVELS."""
+    """'scene,objects' -> ('scene', 'objects'), in the canonical order of LEVELS; 'none' -> ()."""
+    if text.strip() == NO_LEVELS:
+        return ()
     names = [n.strip() for n in text.split(",") if n.strip()]
     unknown = [n for n in names if n not in LEVELS]
     if unknown or not names:
-        raise HodorError(f"unknown levels {text!r}: use a comma-separated subset of {','.join(LEVELS)}")
+        raise HodorError(f"unknown levels {text!r}: use a comma-separated subset of {','.join(LEVELS)}, or {NO_LEVELS}")
     return tuple(level for level in LEVELS if level in names)
 
 
@@ -55,6 +62,7 @@ class PolicyConfig:
     """Everything that rebuilds a `HodorPolicy`: its inputs (fixed by the cache) and its architecture."""
 
     cameras: tuple[CameraInput, ...]
+    """The cameras read; none for a state-only policy (CLS and state tokens only)."""
     num_objects: int
     """K, object slots per camera (the cache's entities)."""
     action_dim: int
@@ -88,8 +96,8 @@ class PolicyConfig:
             object.__setattr__(self, "head_hidden", HEAD_HIDDEN.get(self.head, ()))
         if not self.n_action_steps:
             object.__setattr__(self, "n_action_steps", self.horizon)
-        if not self.cameras:
-            raise HodorError("the policy needs at least one camera")
+        if not self.cameras and not self.state_dim:
+            raise HodorError("the policy reads nothing: give it a camera's levels or the state")
         if self.head not in HEAD_HIDDEN:
             raise HodorError(f"unknown head {self.head!r}: use concat or cls")
         if self.width < 1 or self.heads < 1 or self.width % self.heads:
@@ -134,8 +142,9 @@ def policy_config_for_cache(
 
     `levels` applies to every camera not named in `camera_levels` (camera key -> levels); `cameras` keeps only
     those cameras (all when empty). A camera may be named by its full key or by its last dot-separated part
-    (`wrist` for `observation.images.wrist`). `objects` keeps only those entities' slots (all when empty).
-    `architecture` holds the remaining PolicyConfig fields.
+    (`wrist` for `observation.images.wrist`). Levels `none` leave a camera out; with every camera left out the
+    policy reads only the state (the state-only baseline). `objects` keeps only those entities' slots (all
+    when empty). `architecture` holds the remaining PolicyConfig fields.
     """
     unknown = [name for name in objects if name not in spec.entities]
     if unknown:
@@ -150,8 +159,12 @@ def policy_config_for_cache(
     default = parse_levels(levels)
     inputs = tuple(
         CameraInput(key=c.key, levels=overrides.get(c.key, default), scene_dim=c.scene_dim, slot_dim=c.slot_dim, dense_grid=c.dense_grid)
-        for c in spec.cameras if c.key in chosen
+        for c in spec.cameras if c.key in chosen and overrides.get(c.key, default)
     )
+    if not inputs and not spec.state_dim:
+        raise HodorError("levels none leave the policy only the state, but the cache has none (its dataset has no observation.state)")
+    if not inputs and not use_state:
+        raise HodorError("levels none with --no-state leave the policy nothing to read")
     return PolicyConfig(
         cameras=inputs, num_objects=len(slots) if slots else spec.num_objects, action_dim=spec.action_dim,
         state_dim=spec.state_dim if use_state else 0, object_slots=slots,

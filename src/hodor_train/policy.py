@@ -3,7 +3,8 @@
 Every valid slot becomes one token: a projection of its feature plus a projection of its box, plus learned
 embeddings for its level (the scene; object i; the parts of object i) and its camera. The proprioceptive state
 is one more token, and a learned CLS token is prepended. A self-attention encoder runs over the token set,
-with invalid and padded slots masked out, and an MLP head maps the result to H future actions.
+with invalid and padded slots masked out, and an MLP head maps the result to H future actions. A policy
+with no camera reads the CLS and state tokens only: the state-only baseline, trained by the same code.
 
 `forward` and `predict` read a `Batch` of B frames (its fields: see batch.py).
 """
@@ -103,7 +104,7 @@ class HodorPolicy(nn.Module):
         # its parts (parts carry no index of their own: they are an unordered set), one for dense patches.
         sizes = {"scene": 1, "objects": K, "parts": K, "dense": 1}
         self.level_embed = nn.ParameterDict({level: nn.Parameter(torch.zeros(sizes[level], W)) for level in sizes if level in used})
-        self.box_proj = nn.Linear(4, W)
+        self.box_proj = nn.Linear(4, W) if c.cameras else None  # (a state-only policy reads no box)
         # Per camera, one projection for the scene feature (the global token, which may be of another width)
         # and one shared by object, part and dense features (the same patch features, pooled differently).
         self.scene_proj = nn.ModuleDict({str(i): _features(cam.scene_dim, W) for i, cam in enumerate(c.cameras) if "scene" in cam.levels})
@@ -155,8 +156,8 @@ class HodorPolicy(nn.Module):
     def token_groups(self, batch: Batch) -> list[TokenGroup]:
         """The batch as token groups, in the fixed order CLS, state, then per camera scene, dense, objects, parts."""
         c = self.config
-        any_tree = batch["trees"][c.cameras[0].key]
-        B = next(iter(any_tree.values())).shape[0]
+        any_input = batch["trees"][c.cameras[0].key] if c.cameras else {"state": batch["state"]}
+        B = next(iter(any_input.values())).shape[0]
         device = self.cls_token.device
         always = torch.ones(B, 1, dtype=torch.bool, device=device)
         groups = [TokenGroup(self.cls_token.expand(B, -1, -1), always)]
@@ -262,23 +263,24 @@ class HodorPolicy(nn.Module):
         self._queue.clear()
 
     @torch.no_grad()
-    def select_action(self, trees: dict[str, SlotTree], state: np.ndarray | None = None) -> np.ndarray:
+    def select_action(self, trees: dict[str, SlotTree] | None = None, state: np.ndarray | None = None) -> np.ndarray:
         """One unnormalised action (A,) for the current frame.
 
         `trees` maps each of the policy's cameras to that frame's slot tree, as the online encoder produces it
-        (no leading time dimension); `state` is the (S,) proprioceptive state, needed when the policy has a
-        state token. With action chunking, a chunk is predicted when the queue is empty and its first
-        `n_action_steps` actions are executed one call at a time.
+        (no leading time dimension; None for a policy without cameras); `state` is the (S,) proprioceptive
+        state, needed when the policy has a state token. With action chunking, a chunk is predicted when the
+        queue is empty and its first `n_action_steps` actions are executed one call at a time.
         """
         if not self._queue:
             chunk = self.predict_action_chunk(self.batch_from_trees(trees, state))[0]  # (H, A)
             self._queue.extend(chunk[: self.config.n_action_steps].cpu().numpy())
         return self._queue.popleft()
 
-    def batch_from_trees(self, trees: dict[str, SlotTree], state: np.ndarray | None = None) -> Batch:
+    def batch_from_trees(self, trees: dict[str, SlotTree] | None, state: np.ndarray | None = None) -> Batch:
         """A batch of one frame from single-frame trees, with the dtypes the cache stores (so online features
         are rounded exactly as training features were)."""
         c, device = self.config, self.cls_token.device
+        trees = trees or {}
         batch: Batch = {"trees": {}}
         for cam in c.cameras:
             if cam.key not in trees:

@@ -63,3 +63,10 @@ def test_cli_defaults_are_the_config_defaults():
         for f in dataclasses.fields(cls):
             if f.name in train_cmd.LOOP | train_cmd.ARCH:
                 assert defaults[f.name] == f.default, f.name
+
+
+def test_levels_none_trains_a_state_only_policy(small_cache, tmp_path):
+    hodor("train", "--cache", small_cache, "--out", tmp_path / "run", "--steps", 2, "--levels", "none", *TINY)
+    assert json.loads((tmp_path / "run" / "config.json").read_text())["policy"]["cameras"] == []
+    stateless = make_synthetic_cache(tmp_path / "stateless.zarr", lengths=(3, 2), state_dim=0)
+    assert "has no observation.state" in one_line_error("train", "--cache", stateless, "--out", tmp_path / "r", "--levels", "none")

@@ -16,13 +16,14 @@ CAMERAS = (
 
 def make_policy(head="concat", seed=0, **kw):
     torch.manual_seed(seed)
-    cfg = PolicyConfig(cameras=kw.pop("cameras", CAMERAS), num_objects=3, action_dim=7, state_dim=7, width=32, heads=2,
+    cfg = PolicyConfig(cameras=kw.pop("cameras", CAMERAS), num_objects=3, action_dim=7, state_dim=kw.pop("state_dim", 7), width=32, heads=2,
                        head=head, head_hidden=(32,), dropout=0.0, **kw)
     policy = HodorPolicy(cfg).eval()
     rng = np.random.default_rng(seed)
     stats = {"mean": rng.normal(size=7), "std": rng.uniform(0.5, 2, 7), "min": -np.ones(7), "max": np.ones(7)}
     policy.action_norm.set_stats(stats, "mean_std")
-    policy.state_norm.set_stats(stats, "mean_std")
+    if policy.state_norm is not None:
+        policy.state_norm.set_stats(stats, "mean_std")
     return policy
 
 
@@ -144,6 +145,7 @@ def test_select_action_reports_missing_inputs(random_batch):
     ({"width": 30, "heads": 4}, "multiple of heads"),
     ({"horizon": 2, "n_action_steps": 3}, "n-action-steps"),
     ({"normalization": "zscore"}, "unknown normalization"),
+    ({"cameras": (), "state_dim": 0}, "reads nothing"),
 ])
 def test_policy_config_is_validated(change, message):
     base = {"cameras": CAMERAS, "num_objects": 3, "action_dim": 7, "state_dim": 7}
@@ -183,3 +185,27 @@ def test_object_slots_read_one_object_of_a_larger_cache(random_batch):
     for c, t in changed["trees"].items():
         t["object_feature"][:, 1] = full["trees"][c]["object_feature"][:, 1]
     torch.testing.assert_close(subset.predict(changed), subset.predict(full))
+
+
+def test_state_only_policy_saves_loads_bit_exactly_and_acts_without_trees(tmp_path, random_batch):
+    policy = make_policy(cameras=())
+    assert policy.head_tokens() == 2 and policy.box_proj is None  # CLS and state
+    batch = random_batch(policy.config, B=1)
+    policy.save_pretrained(tmp_path / "last")
+    loaded = HodorPolicy.from_pretrained(tmp_path / "last")
+    assert loaded.config == policy.config and loaded.config.cameras == ()
+    assert policy.state_dict().keys() == loaded.state_dict().keys()
+    for (name, a), (_, b) in zip(policy.state_dict().items(), loaded.state_dict().items()):
+        assert torch.equal(a, b), name
+    state = batch["state"][0].numpy()
+    np.testing.assert_array_equal(loaded.select_action(state=state), policy.predict_action_chunk({"trees": {}, "state": batch["state"]})[0, 0].numpy())
+    assert not np.allclose(loaded.select_action(state=state + 1), loaded.select_action(state=state))
+    with pytest.raises(HodorError, match="pass state"):
+        loaded.select_action()
+
+
+def test_a_policy_without_state_acts_on_trees_alone(random_batch):
+    policy = make_policy(state_dim=0)
+    batch = random_batch(policy.config, B=1)
+    assert policy.state_proj is None and policy.head_tokens() == 1 + 2 * (1 + 3 + 3)
+    np.testing.assert_array_equal(policy.select_action(_frame_trees(batch)), policy.predict_action_chunk(batch)[0, 0].numpy())

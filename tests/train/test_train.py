@@ -4,6 +4,7 @@ import json
 import os
 import signal
 
+import numpy as np
 import pytest
 import torch
 from safetensors.torch import load_file
@@ -156,3 +157,33 @@ def test_a_cache_without_state_trains_and_acts_without_it(tmp_path, configs):
     root = open_cache(cache)
     trees = {key: read_tree(root, key, slice(0, 1)).frame(0) for key in root.attrs["cameras"]}
     assert policy.select_action(trees).shape == (7,)
+
+
+def _state_action(trees, state):
+    """Actions a fixed smooth function of the state (T, 7), which no slot carries."""
+    weights = np.random.default_rng(7).normal(size=(state.shape[1], 7))
+    return np.tanh(state @ weights).astype(np.float32)
+
+
+def test_state_only_policy_learns_actions_of_the_state(tmp_path, configs):
+    cache = make_synthetic_cache(tmp_path / "state.zarr", lengths=(30, 25, 35, 28), action_fn=_state_action)
+    run = train(*configs(cache, tmp_path / "run", levels="none", policy={"dropout": 0.0}, steps=150, batch_size=32,
+                         lr=1e-3, val_fraction=0.25, val_every=150, log_every=50, read_workers=0), **quiet)
+    rows = metrics(run)
+    assert rows[-1]["loss"] < 0.5 * rows[0]["loss"]
+    assert rows[-1]["val_loss"] < 0.5 * rows[-1]["val_mean_action_loss"]
+    policy = HodorPolicy.from_pretrained(run)
+    assert policy.config.cameras == () and not any(k.startswith(("scene_proj", "slot_proj")) for k in policy.state_dict())
+    assert policy.select_action(state=np.zeros(7, np.float32)).shape == (7,)
+
+
+def test_levels_none_needs_the_state(tmp_path, configs):
+    stateless = make_synthetic_cache(tmp_path / "stateless.zarr", lengths=(6, 5), state_dim=0)
+    with pytest.raises(HodorError, match="only the state, but the cache has none"):
+        configs(stateless, tmp_path / "run", levels="none")
+    cache = make_synthetic_cache(tmp_path / "c.zarr", lengths=(6, 5))
+    with pytest.raises(HodorError, match="nothing to read"):
+        configs(cache, tmp_path / "run", levels="none", policy={"use_state": False})
+    # A camera with levels none is left out; the others are read.
+    _, policy_cfg = configs(cache, tmp_path / "run", levels="none", policy={"camera_levels": {"wrist": "scene"}})
+    assert [(c.key, c.levels) for c in policy_cfg.cameras] == [("observation.images.wrist", ("scene",))]
