@@ -1,6 +1,7 @@
 """`hodor eval`: closed-loop evaluation of trained policies (or the scripted expert) in the simulator."""
 
 import json
+from dataclasses import replace
 from pathlib import Path
 from typing import Optional
 
@@ -62,6 +63,8 @@ def eval_cmd(
             policies = [_load_policy(c, device) for c in checkpoints]
             tasks = [p["task"] for p in policies]
             configs = [_kitchen_config(tasks[0], scene, policy=p["policy"]) for p in policies]
+            # A policy that reads no camera needs no frames, but the others of its chain may.
+            configs = [replace(c, render=any(x.render for x in configs)) for c in configs]
             if any(c != configs[0] for c in configs):
                 raise HodorError("the chained policies were trained with different cameras or image sizes")
             env_config = configs[0]

@@ -2,12 +2,13 @@
 
 `load_policy` is what `hodor eval` and the bench's evaluation jobs both load a checkpoint with. The bench
 evaluates several checkpoints of one run, trained on one cache, and passes the first one's encoder on to
-the next ones instead of building the same encoder again.
+the next ones instead of building the same encoder again. A policy that reads no camera (the state-only
+baseline) gets no encoder, and its env renders no frame: it runs without any foundation model.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from hodor_pre.online import OnlineEncoder
@@ -24,8 +25,9 @@ class PolicyCheckpoint:
     """A policy loaded for closed-loop evaluation in the kitchen."""
 
     policy: HodorPolicy
-    encoder: OnlineEncoder
-    """Builds the policy's slot trees from rendered frames, as precompute built its training cache."""
+    encoder: OnlineEncoder | None
+    """Builds the policy's slot trees from rendered frames, as precompute built its training cache; None for
+    a policy that reads no camera."""
     sim: dict
     """The `simulator` record of the recording the policy was trained on (task, camera, image size, noise)."""
 
@@ -44,8 +46,9 @@ class PolicyCheckpoint:
         return PolicyAgent(self.policy, self.encoder, TASK_TEXT[task or self.task])
 
     def env_config(self, task: str | None = None, scene: str = "ind") -> KitchenConfig:
-        """The evaluation env of `task` (default: the trained task) in `scene`, rendered as the recording was."""
-        return KitchenConfig.for_recording(self.sim, task or self.task, scene)
+        """The evaluation env of `task` (default: the trained task) in `scene`, rendered as the recording was,
+        or not rendered at all when the policy reads no camera."""
+        return replace(KitchenConfig.for_recording(self.sim, task or self.task, scene), render=bool(self.policy.config.cameras))
 
 
 def load_policy(checkpoint: str | Path, device="cpu", encoder: OnlineEncoder | None = None) -> PolicyCheckpoint:
@@ -53,10 +56,13 @@ def load_policy(checkpoint: str | Path, device="cpu", encoder: OnlineEncoder | N
 
     The online encoder is built from the checkpoint's encoder record, unless `encoder` is given: one
     already built for a checkpoint trained on the same cache (the caller vouches for that), which is
-    then shared. Raises a one-line HodorError for a policy not trained on a simulator recording.
+    then shared; a policy that reads no camera gets none. Raises a one-line HodorError for a policy not
+    trained on a simulator recording.
     """
     policy = HodorPolicy.from_pretrained(checkpoint, device=device)
     record = EncoderRecord.from_dict(policy.metadata.get("encoder") or {})
     if not record.simulator:
         raise HodorError(f"{checkpoint} was not trained on a simulator recording: `hodor eval` needs one made by `hodor sim record`")
-    return PolicyCheckpoint(policy, encoder or OnlineEncoder(record, device=device), record.simulator)
+    if policy.config.cameras and encoder is None:
+        encoder = OnlineEncoder(record, device=device)
+    return PolicyCheckpoint(policy, encoder if policy.config.cameras else None, record.simulator)

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Protocol
 
@@ -52,7 +52,8 @@ class ExpertAgent:
 
 
 class PolicyAgent:
-    """A HodorPolicy reading the slot trees the online encoder builds from each rendered frame."""
+    """A HodorPolicy reading the slot trees the online encoder builds from each rendered frame, and the joint
+    state; without an encoder (a policy that reads no camera) it reads the joint state alone."""
 
     def __init__(self, policy, encoder, task_text: str):
         self.policy, self.encoder, self.task_text = policy, encoder, task_text
@@ -63,10 +64,11 @@ class PolicyAgent:
 
     def reset(self, obs, env):
         self.policy.reset()
-        self.trees = self.encoder.reset(obs["image"], self.task_text, self._extras(env))
+        if self.encoder is not None:
+            self.trees = self.encoder.reset(obs["image"], self.task_text, self._extras(env))
 
     def act(self, obs, env):
-        if self.trees is None:
+        if self.trees is None and self.encoder is not None:
             self.trees = self.encoder.step(obs["image"], self._extras(env))
         action = self.policy.select_action(self.trees, obs["state"])
         self.trees = None  # the next call encodes the next frame
@@ -102,9 +104,10 @@ def evaluate(
     make_agent, env_config: KitchenConfig, episodes: int, seed: int, max_steps: int | None = None,
     video_dir: str | Path | None = None, progress=None,
 ) -> EvalResult:
-    """Run `episodes` episodes; `make_agent(env)` builds the agent once the env exists."""
+    """Run `episodes` episodes; `make_agent(env)` builds the agent once the env exists. A video renders the
+    frames even where the agent needs none."""
     cap = max_steps or step_cap(env_config.task)
-    env = KitchenEnv(env_config)
+    env = KitchenEnv(replace(env_config, render=True) if video_dir else env_config)
     agent = make_agent(env)
     result = EvalResult(task=env_config.task, scene=env_config.scene, seed=seed, episodes=episodes, successes=0,
                         success_rate=0.0, max_steps=cap)

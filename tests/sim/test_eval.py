@@ -126,3 +126,31 @@ def test_expert_chain_completes_both_tasks(cli, tmp_path):
 def test_expert_chain_needs_two_tasks(cli, tmp_path):
     code, _, err = cli("eval", "--chain", "--expert", "--task", "microwave", "--out", tmp_path / "c.json")
     assert code != 0 and "two or more --task" in err and not (tmp_path / "c.json").exists()
+
+
+def test_a_state_only_checkpoint_runs_without_frames_or_encoder(tmp_path, monkeypatch):
+    from hodor_schemas import EncoderRecord
+    from hodor_sim import agents
+    from hodor_sim.evaluate import evaluate
+    from hodor_sim.kitchen import ACTION_DIM, STATE_DIM, KitchenConfig, KitchenEnv
+    from hodor_train.config import PolicyConfig
+    from hodor_train.policy import HodorPolicy
+
+    record = EncoderRecord(config={}, models={}, entities=(), cameras=(), max_parts=0, mask_size=(8, 8), feature_dims={},
+                           simulator=KitchenConfig(task=TASK, image_size=64).as_dict())
+    policy = HodorPolicy(PolicyConfig(cameras=(), num_objects=0, action_dim=ACTION_DIM, state_dim=STATE_DIM, width=32, heads=2))
+    policy.save_pretrained(tmp_path / "ckpt", {"encoder": record.to_dict()})
+
+    def nothing_seen(*args, **kwargs):
+        raise AssertionError("a state-only policy needs neither an encoder nor frames")
+
+    with monkeypatch.context() as patch:
+        patch.setattr(agents, "OnlineEncoder", nothing_seen)
+        patch.setattr(KitchenEnv, "render", nothing_seen)
+        loaded = agents.load_policy(tmp_path / "ckpt")
+        assert loaded.encoder is None and not loaded.env_config().render
+        result = evaluate(lambda _env: loaded.agent(), loaded.env_config(), episodes=2, seed=3, max_steps=4)
+    assert [e.steps for e in result.per_episode] == [4, 4]
+    # A video still gets its frames.
+    evaluate(lambda _env: loaded.agent(), loaded.env_config(), episodes=1, seed=3, max_steps=2, video_dir=tmp_path / "v")
+    assert len(list((tmp_path / "v").glob("*.mp4"))) == 1
