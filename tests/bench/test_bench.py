@@ -1,24 +1,10 @@
-"""The bench machinery end to end on a tiny profile, and its statistics."""
+"""The bench machinery end to end on a tiny profile."""
 
 import json
 
 import pytest
 
-from hodor_sim.stats import detectable_difference, wilson_interval
-
-
-def test_wilson_interval_values():
-    # Reference values of the Wilson score interval (z = 1.96).
-    low, high = wilson_interval(8, 10)
-    assert low == pytest.approx(0.4902, abs=1e-3) and high == pytest.approx(0.9433, abs=1e-3)
-    assert wilson_interval(0, 10)[0] == 0.0 and wilson_interval(0, 10)[1] == pytest.approx(0.2775, abs=1e-3)
-    assert wilson_interval(10, 10)[1] == pytest.approx(1.0)
-    assert wilson_interval(0, 0) == (0.0, 1.0)
-
-
-def test_detectable_difference_shrinks_with_rollouts():
-    assert detectable_difference(40) == pytest.approx(0.313, abs=2e-3)
-    assert detectable_difference(160) < detectable_difference(40) < detectable_difference(10)
+from hodor_sim.stats import detectable_difference
 
 
 @pytest.mark.slow

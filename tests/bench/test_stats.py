@@ -1,0 +1,105 @@
+"""hodor_sim.stats on hand-made outcome matrices whose answers are known."""
+
+import numpy as np
+import pytest
+
+from hodor_sim.stats import (
+    Term,
+    cluster_bootstrap,
+    design_effect,
+    detectable_difference,
+    estimate,
+    intra_cluster_correlations,
+    variance_components,
+    wilson_interval,
+)
+
+HALF = np.array([1.0] * 10 + [0.0] * 10)
+"""A rate of 0.5 over 20 starts."""
+
+
+def test_wilson_interval_values():
+    # Reference values of the Wilson score interval (z = 1.96).
+    low, high = wilson_interval(8, 10)
+    assert low == pytest.approx(0.4902, abs=1e-3) and high == pytest.approx(0.9433, abs=1e-3)
+    assert wilson_interval(0, 10)[0] == 0.0 and wilson_interval(0, 10)[1] == pytest.approx(0.2775, abs=1e-3)
+    assert wilson_interval(10, 10)[1] == pytest.approx(1.0)
+    assert wilson_interval(0, 0) == (0.0, 1.0)
+
+
+def test_detectable_difference_shrinks_with_rollouts():
+    assert detectable_difference(40) == pytest.approx(0.313, abs=2e-3)
+    assert detectable_difference(160) < detectable_difference(40) < detectable_difference(10)
+
+
+def test_estimate_is_the_weighted_mean_of_the_cells():
+    low, high = np.zeros((2, 10)), np.ones((2, 10))
+    low[:, :3] = 1.0  # 0.3
+    high[:, :3] = 0.0  # 0.7
+    assert estimate([Term(low)]) == pytest.approx(0.3)
+    assert estimate([Term(low, 0.5), Term(high, 0.5)]) == pytest.approx(0.5)
+    assert estimate([Term(low, 1.0), Term(high, -1.0)]) == pytest.approx(-0.4)
+
+
+@pytest.mark.parametrize("value", [0.0, 1.0])
+def test_a_constant_rate_has_a_zero_width_interval(value):
+    assert cluster_bootstrap([Term(np.full((3, 10), value))], resamples=500) == (value, value)
+
+
+def test_the_bootstrap_is_deterministic_for_a_seed():
+    outcomes = np.random.default_rng(1).integers(0, 2, (3, 20)).astype(float)
+    first = cluster_bootstrap([Term(outcomes)], resamples=300, seed=7)
+    assert first == cluster_bootstrap([Term(outcomes)], resamples=300, seed=7)
+    assert first != cluster_bootstrap([Term(outcomes)], resamples=300, seed=8)
+    assert first[0] < outcomes.mean() < first[1]
+
+
+def test_perfectly_correlated_starts_widen_the_interval_beyond_the_binomial_one():
+    # Each start succeeds for every run or for none: 200 rollouts carry the information of 20.
+    outcomes = np.tile(HALF, (10, 1))
+    low, high = cluster_bootstrap([Term(outcomes)])
+    w_low, w_high = wilson_interval(100, 200)
+    assert high - low > 2 * (w_high - w_low)
+    assert design_effect([Term(outcomes)]) == pytest.approx(10 * 20 / 19)  # runs x (n / (n - 1))
+    assert intra_cluster_correlations([outcomes]) == (0.0, pytest.approx(1.0))
+
+
+def test_perfectly_correlated_runs_widen_the_interval_too():
+    outcomes = np.repeat(np.array([[1.0], [1.0], [0.0], [0.0]]), 20, axis=1)  # a run succeeds always or never
+    low, high = cluster_bootstrap([Term(outcomes)])
+    w_low, w_high = wilson_interval(40, 80)
+    assert high - low > 2 * (w_high - w_low)
+    assert intra_cluster_correlations([outcomes]) == (pytest.approx(1.0), 0.0)
+
+
+def test_independent_episodes_give_about_the_binomial_interval():
+    outcomes = (np.random.default_rng(0).random((20, 50)) < 0.5).astype(float)
+    low, high = cluster_bootstrap([Term(outcomes)])
+    w_low, w_high = wilson_interval(int(outcomes.sum()), outcomes.size)
+    # Conservative (the pigeonhole bootstrap counts episode noise up to 3 times), but not more than sqrt(3).
+    assert 0.9 < (high - low) / (w_high - w_low) < 1.9
+    assert design_effect([Term(outcomes)]) == pytest.approx(1.0, abs=0.3)
+
+
+def test_a_paired_difference_resamples_the_shared_starts_jointly():
+    a = np.tile(HALF, (3, 1))
+    b = np.tile(HALF, (3, 1))
+    paired = [Term(a, 1.0, "starts"), Term(b, -1.0, "starts")]
+    unpaired = [Term(a, 1.0, "starts of a"), Term(b, -1.0, "starts of b")]
+    assert estimate(paired) == 0.0 and cluster_bootstrap(paired) == (0.0, 0.0)
+    assert design_effect(paired) == 0.0
+    low, high = cluster_bootstrap(unpaired)
+    assert low < -0.2 and high > 0.2
+
+
+def test_variance_components_of_an_additive_matrix():
+    runs, starts = np.array([0.0, 0.2, 0.4]), np.array([0.0, 0.1, 0.5, 0.3])
+    outcomes = runs[:, None] + starts[None, :]
+    run_var, start_var, resid = variance_components(outcomes)
+    assert resid == pytest.approx(0.0, abs=1e-12)
+    assert run_var == pytest.approx(np.var(runs, ddof=1)) and start_var == pytest.approx(np.var(starts, ddof=1))
+
+
+def test_terms_sharing_starts_must_have_the_same_number():
+    with pytest.raises(ValueError, match="different numbers of starts"):
+        cluster_bootstrap([Term(np.ones((2, 5)), starts="s"), Term(np.ones((2, 6)), starts="s")])
