@@ -1,77 +1,155 @@
 """The bench's report: results.json, results.md and success_vs_demos.png.
 
-For each (task, representation, demonstration count, scene) the rollouts of all training seeds are pooled:
-`final` counts the last checkpoint's successes; `best` takes, for each seed, the checkpoint with the most
-successes *in distribution* and counts that checkpoint's successes in every scene (the paper reports the
-maximum over training; choosing the checkpoint on the in-distribution scene keeps the out-of-distribution
-numbers from being a maximum over noise as well). The headline uses `best`. Intervals are Wilson 95 %.
+The headline is each run's final checkpoint, the one a user of the recipe would deploy: a checkpoint chosen
+as the best on the very rollouts it is then reported on is a maximum over noise, biased upward, and more so
+for the representations whose training curves swing most. How much the choice of checkpoint would matter is
+reported instead, as each representation's checkpoint-to-checkpoint swing.
+
+Intervals come from a bootstrap over the two clusters of the design, training runs and evaluation starts
+(hodor_sim.stats.cluster_bootstrap), not from binomial counts: all policies of a task and scene are
+evaluated from the same starts, and episodes of one run or one start are correlated. The same starts make
+the comparisons of `hodor` with its baselines paired: each resample draws a start for both sides. The power
+statement uses the design effect estimated from the data (the correlation within runs and within starts);
+the binomial `detectable_difference` is kept only as the reference that ignores it.
 """
 
 from __future__ import annotations
 
 import json
 import math
+from collections import defaultdict
 from pathlib import Path
 
+import numpy as np
 from hodor_schemas.files import atomic_path, write_text_atomic
 
+from .outcomes import Cell, collect, swing, terms
 from .representations import REPRESENTATIONS
-from .stats import detectable_difference, wilson_interval
+from .stats import (
+    Term,
+    cluster_bootstrap,
+    design_effect,
+    detectable_difference,
+    estimate,
+    intra_cluster_correlations,
+    wilson_interval,
+)
+
+BOOTSTRAP = {"resamples": 2000, "seed": 0, "level": 0.95}
+"""Fixed, so that the same evaluations always give the same report."""
+
+BASELINES = ("scene-only", "no-parts", "no-task-conditioning", "state-only")
+"""What `hodor` is compared with, in this order, where the bench has it."""
+
+POOLED = "all"
+"""The `task` of the comparisons pooled over tasks."""
 
 
-def _cell(successes: int, trials: int) -> dict:
-    low, high = wilson_interval(successes, trials)
-    return {"successes": successes, "trials": trials, "rate": successes / trials if trials else math.nan, "ci95": [low, high]}
+def _number(value: float) -> float | None:
+    """NaN (not estimable) as JSON null."""
+    return None if value is None or math.isnan(value) else float(value)
 
 
-def aggregate(profile, evals: list[dict]) -> dict:
-    ind = profile.scenes[0]
-    cells: dict[tuple, dict] = {}
-    for ev in evals:
-        run, checkpoints = ev["run"], ev["checkpoints"]
-        steps = sorted(checkpoints, key=int)
-        best_step = max(steps, key=lambda s: (checkpoints[s][ind]["successes"], int(s)))  # ties: the later one
-        for scene in profile.scenes:
-            key = (run["task"], run["representation"], run["demos"], scene)
-            cell = cells.setdefault(key, {"final": [0, 0], "best": [0, 0], "per_seed": []})
-            final, best = checkpoints[steps[-1]][scene], checkpoints[best_step][scene]
-            cell["final"][0] += final["successes"]
-            cell["final"][1] += final["episodes"]
-            cell["best"][0] += best["successes"]
-            cell["best"][1] += best["episodes"]
-            cell["per_seed"].append({"seed": run["seed"], "best_step": int(best_step),
-                                     "final": final["success_rate"], "best": best["success_rate"],
-                                     "by_checkpoint": {s: checkpoints[s][scene]["success_rate"] for s in steps}})
-    rows = [
-        {"task": t, "representation": r, "demos": n, "scene": sc,
-         "final": _cell(*c["final"]), "best": _cell(*c["best"]), "per_seed": c["per_seed"]}
-        for (t, r, n, sc), c in sorted(cells.items())
-    ]
-    per_arm = len(profile.seeds) * profile.rollouts
+def _rate(parts: list[Term]) -> dict:
+    return {"rate": estimate(parts), "ci95": list(cluster_bootstrap(parts, **BOOTSTRAP))}
+
+
+def _row(key: tuple, cell: Cell) -> dict:
+    task, rep, demos, scene = key
+    outcomes = cell.outcomes
+    successes, trials = int(outcomes.sum()), int(outcomes.size)
     return {
-        "profile": profile.name,
-        "headline": "best",
-        "rows": rows,
-        "rollouts_per_cell": per_arm,
-        "detectable_difference": {
-            "per_cell": detectable_difference(per_arm),
-            "pooled_over_demo_counts": detectable_difference(per_arm * len(profile.demo_counts)),
-            "note": "smallest difference between two representations detected with 80% power by a two-sided 5% test",
-        },
-        "pooled": _pooled(rows, profile),
+        "task": task, "representation": rep, "demos": demos, "scene": scene,
+        "final": {"successes": successes, "trials": trials, **_rate([Term(outcomes)]),
+                  "binomial_ci95": list(wilson_interval(successes, trials))},
+        "per_seed": [{"seed": seed, "final": float(row.mean()), "by_checkpoint": rates, "checkpoint_swing": swing(rates)}
+                     for seed, row, rates in zip(cell.seeds, cell.rows, cell.by_checkpoint)],
     }
 
 
-def _pooled(rows: list[dict], profile) -> list[dict]:
-    """Each representation's best- and final-checkpoint rates per task and scene, pooled over demonstration counts."""
-    out: dict[tuple, dict[str, list[int]]] = {}
-    for row in rows:
-        sums = out.setdefault((row["task"], row["representation"], row["scene"]), {"best": [0, 0], "final": [0, 0]})
-        for which, counts in sums.items():
-            counts[0] += row[which]["successes"]
-            counts[1] += row[which]["trials"]
-    return [{"task": t, "representation": r, "scene": sc, **_cell(*sums["best"]), "final": _cell(*sums["final"])}
-            for (t, r, sc), sums in sorted(out.items())]
+def aggregate(profile, evals: list[dict]) -> dict:
+    cells = collect(evals, profile.scenes)
+    return {
+        "profile": profile.name,
+        "headline": "final",
+        "bootstrap": {**BOOTSTRAP, "clusters": "training runs x evaluation starts (starts shared within a task and scene)"},
+        "rows": [_row(key, cell) for key, cell in cells.items()],
+        "pooled": _pooled(cells),
+        "comparisons": _comparisons(cells, profile),
+        "stability": _stability(cells),
+        "power": _power(cells, profile),
+    }
+
+
+def _pooled(cells: dict[tuple, Cell]) -> list[dict]:
+    """Each representation's final-checkpoint rate per task and scene, the mean over demonstration counts."""
+    groups: dict[tuple, list[tuple]] = defaultdict(list)
+    for key in cells:
+        groups[(key[0], key[1], key[3])].append(key)
+    return [{"task": t, "representation": r, "scene": sc, "demos": [k[2] for k in keys],
+             **_rate(terms(cells, keys, 1 / len(keys)))} for (t, r, sc), keys in groups.items()]
+
+
+def _comparisons(cells: dict[tuple, Cell], profile) -> list[dict]:
+    """hodor minus each baseline per task and scene and, with several tasks, pooled over tasks; always pooled
+    over demonstration counts, on the (task, demos) cells both have; equal weight per cell."""
+    present = {key[1] for key in cells}
+    out = []
+    for baseline in (b for b in BASELINES if "hodor" in present and b in present):
+        for scene in profile.scenes:
+            pairs = [(t, n) for t in profile.tasks for n in profile.demo_counts
+                     if (t, "hodor", n, scene) in cells and (t, baseline, n, scene) in cells]
+            tasks = list(dict.fromkeys(t for t, _ in pairs))
+            for task in tasks + [POOLED] * (len(tasks) > 1):
+                out.append(_comparison(cells, task, scene, baseline, [(t, n) for t, n in pairs if task in (t, POOLED)]))
+    return out
+
+
+def _comparison(cells: dict[tuple, Cell], task: str, scene: str, baseline: str, pairs: list[tuple]) -> dict:
+    weight = 1 / len(pairs)
+    parts = (terms(cells, [(t, "hodor", n, scene) for t, n in pairs], weight)
+             + terms(cells, [(t, baseline, n, scene) for t, n in pairs], -weight))
+    rollouts = sum(cells[(t, "hodor", n, scene)].outcomes.size for t, n in pairs)
+    deff = design_effect(parts)
+    return {
+        "task": task, "scene": scene, "a": "hodor", "b": baseline,
+        "tasks": sorted({t for t, _ in pairs}), "demos": sorted({n for _, n in pairs}),
+        "difference": estimate(parts), "ci": list(cluster_bootstrap(parts, **BOOTSTRAP)),
+        "rollouts_per_arm": rollouts, "design_effect": _number(deff),
+        # The binomial worst case (base rate 0.5) with the rollouts deflated to their effective number.
+        "detectable_difference": _number(detectable_difference(rollouts) * math.sqrt(deff)),
+    }
+
+
+def _stability(cells: dict[tuple, Cell]) -> list[dict]:
+    """Mean checkpoint-to-checkpoint swing of the runs of each representation and scene."""
+    swings: dict[tuple, list[float]] = defaultdict(list)
+    for (_, rep, _, scene), cell in cells.items():
+        swings[(rep, scene)] += [s for s in map(swing, cell.by_checkpoint) if s is not None]
+    return [{"representation": rep, "scene": scene, "runs": len(values),
+             "checkpoint_swing": float(np.mean(values)) if values else None} for (rep, scene), values in swings.items()]
+
+
+def _power(cells: dict[tuple, Cell], profile) -> dict:
+    """The correlation of episodes within a run and within a start, per scene, and the design effect it
+    gives a cell's rate; the differences the comparisons detect are in each comparison."""
+    runs, starts = len(profile.seeds), profile.rollouts
+    per_scene = []
+    for scene in profile.scenes:
+        icc_runs, icc_starts = intra_cluster_correlations([c.outcomes for k, c in cells.items() if k[3] == scene])
+        deff = 1 + (starts - 1) * icc_runs + (runs - 1) * icc_starts
+        per_scene.append({"scene": scene, "icc_runs": icc_runs, "icc_starts": icc_starts, "design_effect": deff,
+                          "effective_rollouts_per_cell": runs * starts / deff})
+    return {
+        "rollouts_per_cell": runs * starts,
+        "per_scene": per_scene,
+        "binomial_detectable_difference": {
+            "per_cell": detectable_difference(runs * starts),
+            "pooled_over_demo_counts": detectable_difference(runs * starts * len(profile.demo_counts)),
+            "note": "if every rollout were independent (it is not: see per_scene and the comparisons)",
+        },
+        "note": "detectable_difference: smallest difference found with 80% power by a two-sided 5% test",
+    }
 
 
 def _fmt(cell: dict) -> str:
@@ -79,40 +157,70 @@ def _fmt(cell: dict) -> str:
     return f"{cell['rate']:.2f} [{low:.2f}, {high:.2f}]"
 
 
+def _opt(value: float | None, spec: str = ".2f") -> str:
+    return "n/a" if value is None else format(value, spec)
+
+
+def _table(header: list[str], rows: list[list[str]]) -> list[str]:
+    return ["| " + " | ".join(header) + " |", "|---" * len(header) + "|", *("| " + " | ".join(r) + " |" for r in rows), ""]
+
+
+def _representations(results: dict) -> list[str]:
+    present = {row["representation"] for row in results["rows"]}
+    return [rep for rep in REPRESENTATIONS if rep in present]
+
+
 def markdown(results: dict, profile, timings: dict, command: str) -> str:
+    reps, boot, power = _representations(results), results["bootstrap"], results["power"]
     lines = [
         f"# Franka Kitchen bench, profile `{profile.name}`", "",
         f"Command: `{command}`", "",
-        f"Success rate of the best checkpoint (chosen per seed in distribution) with Wilson 95 % intervals, "
-        f"{len(profile.seeds)} training seeds x {profile.rollouts} rollouts per cell; final-checkpoint rates in "
-        f"results.json. A difference of {results['detectable_difference']['per_cell']:.2f} within a cell, or "
-        f"{results['detectable_difference']['pooled_over_demo_counts']:.2f} pooled over demonstration counts, is "
-        "detectable with 80 % power.", "",
+        f"Success rate of the final checkpoint, {len(profile.seeds)} training seeds x {profile.rollouts} evaluation "
+        f"starts per cell, with 95 % intervals from a bootstrap over training runs and starts ({boot['resamples']} "
+        f"resamples, seed {boot['seed']}). No checkpoint is chosen on these rollouts; the swing between "
+        "checkpoints is under Stability.", "",
     ]
     by_key = {(r["task"], r["representation"], r["demos"], r["scene"]): r for r in results["rows"]}
+    columns = [(sc, n) for sc in profile.scenes for n in profile.demo_counts]
     for task in profile.tasks:
-        lines += [f"## {task}", "", "| representation | " + " | ".join(f"{n} demos, {sc}" for sc in profile.scenes for n in profile.demo_counts) + " |",
-                  "|---" * (1 + len(profile.scenes) * len(profile.demo_counts)) + "|"]
-        for rep in REPRESENTATIONS:
-            cells = [_fmt(by_key[(task, rep, n, sc)]["best"]) for sc in profile.scenes for n in profile.demo_counts]
-            lines.append(f"| {rep} | " + " | ".join(cells) + " |")
-        lines += ["", "Pooled over demonstration counts, best checkpoint (headline) and final checkpoint:", "",
-                  "| representation | " + " | ".join(f"{sc}, {which}" for sc in profile.scenes for which in ("best", "final")) + " |",
-                  "|---" * (1 + 2 * len(profile.scenes)) + "|"]
+        lines += [f"## {task}", ""]
+        lines += _table(["representation", *(f"{n} demos, {sc}" for sc, n in columns)],
+                        [[rep, *(_fmt(by_key[(task, rep, n, sc)]["final"]) for sc, n in columns)] for rep in reps])
         pooled = {(p["representation"], p["scene"]): p for p in results["pooled"] if p["task"] == task}
-        for rep in REPRESENTATIONS:
-            cells = [_fmt(c) for sc in profile.scenes for c in (pooled[(rep, sc)], pooled[(rep, sc)]["final"])]
-            lines.append(f"| {rep} | " + " | ".join(cells) + " |")
-        lines.append("")
+        lines += ["Mean over demonstration counts:", ""]
+        lines += _table(["representation", *profile.scenes], [[rep, *(_fmt(pooled[(rep, sc)]) for sc in profile.scenes)] for rep in reps])
+    lines += ["## hodor against its baselines", "",
+              "Paired differences in success rate (hodor minus baseline) on the same starts, the mean over "
+              f"demonstration counts ({', '.join(map(str, profile.demo_counts))}); task `{POOLED}`, with several tasks, "
+              "is the mean over tasks as well. Design effect: the variance of the difference over that of independent rollouts; "
+              "detectable: the difference found with 80 % power at that design effect.", ""]
+    lines += _table(["task", "scene", "baseline", "difference [95 %]", "design effect", "detectable"],
+                    [[c["task"], c["scene"], c["b"], f"{c['difference']:+.2f} [{c['ci'][0]:+.2f}, {c['ci'][1]:+.2f}]",
+                      _opt(c["design_effect"], ".1f"), _opt(c["detectable_difference"])] for c in results["comparisons"]])
+    swings = {(s["representation"], s["scene"]): s["checkpoint_swing"] for s in results["stability"]}
+    lines += ["## Stability", "", "Mean absolute change of a run's success rate from one checkpoint to the next "
+              "(a diagnostic of how much a best-checkpoint number would owe to the choice):", ""]
+    lines += _table(["representation", *profile.scenes], [[rep, *(_opt(swings.get((rep, sc))) for sc in profile.scenes)] for rep in reps])
+    binomial = power["binomial_detectable_difference"]
+    lines += ["## Power", "",
+              "Correlation of two rollouts of one run (runs) and of two runs from one start (starts), and the design "
+              "effect they give a cell's rate:", ""]
+    lines += _table(["scene", "runs", "starts", "design effect", "effective rollouts per cell"],
+                    [[p["scene"], f"{p['icc_runs']:.2f}", f"{p['icc_starts']:.2f}", f"{p['design_effect']:.1f}",
+                      f"{p['effective_rollouts_per_cell']:.0f} of {power['rollouts_per_cell']}"] for p in power["per_scene"]])
+    lines += [f"Counted as independent, {power['rollouts_per_cell']} rollouts per cell would detect {binomial['per_cell']:.2f} "
+              f"and the mean over demonstration counts {binomial['pooled_over_demo_counts']:.2f}; the column `detectable` of "
+              "the comparisons above says what this design detects.", ""]
     lines += ["## Time per stage", "",
               "`train` and `eval` add up the seconds of every job (each on one core); `train+eval wall` is the "
-              "elapsed time of that stage with the profile's parallel workers.", "", "| stage | seconds |", "|---|---|"]
-    lines += [f"| {k} | {v:.0f} |" for k, v in timings.items()]
-    return "\n".join(lines) + "\n"
+              "elapsed time of that stage with the profile's parallel workers.", ""]
+    lines += _table(["stage", "seconds"], [[k, f"{v:.0f}"] for k, v in timings.items()])
+    return "\n".join(lines)
 
 
 def plot(results: dict, profile, path: Path) -> None:
-    """Success against demonstrations per task, one line per representation, one panel per scene."""
+    """Final-checkpoint success against demonstrations per task, one line per representation with its
+    bootstrap band, one panel per scene."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -124,10 +232,9 @@ def plot(results: dict, profile, path: Path) -> None:
     for i, task in enumerate(tasks):
         for j, scene in enumerate(scenes):
             ax = axes[i][j]
-            for rep in REPRESENTATIONS:
-                cells = [by_key[(task, rep, n, scene)]["best"] for n in profile.demo_counts]
-                rates = [c["rate"] for c in cells]
-                line, = ax.plot(profile.demo_counts, rates, marker="o", label=rep)
+            for rep in _representations(results):
+                cells = [by_key[(task, rep, n, scene)]["final"] for n in profile.demo_counts]
+                line, = ax.plot(profile.demo_counts, [c["rate"] for c in cells], marker="o", label=rep)
                 ax.fill_between(profile.demo_counts, [c["ci95"][0] for c in cells], [c["ci95"][1] for c in cells],
                                 color=line.get_color(), alpha=0.15)
             ax.set_title(f"{task}: {'in distribution' if scene == 'ind' else scene}")
@@ -135,7 +242,7 @@ def plot(results: dict, profile, path: Path) -> None:
             ax.set_xticks(profile.demo_counts)
             ax.set_ylim(-0.02, 1.02)
             ax.grid(alpha=0.3)
-        axes[i][0].set_ylabel("success rate (best checkpoint)")
+        axes[i][0].set_ylabel("success rate (final checkpoint)")
     # One legend under the panels, where it covers no line or band.
     handles, labels = axes[0][0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=9, frameon=False)
@@ -148,7 +255,7 @@ def plot(results: dict, profile, path: Path) -> None:
 def write_report(profile, evals: list[dict], out: Path, timings: dict) -> dict:
     command = f"hodor bench kitchen --profile {profile.name} --out {out}"
     results = {**aggregate(profile, evals), "timings_s": timings, "command": command, "profile_settings": _profile_dict(profile)}
-    write_text_atomic(out / "results.json", json.dumps(results, indent=1))
+    write_text_atomic(out / "results.json", json.dumps(results, indent=1, allow_nan=False))
     write_text_atomic(out / "results.md", markdown(results, profile, timings, command))
     plot(results, profile, out / "success_vs_demos.png")
     return results
