@@ -5,5 +5,6 @@
 - `batch`: the `Batch` the loader produces and the policy reads, and `batch_to`.
 - `normalize`: action and state normalisation, kept in the policy's buffers.
 - `policy`: HodorPolicy, the slot-token transformer, with `from_pretrained`, `reset` and `select_action`.
-- `train`: the training loop; `checkpoint`: the run folder and checkpoint files.
+- `train`: the training loop; `ema`: the moving average of its weights that checkpoints hold; `checkpoint`: the
+  run folder and checkpoint files.
 """

@@ -227,6 +227,14 @@ class TrainConfig:
     read_workers: int = -1
     """Processes that read the cache (into memory, or while streaming); 0 reads in this process; -1 means one
     per core beyond two, at most 8."""
+    ema: bool = True
+    """Checkpoints hold, and validation scores, an exponential moving average of the weights, updated after every
+    step as in diffusion policies: steadier in evaluation than the last step's raw weights, which training
+    continues from; with --no-ema checkpoints hold the raw weights."""
+    ema_power: float = 0.75
+    """How fast the EMA's decay grows with the step: decay = min(ema_max_decay, 1 - step ** -ema_power)."""
+    ema_max_decay: float = 0.9999
+    """The EMA's decay at most: it then averages over about 1 / (1 - ema_max_decay) steps."""
 
     def __post_init__(self) -> None:
         for name in ("steps", "batch_size", "log_every", "val_every", "save_every", "val_frames", "block_frames", "shuffle_blocks"):
@@ -240,6 +248,8 @@ class TrainConfig:
             raise HodorError("warmup-steps, weight-decay and grad-clip must be non-negative")
         if not 0 <= self.val_fraction < 1:
             raise HodorError(f"val-fraction {self.val_fraction} must be in [0, 1)")
+        if self.ema_power <= 0 or not 0 <= self.ema_max_decay < 1:
+            raise HodorError(f"ema_power must be positive and ema_max_decay in [0, 1) (got {self.ema_power} and {self.ema_max_decay})")
         if self.load not in ("auto", "memory", "stream"):
             raise HodorError(f"unknown load mode {self.load!r}: use auto, memory or stream")
         if self.warmup_steps == -1:
