@@ -2,11 +2,15 @@
 
 ```
 RUN/config.json                 resolved run config: train, policy, cache provenance, episode split, command line
-RUN/metrics.jsonl               one JSON object per logged step
+RUN/metrics.jsonl               one JSON object per logged step; val_loss scores the checkpointed weights (the EMA
+                                when on), val_raw_loss the raw ones (EMA runs only), ema_decay the EMA's decay
 RUN/tb/                         TensorBoard event files
 RUN/NOT_A_RESULT.txt            only for runs trained from a cache that is not for results (tiny-random)
-RUN/checkpoints/step-N/         model.safetensors + config.json (see HodorPolicy.save_pretrained)
+RUN/checkpoints/step-N/         model.safetensors + config.json (see HodorPolicy.save_pretrained); the weights
+                                are the moving average of hodor_train.ema unless the run was trained with --no-ema
 RUN/checkpoints/last/           the latest checkpoint, plus training_state/ for --resume:
+    training_state/weights.safetensors the raw weights training continues from, when model.safetensors holds
+                                       their moving average (absent with --no-ema and in runs older than the EMA)
     training_state/state.safetensors   optimizer moments (optimizer.<param>.<name>) and torch RNG states
     training_state/state.json          step, loop state, optimizer param groups, Python and NumPy RNG states
 ```
@@ -31,6 +35,7 @@ from hodor_schemas.files import read_json, write_json_atomic
 MODEL_NAME = "model.safetensors"
 CONFIG_NAME = "config.json"
 TRAINING_STATE = "training_state"
+RAW_WEIGHTS = "weights.safetensors"
 DAMAGED = "the checkpoint is damaged; pass another one of the run (checkpoints/step-N) or train it again"
 """The fix of every error about a checkpoint file that exists but cannot be read."""
 
@@ -66,10 +71,22 @@ def load_weights(module: torch.nn.Module, path: Path) -> None:
         ) from None
 
 
-def save_training_state(folder: Path, step: int, optimizer: torch.optim.Optimizer, loop: dict[str, Any]) -> None:
-    """Everything beyond the weights that makes a resumed run continue exactly: optimizer and RNG states,
-    and `loop`, the training loop's own JSON state (for example its unlogged loss sum)."""
+def training_weights(checkpoint: Path) -> Path:
+    """The file of the weights training continues from: the raw weights in training_state/ where
+    model.safetensors holds their moving average, else model.safetensors itself (--no-ema, or a checkpoint
+    written before the EMA, which then starts again from these weights)."""
+    raw = checkpoint / TRAINING_STATE / RAW_WEIGHTS
+    return raw if raw.is_file() else checkpoint / MODEL_NAME
+
+
+def save_training_state(folder: Path, step: int, optimizer: torch.optim.Optimizer, loop: dict[str, Any],
+                        raw: torch.nn.Module | None) -> None:
+    """Everything beyond the checkpoint's weights that makes a resumed run continue exactly: the `raw` weights
+    when the checkpoint holds others (their moving average), optimizer and RNG states, and `loop`, the training
+    loop's own JSON state (for example its unlogged loss sum)."""
     folder.mkdir(parents=True, exist_ok=True)
+    if raw is not None:
+        save_file({k: v.detach().contiguous().cpu() for k, v in raw.state_dict().items()}, str(folder / RAW_WEIGHTS))
     opt = optimizer.state_dict()
     tensors = {f"optimizer.{i}.{name}": value.contiguous() for i, s in opt["state"].items() for name, value in s.items()}
     tensors["rng.torch"] = torch.get_rng_state()

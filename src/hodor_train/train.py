@@ -1,5 +1,6 @@
-"""The training loop of `hodor train`: run folder, seeding, AdamW with warm-up and cosine decay, logging,
-validation against the mean-action baseline, checkpoints, and exact resume.
+"""The training loop of `hodor train`: run folder, seeding, AdamW with warm-up and cosine decay, the moving
+average of the weights (hodor_train.ema), logging, validation against the mean-action baseline, checkpoints, and
+exact resume.
 """
 
 from __future__ import annotations
@@ -18,15 +19,16 @@ from typing import Any, Iterator
 import numpy as np
 import torch
 import zarr
-from safetensors.torch import load_file
 
 from hodor_schemas import EncoderRecord, HodorError, resolve_device, spec_from_cache, to_jsonable
 from hodor_schemas.files import replace_dir, write_json_atomic
 
 from .batch import batch_to
-from .checkpoint import CONFIG_NAME, MODEL_NAME, TRAINING_STATE, load_training_state, save_training_state
+from .checkpoint import (CONFIG_NAME, MODEL_NAME, TRAINING_STATE, load_training_state, load_weights, save_training_state,
+                         training_weights)
 from .config import PolicyConfig, TrainConfig
 from .data import CacheData, open_training_cache
+from .ema import EMA
 from .policy import HodorPolicy, masked_mse
 
 def lr_at(step: int, cfg: TrainConfig) -> float:
@@ -152,29 +154,39 @@ class _Progress:
 
 
 @torch.no_grad()
-def validate(policy: HodorPolicy, data: CacheData, device: torch.device, amp: contextlib.AbstractContextManager) -> dict[str, float]:
-    """Validation loss and, next to it, the loss of always predicting the training mean action."""
+def validate(models: dict[str, HodorPolicy], data: CacheData, device: torch.device,
+             amp: contextlib.AbstractContextManager) -> dict[str, float]:
+    """The validation loss of each of `models` (metric name -> policy, all with the same normalisation), in one
+    pass over the validation frames, and next to them the loss of always predicting the training mean action."""
     if not len(data.val_rows):
         return {}
-    policy.eval()
-    mean = policy.action_norm(data.train_action_mean().to(device))  # (A,) normalised
-    total = baseline = weight = 0.0
+    modes = {name: policy.training for name, policy in models.items()}
+    for policy in models.values():
+        policy.eval()
+    norm = next(iter(models.values())).action_norm
+    mean = norm(data.train_action_mean().to(device))  # (A,) normalised
+    totals = dict.fromkeys(models, 0.0)
+    baseline = weight = 0.0
     for batch in data.val_batches():
         batch = batch_to(batch, device)
-        with amp:
-            pred = policy.predict(batch).float()  # (B, H, A)
-        target, pad = policy.action_norm(batch["action"].float()), batch["action_is_pad"]
+        target, pad = norm(batch["action"].float()), batch["action_is_pad"]
         n = float((~pad).sum())
-        total += float(masked_mse(pred, target, pad)) * n
+        for name, policy in models.items():
+            with amp:
+                pred = policy.predict(batch).float()  # (B, H, A)
+            totals[name] += float(masked_mse(pred, target, pad)) * n
         baseline += float(masked_mse(mean.expand_as(target), target, pad)) * n
         weight += n
-    policy.train()
-    return {"val_loss": total / weight, "val_mean_action_loss": baseline / weight}
+    for name, policy in models.items():
+        policy.train(modes[name])
+    return {**{name: total / weight for name, total in totals.items()}, "val_mean_action_loss": baseline / weight}
 
 
-def _save(out: Path, step: int, policy: HodorPolicy, optimizer: torch.optim.Optimizer, metadata: dict[str, Any],
-          loop: dict[str, Any], keep_step: bool) -> None:
-    """Write checkpoints/last/ (with training_state/) and, when keep_step, checkpoints/step-N/ (without)."""
+def _save(out: Path, step: int, policy: HodorPolicy, raw: HodorPolicy | None, optimizer: torch.optim.Optimizer,
+          metadata: dict[str, Any], loop: dict[str, Any], keep_step: bool) -> None:
+    """Write checkpoints/last/ (with training_state/) and, when keep_step, checkpoints/step-N/ (without), with
+    `policy`'s weights; `raw`, the weights training continues from where they are not `policy`'s, goes to
+    training_state/."""
     folder = out / "checkpoints"
     tmp = folder / ".last.tmp"
     shutil.rmtree(tmp, ignore_errors=True)
@@ -184,7 +196,7 @@ def _save(out: Path, step: int, policy: HodorPolicy, optimizer: torch.optim.Opti
         shutil.rmtree(step_tmp, ignore_errors=True)
         shutil.copytree(tmp, step_tmp)
         replace_dir(step_tmp, folder / f"step-{step}")
-    save_training_state(tmp / TRAINING_STATE, step, optimizer, loop)
+    save_training_state(tmp / TRAINING_STATE, step, optimizer, loop, raw)
     replace_dir(tmp, folder / "last")
 
 
@@ -234,6 +246,12 @@ def train(cfg: TrainConfig, policy_cfg: PolicyConfig, *, resume: bool = False, o
         policy.state_norm.set_stats({k: root[f"stats/state/{k}"][:] for k in ("mean", "std", "min", "max")}, policy_cfg.normalization)
     policy.to(device).train()
     optimizer = make_optimizer(policy, cfg)
+    if resume:
+        load_weights(policy, training_weights(last))
+    ema = EMA(policy, cfg.ema_power, cfg.ema_max_decay) if cfg.ema else None
+    if ema and resume:
+        load_weights(ema.model, last / MODEL_NAME)  # equal to the raw weights in a checkpoint older than the EMA
+    evaluated = ema.model if ema else policy  # what checkpoints hold and val_loss scores
     data = CacheData(root, policy_cfg, cfg)  # closed in the `finally` below
     log(f"cache {cfg.cache}: {len(data.train_episodes)} training and {len(data.val_episodes)} validation episodes, "
         f"{data.bytes / 2**20:.0f} MiB of slots {'in memory' if data.in_memory else 'streamed'}; device {device}")
@@ -243,7 +261,6 @@ def train(cfg: TrainConfig, policy_cfg: PolicyConfig, *, resume: bool = False, o
     split = {"train": episodes[data.train_episodes].tolist(), "val": episodes[data.val_episodes].tolist()}
     run_config = {"train": cfg.to_dict(), "policy": policy_cfg.to_dict(), **meta, "episodes": split, "command": command}
     if resume:
-        policy.load_state_dict(load_file(str(last / MODEL_NAME)))
         step, loop = load_training_state(last / TRAINING_STATE, optimizer)
         loss_sum, loss_count = loop["loss_sum"], loop["loss_count"]
         _truncate_metrics(out, step)
@@ -279,6 +296,8 @@ def train(cfg: TrainConfig, policy_cfg: PolicyConfig, *, resume: bool = False, o
                 grad_norm = torch.nn.utils.clip_grad_norm_(policy.parameters(), cfg.grad_clip if cfg.grad_clip else math.inf)
                 optimizer.step()
                 step += 1
+                if ema:
+                    ema.update(policy, step)
                 loss_sum += info["loss"]
                 loss_count += 1
                 window_steps += 1
@@ -289,15 +308,17 @@ def train(cfg: TrainConfig, policy_cfg: PolicyConfig, *, resume: bool = False, o
                     elapsed = time.perf_counter() - window_start
                     row = {"step": step, "loss": float(loss_sum) / loss_count, "lr": lr, "grad_norm": float(grad_norm),
                            "steps_per_s": window_steps / max(elapsed, 1e-9)}
+                    if ema:
+                        row["ema_decay"] = ema.decay(step)
                     if is_val:
-                        row.update(validate(policy, data, device, amp))
+                        row.update(validate({"val_loss": evaluated, **({"val_raw_loss": policy} if ema else {})}, data, device, amp))
                     _write_row(out, writer, row)
                     loss_sum.zero_()
                     loss_count, window_start, window_steps = 0, time.perf_counter(), 0
                 bar.update(step, row)
                 if step % cfg.save_every == 0 or step == cfg.steps or interrupted.is_set():
-                    _save(out, step, policy, optimizer, metadata, {"loss_sum": float(loss_sum), "loss_count": loss_count},
-                          keep_step=step % cfg.save_every == 0 or step == cfg.steps)
+                    _save(out, step, evaluated, policy if ema else None, optimizer, metadata,
+                          {"loss_sum": float(loss_sum), "loss_count": loss_count}, keep_step=step % cfg.save_every == 0 or step == cfg.steps)
                 if interrupted.is_set():
                     log(f"interrupted at step {step}: continue with `hodor train --out {out} --resume`")
                     raise KeyboardInterrupt
@@ -306,6 +327,6 @@ def train(cfg: TrainConfig, policy_cfg: PolicyConfig, *, resume: bool = False, o
         data.close()
         torch.use_deterministic_algorithms(previous_determinism[0], warn_only=previous_determinism[1])
     final = json.loads((out / "metrics.jsonl").read_text().splitlines()[-1])
-    summary = ", ".join(f"{k} {final[k]:.4f}" for k in ("loss", "val_loss", "val_mean_action_loss") if k in final)
+    summary = ", ".join(f"{k} {final[k]:.4f}" for k in ("loss", "val_loss", "val_raw_loss", "val_mean_action_loss") if k in final)
     log(f"step {step}: {summary}; checkpoint {last}")
     return out

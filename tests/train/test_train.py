@@ -1,7 +1,8 @@
-"""The training loop: run folder, determinism, resume, ablations, learning."""
+"""The training loop: run folder, determinism, resume, the moving average of the weights, ablations, learning."""
 
 import json
 import os
+import shutil
 import signal
 
 import numpy as np
@@ -11,14 +12,20 @@ from safetensors.torch import load_file
 
 from hodor_schemas import HodorError
 from hodor_schemas.synthetic import make_synthetic_cache
+from hodor_train.ema import ema_decay
 from hodor_train.policy import HodorPolicy
-from hodor_train.train import lr_at, train
+from hodor_train.train import load_run, lr_at, train
 
 quiet = {"progress": False, "log": lambda message: None}
 
 
 def weights(run, checkpoint="last"):
     return load_file(str(run / "checkpoints" / checkpoint / "model.safetensors"))
+
+
+def raw_weights(run):
+    """The raw weights training continues from, where the checkpoint holds their moving average."""
+    return load_file(str(run / "checkpoints" / "last" / "training_state" / "weights.safetensors"))
 
 
 def metrics(run):
@@ -68,8 +75,87 @@ def test_same_seed_same_weights_and_resume_matches_an_uninterrupted_run(small_ca
             train(cfg, policy_cfg, **quiet)
     assert metrics(tmp_path / "split")[-1]["step"] == 10 and json.loads((tmp_path / "split" / "checkpoints" / "last" / "config.json").read_text())["step"] == 13
     train(cfg, policy_cfg, resume=True, **quiet)
-    assert_same_weights(weights(full), weights(tmp_path / "split"))
+    assert_same_weights(weights(full), weights(tmp_path / "split"))  # the moving averages
+    assert_same_weights(raw_weights(full), raw_weights(tmp_path / "split"))
     assert metrics(full) == [{**r, "steps_per_s": f["steps_per_s"]} for r, f in zip(metrics(tmp_path / "split"), metrics(full))]
+
+
+POWER, MAX_DECAY = 0.75, 0.9999
+"""TrainConfig's EMA defaults, which the runs below use."""
+
+
+def average_by_hand(history, parameters):
+    """The EMA after the steps of `history` (step -> raw weights), starting as the raw weights of its first step:
+    parameters averaged in float64, buffers taken from the last step."""
+    first, *steps = sorted(history)
+    average = {k: v.double() for k, v in history[first].items()}
+    for step in steps:
+        decay = ema_decay(step, POWER, MAX_DECAY)
+        average = {k: decay * average[k] + (1 - decay) * history[step][k].double() if k in parameters else history[step][k]
+                   for k in average}
+    return average
+
+
+def assert_close_weights(a, b):
+    assert a.keys() == b.keys()
+    for key in a:
+        assert torch.allclose(a[key].double(), b[key].double(), rtol=1e-5, atol=1e-7), key
+
+
+def test_ema_decay_copies_at_the_first_step_then_grows_to_its_maximum():
+    assert ema_decay(1, POWER, MAX_DECAY) == 0.0
+    assert ema_decay(2, POWER, MAX_DECAY) == pytest.approx(1 - 2 ** -0.75)
+    assert ema_decay(10**9, POWER, MAX_DECAY) == MAX_DECAY
+
+
+def test_checkpoints_hold_the_average_of_the_raw_weights_and_with_no_ema_the_raw_weights(small_cache, tmp_path, configs):
+    off = train(*configs(small_cache, tmp_path / "off", steps=6, save_every=1, val_every=3, ema=False), **quiet)
+    cfg, policy_cfg = configs(small_cache, tmp_path / "on", steps=6, save_every=1, val_every=3)
+    on = train(cfg, policy_cfg, **quiet)
+    parameters = dict(HodorPolicy(policy_cfg).named_parameters()).keys()
+
+    # The average does not change training: the raw weights of both runs are the same, and --no-ema saves them.
+    assert not (off / "checkpoints" / "last" / "training_state" / "weights.safetensors").exists()
+    assert_same_weights(raw_weights(on), weights(off))
+    history = {step: weights(off, f"step-{step}") for step in range(1, 7)}
+    for k in range(1, 7):
+        assert_close_weights(weights(on, f"step-{k}"), average_by_hand({s: history[s] for s in range(1, k + 1)}, parameters))
+    assert_same_weights(weights(on, "step-1"), history[1])
+    assert any(not torch.equal(weights(on)[k], weights(off)[k]) for k in parameters)
+
+    rows_on, rows_off = metrics(on), metrics(off)
+    assert rows_on[-1]["ema_decay"] == ema_decay(6, POWER, MAX_DECAY) and "ema_decay" not in rows_off[-1]
+    assert rows_on[-1]["val_raw_loss"] == rows_off[-1]["val_loss"] and "val_raw_loss" not in rows_off[-1]
+    assert rows_on[-1]["val_loss"] != rows_on[-1]["val_raw_loss"]
+    assert json.loads((on / "config.json").read_text())["train"]["ema"] is True
+
+
+def test_a_run_older_than_the_ema_resumes_with_the_average_starting_at_its_weights(small_cache, tmp_path, configs):
+    # The reference: raw weights of every step of a run of 4 steps extended to 8 (--no-ema resumes too).
+    cfg, policy_cfg = configs(small_cache, tmp_path / "off", steps=4, save_every=1, ema=False)
+    train(cfg, policy_cfg, **quiet)
+    cfg.steps = 8
+    off = train(cfg, policy_cfg, resume=True, **quiet)
+
+    # The same run with the EMA, stopped at step 4 and made as the previous release wrote it: raw weights in
+    # model.safetensors, no training_state/weights.safetensors, no EMA settings in the configs.
+    old = train(*configs(small_cache, tmp_path / "old", steps=4), **quiet)
+    last = old / "checkpoints" / "last"
+    shutil.move(last / "training_state" / "weights.safetensors", last / "model.safetensors")
+    for path in (old / "config.json", last / "config.json"):
+        config = json.loads(path.read_text())
+        config["train"] = {k: v for k, v in config["train"].items() if not k.startswith("ema")}
+        path.write_text(json.dumps(config))
+    assert_same_weights(HodorPolicy.from_pretrained(old).state_dict(), weights(off, "step-4"))
+
+    cfg, policy_cfg = load_run(old)
+    assert cfg.ema
+    cfg.steps = 8
+    train(cfg, policy_cfg, resume=True, **quiet)
+    assert_same_weights(raw_weights(old), weights(off))
+    parameters = dict(HodorPolicy(policy_cfg).named_parameters()).keys()
+    history = {step: weights(off, f"step-{step}") for step in range(4, 9)}
+    assert_close_weights(weights(old), average_by_hand(history, parameters))
 
 
 def test_resume_extends_a_finished_run_and_refuses_a_finished_one(small_cache, tmp_path, configs):
