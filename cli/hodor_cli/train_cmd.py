@@ -18,7 +18,7 @@ RESUMABLE = {"cache", "out", "steps", "log_every", "val_every", "save_every", "d
 
 ARCH = {"width", "layers", "heads", "dropout", "head", "horizon", "n_action_steps", "normalization"}
 LOOP = {"steps", "batch_size", "lr", "min_lr_ratio", "warmup_steps", "weight_decay", "grad_clip", "seed", "val_fraction",
-        "val_frames", "log_every", "val_every", "save_every", "device", "amp", "load", "read_workers"}
+        "val_frames", "log_every", "val_every", "save_every", "device", "amp", "load", "read_workers", "ema"}
 
 
 @app.command("train")
@@ -45,6 +45,7 @@ def train(
     amp: bool = TRAIN("amp", "--amp/--no-amp"),
     load: str = TRAIN("load"),
     read_workers: int = TRAIN("read_workers"),
+    ema: bool = TRAIN("ema", "--ema/--no-ema"),
     levels: str = typer.Option("scene,objects,parts", help="Levels fed to the policy: scene (the DINOv2-CLS baseline), scene,objects (no parts), scene,objects,parts, dense (the patch grid, when the cache stores it), or none (no camera: the state-only baseline, for a cache with state)."),
     camera_levels: Optional[list[str]] = typer.Option(None, "--camera-levels", help="CAMERA=LEVELS for one camera, for example wrist=scene (wrist=none leaves it out); repeatable. Other cameras use --levels."),
     cameras: Optional[str] = typer.Option(None, help="Comma-separated cameras to use (full keys or their last part); default all."),

@@ -70,3 +70,11 @@ def test_levels_none_trains_a_state_only_policy(small_cache, tmp_path):
     assert json.loads((tmp_path / "run" / "config.json").read_text())["policy"]["cameras"] == []
     stateless = make_synthetic_cache(tmp_path / "stateless.zarr", lengths=(3, 2), state_dim=0)
     assert "has no observation.state" in one_line_error("train", "--cache", stateless, "--out", tmp_path / "r", "--levels", "none")
+
+
+def test_no_ema_checkpoints_the_raw_weights_and_resume_keeps_it(small_cache, tmp_path):
+    run = tmp_path / "run"
+    hodor("train", "--cache", small_cache, "--out", run, "--steps", 2, "--no-ema", *TINY)
+    assert json.loads((run / "config.json").read_text())["train"]["ema"] is False
+    assert not (run / "checkpoints" / "last" / "training_state" / "weights.safetensors").exists()
+    assert "--ema cannot change" in one_line_error("train", "--out", run, "--steps", 4, "--ema", "--resume")
