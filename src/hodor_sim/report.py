@@ -1,8 +1,9 @@
 """The bench's report: results.json, results.md and success_vs_demos.png.
 
-The headline is each run's final checkpoint, the one a user of the recipe would deploy: a checkpoint chosen
-as the best on the very rollouts it is then reported on is a maximum over noise, biased upward, and more so
-for the representations whose training curves swing most. How much the choice of checkpoint would matter is
+The headline is each run's final checkpoint (with its EMA weights where training keeps an average), the one
+a user of the recipe would deploy: a checkpoint chosen as the best on the very rollouts it is then reported
+on is a maximum over noise, biased upward, and more so for the representations whose training curves swing
+most. How much the choice of checkpoint would matter is
 reported instead, as each representation's checkpoint-to-checkpoint swing.
 
 Intervals come from a bootstrap over the two clusters of the design, training runs and evaluation starts
