@@ -3,8 +3,9 @@
 For every task of the profile: record demonstrations once (`hodor sim record`), precompute one cache of
 every simulator object with the `offline` preset (one backbone pass shared by all representations), then
 train each representation on the first n demonstrations for each demonstration count and seed, and
-evaluate every periodic checkpoint closed loop in each scene. The representations (`hodor` and its three
-ablations) are those of `hodor_sim.representations.REPRESENTATIONS`.
+evaluate every periodic checkpoint closed loop in each scene. The representations (`hodor`, its three
+ablations, and the state-only and no-state baselines that bracket them) are the profile's choice among
+`hodor_sim.representations.REPRESENTATIONS`.
 
 All rollouts of a task start from the same seeds (EVAL_SEED + i), in every scene, for every policy. Each
 finished piece (dataset, cache, training run, evaluation) is kept in `DIR`, and a rerun skips it, so an
@@ -25,7 +26,7 @@ from hodor_schemas import HodorError
 from hodor_schemas.files import write_text_atomic
 
 from .report import write_report
-from .representations import REPRESENTATIONS
+from .representations import REPRESENTATIONS, VISUAL, policy_config
 
 EVAL_SEED = 100_000
 """First seed of the evaluation episodes; recordings use seeds from 0, so no evaluation start was demonstrated."""
@@ -51,6 +52,8 @@ class Profile:
     """Backbone input size of the offline preset."""
     workers: int
     """Parallel single-threaded processes for training and evaluation."""
+    representations: tuple[str, ...] = tuple(REPRESENTATIONS)
+    """Names of REPRESENTATIONS trained and evaluated, in their table's order in the report."""
     max_steps: int | None = None
     """Step cap of an evaluation episode; None: the evaluation default (twice the expert's mean length)."""
 
@@ -58,13 +61,21 @@ class Profile:
     def checkpoint_steps(self) -> list[int]:
         return [round(self.steps * (i + 1) / self.checkpoints) for i in range(self.checkpoints)]
 
+    def __post_init__(self) -> None:
+        unknown = [name for name in self.representations if name not in REPRESENTATIONS]
+        if unknown or not self.representations:
+            raise HodorError(f"profile {self.name}: representations {', '.join(unknown) or 'none'}: choose among {', '.join(REPRESENTATIONS)}")
+
 
 PROFILES = {
     # About an hour on 2 CPU cores. One large-object task, two demonstration counts, two seeds, two scenes;
     # MobileNetV2 at 224 px input (4x cheaper than the offline preset's 448, which the large slide cabinet
     # does not need). Pooled over seeds and counts each representation gets 2 x 2 x 10 = 40 rollouts per
     # scene and checkpoint: enough to separate rates 30 points apart (stats.detectable_difference(40) = 0.31).
+    # The paper's four representations and the state-only baseline, which costs little (two tokens to train
+    # on, no encoder or rendering to evaluate); the no-state variants would double the visual runs.
     "quick": Profile("quick", tasks=("slide cabinet",), demo_counts=(5, 20), seeds=(0, 1), steps=800, checkpoints=2,
+                     representations=(*VISUAL, "state-only"),
                      rollouts=10, scenes=("ind", "distractors-combined"), input_size=224, workers=2),
     # The paper's scale, for a machine with many cores or a GPU.
     "full": Profile("full", tasks=("slide cabinet", "microwave", "hinge cabinet", "light switch", "bottom burner"),
@@ -104,7 +115,7 @@ def train_job(run: Run, cache: str, out: str, profile: Profile) -> float:
     """Train one run to `profile.steps` (resuming an interrupted one); returns seconds spent."""
     from hodor_schemas import spec_from_cache
     from hodor_train.checkpoint import CONFIG_NAME
-    from hodor_train.config import TrainConfig, policy_config_for_cache
+    from hodor_train.config import TrainConfig
     from hodor_train.data import open_training_cache
     from hodor_train.train import train
 
@@ -113,9 +124,7 @@ def train_job(run: Run, cache: str, out: str, profile: Profile) -> float:
     last = folder / "checkpoints" / "last" / CONFIG_NAME
     if last.is_file() and json.loads(last.read_text())["step"] >= profile.steps:
         return 0.0
-    rep = REPRESENTATIONS[run.representation]
-    spec = spec_from_cache(open_training_cache(cache))
-    policy_cfg = policy_config_for_cache(spec, levels=rep["levels"], objects=(run.task,) if rep["objects"] == "task" else ())
+    policy_cfg = policy_config(run.representation, run.task, spec_from_cache(open_training_cache(cache)))
     cfg = TrainConfig(
         cache=cache, out=str(folder), steps=profile.steps, seed=run.seed, val_fraction=0.0,
         episodes=tuple(range(run.demos)), save_every=profile.checkpoint_steps[0], val_every=profile.steps,
@@ -195,7 +204,7 @@ def run_bench(profile: Profile, out: str | Path, echo=print) -> dict:
         for stage, seconds in spent.items():
             add(stage, seconds)
 
-    runs = [Run(t, r, n, s) for t in profile.tasks for n in profile.demo_counts for s in profile.seeds for r in REPRESENTATIONS]
+    runs = [Run(t, r, n, s) for t in profile.tasks for n in profile.demo_counts for s in profile.seeds for r in profile.representations]
     todo_train = [r for r in runs if not r.eval_path(out).is_file()]
     bar = tqdm(total=2 * len(runs), initial=2 * (len(runs) - len(todo_train)), unit="job", desc="bench train+eval", dynamic_ncols=True)
     start = time.perf_counter()

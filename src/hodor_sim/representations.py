@@ -1,17 +1,39 @@
-"""The representations the bench compares, as the `--levels` and `--objects` a policy is trained with.
+"""The representations the bench compares, as the `--levels`, `--objects` and `--state` a policy is trained with.
 
 - `hodor`: scene, the task's object and its parts (the full slot tree);
 - `no-parts`: scene and the task's object ("multi-level" without parts);
 - `scene-only`: the scene feature alone (the global-feature baseline);
-- `no-task-conditioning`: scene, every simulator object and their parts instead of the task's.
+- `no-task-conditioning`: scene, every simulator object and their parts instead of the task's;
+- `state-only`: no camera at all, the joint state alone: what the demonstrations teach without seeing;
+- `<visual>-no-state`: each visual representation without the state token: what is learnt from seeing alone.
 
-`objects` is `task` (the run's task object) or `all` (every simulator object). The order is the order of
-the bench's runs and of the report's rows and lines.
+The two baselines bracket the representations: a representation no better than `state-only` has the policy
+replay joint trajectories, and its `-no-state` variant shows how much of its success the image carries.
+Both are this bench's additions to the comparison of `hodor` with its three ablations.
+
+`objects` is `task` (the run's task object) or `all` (every simulator object); `state` whether the policy
+has a state token. The order is the order of the bench's runs and of the report's rows and lines.
 """
 
-REPRESENTATIONS: dict[str, dict[str, str]] = {
+from hodor_schemas import CacheSpec
+from hodor_train.config import PolicyConfig, policy_config_for_cache
+
+VISUAL: dict[str, dict[str, str]] = {
     "hodor": {"levels": "scene,objects,parts", "objects": "task"},
     "no-parts": {"levels": "scene,objects", "objects": "task"},
     "scene-only": {"levels": "scene", "objects": "task"},
     "no-task-conditioning": {"levels": "scene,objects,parts", "objects": "all"},
 }
+"""The representations that read the camera, with the state token."""
+
+REPRESENTATIONS: dict[str, dict[str, str | bool]] = {
+    **{name: {**rep, "state": True} for name, rep in VISUAL.items()},
+    "state-only": {"levels": "none", "objects": "all", "state": True},
+    **{f"{name}-no-state": {**rep, "state": False} for name, rep in VISUAL.items()},
+}
+
+
+def policy_config(name: str, task: str, spec: CacheSpec) -> PolicyConfig:
+    """The inputs of representation `name` for a run on `task`, from a cache `spec` of every simulator object."""
+    rep = REPRESENTATIONS[name]
+    return policy_config_for_cache(spec, levels=rep["levels"], objects=(task,) if rep["objects"] == "task" else (), use_state=rep["state"])

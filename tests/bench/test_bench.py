@@ -7,15 +7,16 @@ import pytest
 
 @pytest.mark.slow
 def test_tiny_bench_writes_the_report_and_resumes(tmp_path):
-    from hodor_sim.bench import REPRESENTATIONS, Profile, run_bench
+    from hodor_sim.bench import Profile, run_bench
 
     profile = Profile("tiny", tasks=("light switch",), demo_counts=(1, 2), seeds=(0,), steps=4, checkpoints=2, rollouts=1,
-                      scenes=("ind", "recolored"), input_size=224, workers=2, max_steps=2)
+                      scenes=("ind", "recolored"), input_size=224, workers=2, max_steps=2,
+                      representations=("hodor", "no-parts", "scene-only", "state-only", "hodor-no-state"))
     results = run_bench(profile, tmp_path / "b", echo=lambda *_: None)
     for name in ("results.json", "results.md", "success_vs_demos.png"):
         assert (tmp_path / "b" / name).stat().st_size > 0
     rows = json.loads((tmp_path / "b" / "results.json").read_text())["rows"]
-    assert {r["representation"] for r in rows} == set(REPRESENTATIONS)
+    assert {r["representation"] for r in rows} == set(profile.representations)
     assert {r["scene"] for r in rows} == {"ind", "recolored"} and {r["demos"] for r in rows} == {1, 2}
     assert all(r["final"]["trials"] == 1 for r in rows)
     assert {(c["a"], c["b"]) for c in results["comparisons"]} >= {("hodor", "scene-only"), ("hodor", "no-parts")}
@@ -23,3 +24,23 @@ def test_tiny_bench_writes_the_report_and_resumes(tmp_path):
     stamp = {p: p.stat().st_mtime_ns for p in (tmp_path / "b" / "evals").rglob("*.json")}
     run_bench(profile, tmp_path / "b", echo=lambda *_: None)
     assert stamp == {p: p.stat().st_mtime_ns for p in (tmp_path / "b" / "evals").rglob("*.json")}
+
+
+def test_each_representation_reads_its_inputs_and_profiles_choose_theirs(tmp_path):
+    from hodor_schemas import HodorError, open_cache, spec_from_cache
+    from hodor_schemas.synthetic import make_synthetic_cache
+    from hodor_sim.bench import PROFILES, Profile
+    from hodor_sim.representations import REPRESENTATIONS, VISUAL, policy_config
+
+    cache = make_synthetic_cache(tmp_path / "c.zarr", lengths=(3, 2), entities=("light switch", "kettle"))
+    spec = spec_from_cache(open_cache(cache))
+    for name, rep in REPRESENTATIONS.items():
+        cfg = policy_config(name, "light switch", spec)
+        assert cfg.state_dim == (spec.state_dim if rep["state"] else 0), name
+        assert (cfg.cameras == ()) == (name == "state-only"), name
+        assert name.removesuffix("-no-state") in VISUAL or name == "state-only"
+        assert cfg.object_slots == ((0,) if rep["objects"] == "task" and cfg.cameras else ()), name
+    assert "state-only" in PROFILES["quick"].representations and PROFILES["full"].representations == tuple(REPRESENTATIONS)
+    with pytest.raises(HodorError, match="representations hodr: choose among hodor"):
+        Profile("typo", tasks=("light switch",), demo_counts=(1,), seeds=(0,), steps=1, checkpoints=1, rollouts=1,
+                scenes=("ind",), input_size=224, workers=1, representations=("hodr",))
