@@ -9,7 +9,9 @@
   * the full physics state (`sim_state`), which `hodor_sim.rendering.restore_state` puts a model back
     into to re-render it (for example segmentation masks),
   * a scene (`KitchenConfig.scene`): `ind`, the default kitchen, or one of the out-of-distribution
-    variants of `hodor_sim.scenes` that change only what the task does not need.
+    variants of `hodor_sim.scenes` that change only what the task does not need,
+  * a layout (`KitchenConfig.layout`): `fixed`, the kitchen where the model puts it, or `random`, the
+    furniture moved relative to the robot by an offset drawn from each episode's seed (`hodor_sim.layout`).
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ from gymnasium_robotics.envs.franka_kitchen.kitchen_env import BONUS_THRESH, OBS
 
 from hodor_schemas import HodorError
 
+from .layout import DEFAULT_RANGE, apply_offset, check_layout, move_loose_bodies, sample_offset, with_offset
 from .rendering import CameraConfig, get_state, make_renderer, restore_state
 from .scenes import apply_scene, check_scene
 
@@ -74,6 +77,9 @@ class KitchenConfig:
             the env also builds its position-servo targets from these observations).
         scene: `ind` (the default kitchen, used for recording) or an out-of-distribution
             variant of `hodor_sim.scenes.SCENES`; the task object is the same in all of them.
+        layout: `fixed` (every episode in the model's kitchen) or `random` (the furniture and the kettle
+            moved in the counter plane by an offset drawn from the episode seed; `hodor_sim.layout`).
+        layout_range: half-width (m) of the random layout's offset in x and y; unused by `fixed`.
     """
 
     task: str = "microwave"
@@ -86,6 +92,8 @@ class KitchenConfig:
     seed: int = 0
     robot_noise_ratio: float = 0.01
     scene: str = "ind"
+    layout: str = "fixed"
+    layout_range: float = DEFAULT_RANGE
 
     def as_dict(self) -> dict:
         """Plain data for dataset metadata."""
@@ -93,20 +101,25 @@ class KitchenConfig:
 
     @classmethod
     def for_recording(cls, sim: dict, task: str, scene: str = "ind") -> "KitchenConfig":
-        """An evaluation env (rendering, no action noise) with the camera, image size and initial-state noise
-        of a recording: `sim` is the `simulator` record a cache and its checkpoints carry."""
+        """An evaluation env (rendering, no action noise) with the camera, image size, initial-state noise and
+        layout of a recording: `sim` is the `simulator` record a cache and its checkpoints carry (one written
+        before layouts existed has none: the fixed layout)."""
         return cls(task=task, scene=scene, image_size=sim["image_size"], camera=CameraConfig.from_dict(sim["camera"]),
-                   render=True, init_noise=sim["init_noise"], action_noise=0.0)
+                   render=True, init_noise=sim["init_noise"], action_noise=0.0, layout=sim.get("layout", "fixed"),
+                   layout_range=sim.get("layout_range", DEFAULT_RANGE))
 
     def __post_init__(self) -> None:
         check_task(self.task)
         check_scene(self.scene)
+        check_layout(self.layout)
         if isinstance(self.camera, dict):
             self.camera = CameraConfig.from_dict(self.camera)
         if self.image_size <= 0:
             raise HodorError(f"--image-size {self.image_size} must be positive")
         if self.init_noise < 0 or self.action_noise < 0 or self.robot_noise_ratio < 0:
             raise HodorError("--init-noise and --action-noise must be 0 or more")
+        if self.layout_range < 0:
+            raise HodorError(f"--layout-range {self.layout_range} must be 0 or more")
         if self.max_steps is None:
             self.max_steps = DEFAULT_MAX_STEPS[self.task]
         if self.max_steps <= 0:
@@ -170,6 +183,8 @@ class KitchenEnv:
         self._episodes = 0
         self.steps = 0
         self.episode_seed: int | None = None
+        self.offset = np.zeros(2)
+        """The current episode's furniture offset (m, x and y); zero in the fixed layout."""
 
     @property
     def task(self) -> str:
@@ -198,19 +213,25 @@ class KitchenEnv:
         return self._robot.robot_pos_bound[:STATE_DIM].copy()
 
     def reset(self, seed: int | None = None) -> dict:
-        """Start an episode. The seed fixes the initial-state noise, the action noise and the
-        env's observation noise; None takes `config.seed` plus the number of resets so far."""
+        """Start an episode. The seed fixes the initial-state noise, the action noise, the env's
+        observation noise and, in the random layout, the furniture's offset; None takes `config.seed`
+        plus the number of resets so far."""
         if seed is None:
             seed = self.config.seed + self._episodes
         self._episodes += 1
         self.episode_seed = int(seed)
-        init_rng, action_rng = (
-            np.random.default_rng(s) for s in np.random.SeedSequence(self.episode_seed).spawn(2)
+        # A third stream for the layout leaves the first two, hence fixed-layout episodes, as they were.
+        init_rng, action_rng, layout_rng = (
+            np.random.default_rng(s) for s in np.random.SeedSequence(self.episode_seed).spawn(3)
         )
         self._action_rng = action_rng
         qpos = self._nominal_qpos.copy()
         noise = init_rng.uniform(-1.0, 1.0, ARM_DOF) * self.config.init_noise
         qpos[:ARM_DOF] = np.clip(qpos[:ARM_DOF] + noise, self._init_low, self._init_high)
+        if self.config.layout == "random":
+            self.offset = sample_offset(layout_rng, self.config.layout_range)
+            apply_offset(self.model, self.offset)
+            move_loose_bodies(self.model, qpos, self.offset)
         # The env's reset copies init_qpos into the simulation; writing it here, before the
         # reset, makes the noisy pose the env's own starting state.
         self._robot.init_qpos[:] = qpos
@@ -241,8 +262,10 @@ class KitchenEnv:
         return self._observation(env_obs), float(reward), success, info
 
     def sim_state(self) -> np.ndarray:
-        """The full physics state (float64, layout `rendering.STATE_SPEC`); see `restore_state`."""
-        return get_state(self.model, self.data)
+        """The stored state (float64): the full physics state (layout `rendering.STATE_SPEC`), followed in the
+        random layout by the episode's furniture offset (`hodor_sim.layout`); see `restore_state`."""
+        physics = get_state(self.model, self.data)
+        return with_offset(physics, self.offset) if self.config.layout == "random" else physics
 
     def render(self) -> np.ndarray:
         """(H, W, 3) uint8 image of the current state from the configured camera."""

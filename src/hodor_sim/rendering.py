@@ -2,7 +2,8 @@
 
   * `CameraConfig`: the one fixed free camera, stored as plain data so it can go into dataset metadata,
   * `get_state` / `restore_state`: the full physics state (layout `STATE_SPEC`), so that a model can be
-    put into a recorded state and re-rendered exactly (frames, segmentation masks),
+    put into a recorded state and re-rendered exactly (frames, segmentation masks); a stored state may
+    carry the furniture's offset after it (`hodor_sim.layout`), which `restore_state` applies first,
   * `make_renderer`: a `Renderer` with the kitchen's slow rendering defaults switched off, which frees
     its GL objects in its own context.
 
@@ -20,6 +21,8 @@ import mujoco
 import numpy as np
 
 from hodor_schemas import HodorError
+
+from .layout import LAYOUT_SIZE, apply_offset, split_state
 
 # The physics state: qpos, qvel and actuator activations; enough to re-render exactly.
 STATE_SPEC = mujoco.mjtState.mjSTATE_PHYSICS
@@ -76,15 +79,23 @@ def get_state(model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
 
 
 def restore_state(model: mujoco.MjModel, data: mujoco.MjData, state: np.ndarray) -> None:
-    """Put `data` into a state from `get_state`/`KitchenEnv.sim_state` and recompute kinematics."""
+    """Put `model` into a stored state's layout and `data` into its physics state, and recompute kinematics.
+
+    `state` comes from `get_state` (the fixed layout) or `KitchenEnv.sim_state` (with the layout's offset
+    appended in the random layout). The layout is written into the model, so every state sets it, also back.
+    """
     state = np.asarray(state, dtype=np.float64)
     expected = mujoco.mj_stateSize(model, STATE_SPEC)
-    if state.shape != (expected,):
+    parts = split_state(state, expected)
+    if parts is None:
         raise HodorError(
-            f"a simulator state has shape {state.shape}, this kitchen model expects ({expected},): the dataset was recorded "
-            "with another MuJoCo or gymnasium-robotics version; re-record it with hodor sim record"
+            f"a simulator state has shape {state.shape}, this kitchen model expects ({expected},) or "
+            f"({expected + LAYOUT_SIZE},) with a layout: the dataset was recorded with another MuJoCo or "
+            "gymnasium-robotics version; re-record it with hodor sim record"
         )
-    mujoco.mj_setState(model, data, state, STATE_SPEC)
+    physics, offset = parts
+    apply_offset(model, offset)
+    mujoco.mj_setState(model, data, physics, STATE_SPEC)
     mujoco.mj_forward(model, data)
 
 
