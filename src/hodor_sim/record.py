@@ -7,8 +7,10 @@ demonstrations vary (the executed action is kept as `sim.applied_action`).
 
 Besides what any LeRobot dataset has (video frames, 9-d state, actions, rewards, success, the task), every
 frame stores the full MuJoCo physics state as float64 (`sim.state`, not a camera), from which the offline
-preset re-renders exact segmentation masks. Seeds, noise levels, the camera and versions are written to
-`meta/hodor_sim.json`.
+preset re-renders exact frames and segmentation masks; in the random layout the episode's furniture offset
+follows it in the same vector (`hodor_sim.layout`), so a re-rendered state shows the kitchen where it stood.
+Seeds, noise levels, the layout, the camera and versions are written to `meta/hodor_sim.json`; an evaluation
+env built from it (`KitchenConfig.for_recording`) has the recording's layout.
 """
 
 from __future__ import annotations
@@ -39,7 +41,7 @@ class RecordConfig:
 
     kitchen: KitchenConfig
     """The env the demonstrations are recorded in: the task, image size, camera, initial-state and action noise,
-    and the base seed (attempt k starts from seed + k)."""
+    the layout and the base seed (attempt k starts from seed + k)."""
     episodes: int
     """Successful episodes to keep."""
     max_attempts: int | None = None
@@ -135,8 +137,8 @@ def record(cfg: RecordConfig, out: str | Path, overwrite: bool = False, progress
     meta = {
         "env": "FrankaKitchen-v1", "task": kitchen.task, "task_text": TASK_TEXT[kitchen.task], "camera_key": CAMERA_KEY,
         "camera": kitchen.camera.as_dict(), "image_size": kitchen.image_size, "seed": kitchen.seed, "init_noise": kitchen.init_noise,
-        "action_noise": kitchen.action_noise, "video_crf": cfg.video_crf, "episode_seeds": summary.seeds,
-        "episode_steps": summary.steps, "attempts": summary.attempts, "state_spec": "mjSTATE_PHYSICS",
+        "action_noise": kitchen.action_noise, "layout": kitchen.layout, "layout_range": kitchen.layout_range, "video_crf": cfg.video_crf, "episode_seeds": summary.seeds,
+        "episode_steps": summary.steps, "attempts": summary.attempts, "state_spec": "mjSTATE_PHYSICS" + ("+layout_offset" if kitchen.layout == "random" else ""),
         "fps": KITCHEN_FPS, "env_dt": env.dt, "versions": _versions(),
     }
     (scratch / SIM_META).write_text(json.dumps(meta, indent=2))

@@ -35,7 +35,8 @@ def test_recording_opens_as_a_lerobot_dataset(recorded):
     assert meta["camera"]["distance"] > 0 and meta["action_noise"] == 0.05
     assert meta["seed"] == 3 and meta["init_noise"] == 0.05 and meta["video_crf"] == 20 and meta["camera"]["type"] == "free"
     assert set(meta) == {
-        "env", "task", "task_text", "camera_key", "camera", "image_size", "seed", "init_noise", "action_noise", "video_crf",
+        "env", "task", "task_text", "camera_key", "camera", "image_size", "seed", "init_noise", "action_noise", "layout",
+        "layout_range", "video_crf",
         "episode_seeds", "episode_steps", "attempts", "state_spec", "fps", "env_dt", "versions",
     }
     # Only successes are kept: each episode ends on its first successful step.

@@ -1,0 +1,111 @@
+"""Kitchen layouts: random furniture offsets per episode, stored with the state and re-rendered exactly."""
+
+import json
+
+import mujoco
+import numpy as np
+import pytest
+
+from hodor_schemas import HodorError
+
+from hodor_sim.kitchen import KitchenConfig, KitchenEnv
+from hodor_sim.layout import FIXED_FURNITURE_POS, FURNITURE, LAYOUT_SIZE
+from hodor_sim.rendering import STATE_SPEC, restore_state
+
+TASK = "light switch"  # the shortest expert episodes
+IMAGE = 48
+
+
+def test_fixed_furniture_position_is_the_models():
+    with KitchenEnv(task=TASK, render=False) as env:
+        np.testing.assert_array_equal(env.model.body(FURNITURE).pos, FIXED_FURNITURE_POS)
+
+
+def test_unknown_layout_and_negative_range_are_refused():
+    with pytest.raises(HodorError, match="unknown layout 'tilted'"):
+        KitchenConfig(layout="tilted")
+    with pytest.raises(HodorError, match="--layout-range"):
+        KitchenConfig(layout="random", layout_range=-0.1)
+
+
+def test_fixed_layout_stores_the_physics_state_alone():
+    with KitchenEnv(task=TASK, render=False) as env:
+        env.reset(3)
+        assert env.sim_state().shape == (mujoco.mj_stateSize(env.model, STATE_SPEC),)
+
+
+def test_random_offsets_follow_the_seed_within_the_range():
+    config = KitchenConfig(task=TASK, render=False, layout="random", layout_range=0.05)
+    with KitchenEnv(config) as env, KitchenEnv(task=TASK, render=False) as fixed:
+        offsets = []
+        for seed in (3, 4, 3):
+            env.reset(seed)
+            offsets.append(env.offset.copy())
+            state = env.sim_state()
+            np.testing.assert_array_equal(state[-LAYOUT_SIZE:], env.offset)
+        fixed.reset(3)
+        # The furniture and the kettle move, the robot does not; the arm's start is the fixed layout's.
+        env.reset(3)
+        np.testing.assert_allclose(env.data.body("kettle").xpos[:2], fixed.data.body("kettle").xpos[:2] + env.offset)
+        np.testing.assert_allclose(env.data.site("light_site").xpos[:2], fixed.data.site("light_site").xpos[:2] + env.offset)
+        np.testing.assert_array_equal(env.data.qpos[:9], fixed.data.qpos[:9])
+    assert np.array_equal(offsets[0], offsets[2]) and not np.array_equal(offsets[0], offsets[1])
+    assert np.abs(offsets).max() <= 0.05
+
+
+def test_a_physics_state_alone_restores_the_fixed_layout():
+    # Recordings made before layouts existed store the physics state alone: they show the fixed kitchen,
+    # also on a model that a random-layout state moved before.
+    with KitchenEnv(task=TASK, render=False, layout="random") as env:
+        env.reset(3)
+        state = env.sim_state()
+        data = mujoco.MjData(env.model)
+        restore_state(env.model, data, state[:-LAYOUT_SIZE])
+        np.testing.assert_array_equal(env.model.body(FURNITURE).pos, FIXED_FURNITURE_POS)
+        restore_state(env.model, data, state)
+        np.testing.assert_array_equal(env.model.body(FURNITURE).pos[:2], np.add(FIXED_FURNITURE_POS[:2], env.offset))
+
+
+@pytest.fixture(scope="module")
+def random_recording(tmp_path_factory, cli):
+    out = tmp_path_factory.mktemp("layout") / "ds"
+    code, _, err = cli("sim", "record", "--task", TASK, "--episodes", "2", "--seed", "3", "--out", out,
+                       "--image-size", str(IMAGE), "--layout", "random")
+    assert code == 0, err
+    return out
+
+
+def test_replayed_random_layout_states_give_the_env_frames_and_moving_masks(random_recording):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from hodor_sim.experts import make_expert
+    from hodor_sim.replay import KitchenReplay
+
+    meta = KitchenReplay.read_recording(random_recording)
+    assert meta["layout"] == "random" and meta["layout_range"] == KitchenConfig.layout_range
+    assert KitchenConfig.for_recording(meta, TASK).layout == "random"
+    # Without dtype the numpy format hands float64 columns back as float32.
+    table = LeRobotDataset("r", root=random_recording).hf_dataset.select_columns(["sim.state", "episode_index"])
+    table = table.with_format("numpy", dtype=np.float64)[:]
+    stored, episodes = table["sim.state"], table["episode_index"]
+    replay = KitchenReplay(meta)
+    frames, masks = replay.frames(), replay.masks([TASK])
+    # The recording's env, run again from the kept seeds, renders the raw frames the video was encoded from.
+    config = KitchenConfig(task=TASK, image_size=IMAGE, seed=3, action_noise=meta["action_noise"], layout="random")
+    first_masks = []
+    with KitchenEnv(config) as env:
+        expert = make_expert(TASK, env)
+        for episode, seed in enumerate(meta["episode_seeds"]):
+            obs = env.reset(seed)
+            expert.reset()
+            states = stored[episodes == episode]
+            for state in states:
+                np.testing.assert_array_equal(state, env.sim_state())
+                assert np.array_equal(frames.render(state), obs["image"])
+                obs, *_ = env.step(expert.act(obs))
+            first_masks.append(masks.render(states[0])[0][0])
+            # The mask moves with the layout: the same physics state in the fixed layout masks elsewhere.
+            assert not np.array_equal(masks.render(states[0][:-LAYOUT_SIZE])[0][0], first_masks[-1])
+    assert first_masks[0].any() and first_masks[1].any()
+    assert not np.array_equal(first_masks[0], first_masks[1])
+    assert json.loads((random_recording / "meta/hodor_sim.json").read_text())["state_spec"] == "mjSTATE_PHYSICS+layout_offset"
