@@ -63,6 +63,8 @@ def load_policy(checkpoint: str | Path, device="cpu", encoder: OnlineEncoder | N
     record = EncoderRecord.from_dict(policy.metadata.get("encoder") or {})
     if not record.simulator:
         raise HodorError(f"{checkpoint} was not trained on a simulator recording: `hodor eval` needs one made by `hodor sim record`")
-    if policy.config.cameras and encoder is None:
+    if not policy.config.cameras:
+        encoder = None  # the state-only baseline: no foundation model to load
+    elif encoder is None:
         encoder = OnlineEncoder(record, device=device)
-    return PolicyCheckpoint(policy, encoder if policy.config.cameras else None, record.simulator)
+    return PolicyCheckpoint(policy, encoder, record.simulator)
