@@ -25,6 +25,8 @@ def eval_cmd(
     seed: int = typer.Option(0, help="First episode seed (the same seed gives the expert and a policy the same starts)."),
     out: Path = typer.Option(..., help="JSON file to write the results to."),
     scene: str = typer.Option("ind", help="ind, or an out-of-distribution variant: kettle-moved, doors-open, recolored, distractors-combined."),
+    layout: Optional[str] = typer.Option(None, help="fixed or random furniture placement (default: a policy's recording's layout; fixed for --expert)."),
+    layout_range: Optional[float] = typer.Option(None, help="Random layout: furniture offset half-width in x and y, m (default: the recording's, or 0.08)."),
     video: Optional[Path] = typer.Option(None, help="Folder for one rollout video per episode."),
     max_steps: Optional[int] = typer.Option(None, help="Step cap (default: twice the expert's mean episode length)."),
     device: str = typer.Option("auto", help="cpu, cuda, or auto."),
@@ -56,23 +58,23 @@ def eval_cmd(
 
     if chain:
         if expert:
-            env_config = _kitchen_config(tasks[0], scene, render=False)
+            env_config = _kitchen_config(tasks[0], scene, layout, layout_range, render=False)
             make_agents = lambda env: [ExpertAgent(env, t) for t in tasks]  # noqa: E731
             stamps = None
         else:
             policies = [_load_policy(c, device) for c in checkpoints]
             tasks = [p["task"] for p in policies]
-            configs = [_kitchen_config(tasks[0], scene, policy=p["policy"]) for p in policies]
+            configs = [_kitchen_config(tasks[0], scene, layout, layout_range, policy=p["policy"]) for p in policies]
             # A policy that reads no camera needs no frames, but the others of its chain may.
             configs = [replace(c, render=any(x.render for x in configs)) for c in configs]
             if any(c != configs[0] for c in configs):
-                raise HodorError("the chained policies were trained with different cameras or image sizes")
+                raise HodorError("the chained policies were trained with different cameras, image sizes or layouts")
             env_config = configs[0]
             make_agents = lambda _env: [p["agent"] for p in policies]  # noqa: E731
             stamps = [p["stamp"] for p in policies]
         with tqdm(total=episodes, unit="episode", desc=f"chain {' -> '.join(tasks)}", dynamic_ncols=True) as bar:
             result = evaluate_chain(make_agents, tasks, env_config, episodes, seed, progress=lambda r: bar.update(1))
-        report = {**result.as_dict(), "scene": scene, "agent": "expert" if expert else "policy", "checkpoints": stamps}
+        report = {**result.as_dict(), "scene": scene, "layout": env_config.layout, "agent": "expert" if expert else "policy", "checkpoints": stamps}
         _write(out, report)
         typer.echo(f"chain {' -> '.join(tasks)} ({scene}): mean {report['mean_completed']:.2f} of {len(tasks)} tasks; "
                    + ", ".join(f"{k} done in {v:.0%}" for k, v in report["reached"].items()) + f"; wrote {out}")
@@ -83,17 +85,17 @@ def eval_cmd(
     task = tasks[0]
     stamp: dict = {"checkpoint": None, "for_results": True, "not_a_result": None}
     if expert:
-        env_config = _kitchen_config(task, scene, render=video is not None)
+        env_config = _kitchen_config(task, scene, layout, layout_range, render=video is not None)
         make_agent = ExpertAgent
     else:
         loaded = _load_policy(checkpoints[0], device, task)
-        env_config = _kitchen_config(task, scene, policy=loaded["policy"])
+        env_config = _kitchen_config(task, scene, layout, layout_range, policy=loaded["policy"])
         make_agent = lambda _env: loaded["agent"]  # noqa: E731
         stamp = loaded["stamp"]
         if loaded["task"] != task:
             typer.echo(f"note: the policy was trained on {loaded['task']!r} and is evaluated on {task!r}", err=True)
 
-    with tqdm(total=episodes, unit="episode", desc=f"eval {task} ({scene})", dynamic_ncols=True) as bar:
+    with tqdm(total=episodes, unit="episode", desc=f"eval {task} ({scene}, {env_config.layout})", dynamic_ncols=True) as bar:
         def progress(result):
             bar.update(1)
             bar.set_postfix(success=f"{result.successes}/{len(result.per_episode)}")
@@ -101,7 +103,7 @@ def eval_cmd(
         result = evaluate(make_agent, env_config, episodes, seed, max_steps=max_steps, video_dir=video, progress=progress)
     report = {**result.as_dict(), "agent": "expert" if expert else "policy", **stamp}
     _write(out, report)
-    typer.echo(f"{task} ({scene}): success {result.successes}/{episodes} = {result.success_rate:.2f}, "
+    typer.echo(f"{task} ({scene}, {env_config.layout} layout): success {result.successes}/{episodes} = {result.success_rate:.2f}, "
                f"{result.wall_time_s:.0f} s; wrote {out}")
     if report["not_a_result"]:
         typer.echo(f"note: not a result: {report['not_a_result']}", err=True)
@@ -128,10 +130,13 @@ def _write(out: Path, report: dict) -> None:
     write_text_atomic(out, json.dumps(report, indent=2))
 
 
-def _kitchen_config(task: str, scene: str, policy=None, render: bool = True):
-    """The evaluation env: rendered as the `policy`'s recording was, or, for the expert, with the defaults."""
+def _kitchen_config(task: str, scene: str, layout: str | None, layout_range: float | None, policy=None, render: bool = True):
+    """The evaluation env: rendered and laid out as the `policy`'s recording was, or, for the expert, with the
+    defaults; a given `layout` or `layout_range` replaces the recording's or the default."""
+    from dataclasses import replace
+
     from hodor_sim.kitchen import KitchenConfig
 
-    if policy is not None:
-        return policy.env_config(task, scene)
-    return KitchenConfig(task=task, scene=scene, render=render, action_noise=0.0)
+    config = policy.env_config(task, scene) if policy is not None else KitchenConfig(task=task, scene=scene, render=render, action_noise=0.0)
+    given = {k: v for k, v in (("layout", layout), ("layout_range", layout_range)) if v is not None}
+    return replace(config, **given)

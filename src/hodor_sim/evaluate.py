@@ -86,6 +86,8 @@ class EpisodeResult:
 class EvalResult:
     task: str
     scene: str
+    layout: str
+    layout_range: float
     seed: int
     episodes: int
     successes: int
@@ -109,7 +111,8 @@ def evaluate(
     cap = max_steps or step_cap(env_config.task)
     env = KitchenEnv(replace(env_config, render=True) if video_dir else env_config)
     agent = make_agent(env)
-    result = EvalResult(task=env_config.task, scene=env_config.scene, seed=seed, episodes=episodes, successes=0,
+    result = EvalResult(task=env_config.task, scene=env_config.scene, layout=env_config.layout,
+                        layout_range=env_config.layout_range, seed=seed, episodes=episodes, successes=0,
                         success_rate=0.0, max_steps=cap)
     start = time.perf_counter()
     try:
