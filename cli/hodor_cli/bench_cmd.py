@@ -1,6 +1,8 @@
 """`hodor bench kitchen`: the paper's comparison of representations, reproduced in the Franka Kitchen."""
 
+from dataclasses import replace
 from pathlib import Path
+from typing import Optional
 
 import typer
 
@@ -14,11 +16,17 @@ app.add_typer(bench_app, name="bench")
 def kitchen(
     profile: str = typer.Option("quick", help="quick (about an hour on 2 CPU cores) or full (the paper's scale, for a large machine)."),
     out: Path = typer.Option(..., help="Folder for data, caches, runs, evaluations and the report; rerun to resume."),
+    layout: Optional[str] = typer.Option(None, help="fixed or random furniture placement (default: the profile's, random); a rerun must keep the recordings' layout."),
 ) -> None:
     """Record, precompute, train and evaluate HODOR and its ablations; write results.json, results.md, success_vs_demos.png."""
     from hodor_sim.bench import get_profile, run_bench
 
-    results = run_bench(get_profile(profile), out, echo=typer.echo)
+    from hodor_sim.layout import check_layout
+
+    chosen = get_profile(profile)
+    if layout is not None:
+        chosen = replace(chosen, layout=check_layout(layout))
+    results = run_bench(chosen, out, echo=typer.echo)
     typer.echo(f"wrote {out}/results.json, results.md and success_vs_demos.png")
     for row in results["pooled"]:
         typer.echo(f"{row['task']} {row['scene']:>22}  {row['representation']:<22} {row['rate']:.2f} "

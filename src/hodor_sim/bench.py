@@ -7,9 +7,12 @@ evaluate every periodic checkpoint closed loop in each scene. The representation
 ablations, and the state-only and no-state baselines that bracket them) are the profile's choice among
 `hodor_sim.representations.REPRESENTATIONS`.
 
-All rollouts of a task start from the same seeds (EVAL_SEED + i), in every scene, for every policy. Each
-finished piece (dataset, cache, training run, evaluation) is kept in `DIR`, and a rerun skips it, so an
-interrupted bench resumes. Training and evaluation jobs run in `workers` processes of one thread each.
+Demonstrations are recorded in the profile's kitchen layout, and a policy is evaluated in its recording's
+(`KitchenConfig.for_recording`). All rollouts of a task start from the same seeds (EVAL_SEED + i), in every
+scene, for every policy; in the random layout the seed also places the furniture, so every policy meets the
+same layouts, none of them demonstrated. Each finished piece (dataset, cache, training run, evaluation) is
+kept in `DIR`, and a rerun skips it, so an interrupted bench resumes. Training and evaluation jobs run in
+`workers` processes of one thread each.
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ from pathlib import Path
 from hodor_schemas import HodorError
 from hodor_schemas.files import write_text_atomic
 
+from . import SIM_META
 from .report import write_report
 from .representations import REPRESENTATIONS, VISUAL, policy_config
 
@@ -56,6 +60,9 @@ class Profile:
     """Names of REPRESENTATIONS trained and evaluated, in their table's order in the report."""
     max_steps: int | None = None
     """Step cap of an evaluation episode; None: the evaluation default (twice the expert's mean length)."""
+    layout: str = "fixed"
+    """Kitchen layout of the recordings and hence of the evaluations (hodor_sim.layout): `random` moves the
+    furniture in every episode, so that where a handle is can only be seen, not remembered from the joints."""
 
     @property
     def checkpoint_steps(self) -> list[int]:
@@ -76,12 +83,12 @@ PROFILES = {
     # on, no encoder or rendering to evaluate); the no-state variants would double the visual runs.
     "quick": Profile("quick", tasks=("slide cabinet",), demo_counts=(5, 20), seeds=(0, 1), steps=800, checkpoints=2,
                      representations=(*VISUAL, "state-only"),
-                     rollouts=10, scenes=("ind", "distractors-combined"), input_size=224, workers=2),
+                     rollouts=10, scenes=("ind", "distractors-combined"), input_size=224, workers=2, layout="random"),
     # The paper's scale, for a machine with many cores or a GPU.
     "full": Profile("full", tasks=("slide cabinet", "microwave", "hinge cabinet", "light switch", "bottom burner"),
                     demo_counts=(5, 10, 25, 40), seeds=(0, 1, 2), steps=5000, checkpoints=5, rollouts=50,
                     scenes=("ind", "kettle-moved", "doors-open", "recolored", "distractors-combined"), input_size=448,
-                    workers=max(1, (os.cpu_count() or 2) - 1)),
+                    workers=max(1, (os.cpu_count() or 2) - 1), layout="random"),
 }
 
 
@@ -170,9 +177,14 @@ def prepare_task(task: str, profile: Profile, out: Path, echo) -> tuple[Path, di
 
     timings = {}
     data = out / "data" / slug(task)
-    if not data.exists():
+    if data.exists():
+        recorded = json.loads((data / SIM_META).read_text()).get("layout", "fixed")
+        if recorded != profile.layout:
+            raise HodorError(f"{data} was recorded in the {recorded} layout, this bench asks for {profile.layout}: "
+                             "use another --out or the same --layout")
+    else:
         start = time.perf_counter()
-        summary = record(RecordConfig.for_task(task, max(profile.demo_counts), seed=0), data)
+        summary = record(RecordConfig.for_task(task, max(profile.demo_counts), seed=0, layout=profile.layout), data)
         timings["record"] = time.perf_counter() - start
         echo(f"{task}: recorded {summary.kept} demonstrations in {summary.attempts} attempts ({timings['record']:.0f} s)")
     cache = out / "cache" / f"{slug(task)}.zarr"
