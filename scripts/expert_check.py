@@ -3,6 +3,7 @@
 Runs N episodes per task, scene and action-noise level without rendering, for example
     python scripts/expert_check.py --episodes 10 --first-seed 5 --action-noise 0 0.1
     python scripts/expert_check.py --scene kettle-moved doors-open --action-noise 0
+    python scripts/expert_check.py --layout random --range 0.04 0.08 0.15 --action-noise 0
 An episode ends at the first successful step or at the task's step cap. "disturbed" is
 the largest change of any other object's joints in an episode (m or rad; the kettle's
 position counts as one), i.e. how much an expert knocks the rest of the kitchen about.
@@ -11,12 +12,14 @@ position counts as one), i.e. how much an expert knocks the rest of the kitchen 
 from __future__ import annotations
 
 import argparse
+import itertools
 import time
 
 import numpy as np
 
 from hodor_sim.experts import make_expert
 from hodor_sim.kitchen import ARM_DOF, OBS_ELEMENT_INDICES, TASKS, KitchenConfig, KitchenEnv
+from hodor_sim.layout import LAYOUTS
 from hodor_sim.scenes import SCENES
 
 def disturbance(env: KitchenEnv, start: np.ndarray) -> float:
@@ -49,31 +52,35 @@ def main() -> None:
     parser.add_argument("--action-noise", type=float, nargs="+", default=[0.0, 0.1])
     parser.add_argument("--scene", nargs="+", default=["ind"], choices=SCENES, metavar="SCENE",
                         help=f"scenes of hodor_sim.scenes: {', '.join(SCENES)}")
+    parser.add_argument("--layout", default="fixed", choices=LAYOUTS, help="fixed, or random furniture offsets")
+    parser.add_argument("--range", type=float, nargs="+", default=[KitchenConfig.layout_range], metavar="M",
+                        help="half-widths (m) of the random layout's offset, one row each")
     parser.add_argument("--verbose", action="store_true", help="print every episode")
     args = parser.parse_args()
 
     seeds = range(args.first_seed, args.first_seed + args.episodes)
-    print(f"{'task':<15}{'scene':<22}{'act.noise':>10}{'success':>9}{'steps mean':>12}{'steps max':>11}"
+    ranges = args.range if args.layout == "random" else [0.0]
+    print(f"{'task':<15}{'scene':<22}{'range':>7}{'act.noise':>10}{'success':>9}{'steps mean':>12}{'steps max':>11}"
           f"{'s/episode':>11}{'disturbed':>11}  failed seeds")
     for task in args.tasks:
-        for scene in args.scene:
-            for action_noise in args.action_noise:
-                config = KitchenConfig(task=task, render=False, init_noise=args.init_noise,
-                                       action_noise=action_noise, scene=scene)
-                with KitchenEnv(config) as env:
-                    expert = make_expert(task, env)
-                    results, times = [], []
-                    for seed in seeds:
-                        start = time.perf_counter()
-                        results.append(run_episode(env, expert, seed))
-                        times.append(time.perf_counter() - start)
-                        if args.verbose:
-                            print(f"  {task} {scene} noise={action_noise} seed={seed}: {results[-1]}")
-                ok, steps, disturbed = (np.array(column) for column in zip(*results))
-                failed = [s for s, good in zip(seeds, ok) if not good]
-                print(f"{task:<15}{scene:<22}{action_noise:>10.2f}{ok.mean():>9.2f}{steps.mean():>12.1f}"
-                      f"{steps.max():>11d}{np.mean(times):>11.2f}{disturbed.max():>11.3f}"
-                      f"  {failed or ''}")
+        for scene, layout_range, action_noise in itertools.product(args.scene, ranges, args.action_noise):
+            config = KitchenConfig(task=task, render=False, init_noise=args.init_noise,
+                                   action_noise=action_noise, scene=scene, layout=args.layout,
+                                   layout_range=layout_range)
+            with KitchenEnv(config) as env:
+                expert = make_expert(task, env)
+                results, times = [], []
+                for seed in seeds:
+                    start = time.perf_counter()
+                    results.append(run_episode(env, expert, seed))
+                    times.append(time.perf_counter() - start)
+                    if args.verbose:
+                        print(f"  {task} {scene} noise={action_noise} seed={seed}: {results[-1]}")
+            ok, steps, disturbed = (np.array(column) for column in zip(*results))
+            failed = [s for s, good in zip(seeds, ok) if not good]
+            print(f"{task:<15}{scene:<22}{layout_range:>7.2f}{action_noise:>10.2f}{ok.mean():>9.2f}{steps.mean():>12.1f}"
+                  f"{steps.max():>11d}{np.mean(times):>11.2f}{disturbed.max():>11.3f}"
+                  f"  {failed or ''}")
 
 
 if __name__ == "__main__":
