@@ -52,7 +52,9 @@ class ControllerConfig:
         damping: damped-least-squares regulariser.
         limit_margin: joints are kept this far inside their limits.
         finger_gain: finger action per metre of finger-opening error.
-        posture_gain: fraction of the posture error corrected per step, in the null space.
+        posture_gain: fraction of the posture error corrected per step, in the null space. At 0.1
+            the hinge cabinet and microwave arms slid onto another branch and stalled when the
+            random layout brings the furniture 6-10 cm closer; 0.3 keeps them on theirs.
         joint_gain: fraction of the joint error commanded per step in joint-space moves.
         max_joint_step: largest commanded joint displacement per step in joint-space moves.
     """
@@ -66,7 +68,7 @@ class ControllerConfig:
     damping: float = 0.05
     limit_margin: float = 0.02
     finger_gain: float = 6.0
-    posture_gain: float = 0.1
+    posture_gain: float = 0.3
     joint_gain: float = 0.5
     max_joint_step: float = 0.15
 
