@@ -52,9 +52,20 @@ class Backbone:
     @torch.no_grad()
     def __call__(self, frames: np.ndarray) -> BackboneOutput:
         """frames: (B, H, W, 3) uint8 -> features of each whole frame."""
-        x = torch.as_tensor(np.ascontiguousarray(frames), device=self.device).permute(0, 3, 1, 2).float() / 255.0
-        x = F.interpolate(x, size=self.input_size, mode="bilinear", antialias=True, align_corners=False)
-        x = (x - self.mean) / self.std  # (B, 3, h, w)
+        x = F.interpolate(self.to_unit(frames), size=self.input_size, mode="bilinear", antialias=True, align_corners=False)
+        return self.encode(self.normalise(x))
+
+    def to_unit(self, frames: np.ndarray) -> torch.Tensor:
+        """(B, H, W, 3) uint8 -> (B, 3, H, W) float in [0, 1] on the device."""
+        return torch.as_tensor(np.ascontiguousarray(frames), device=self.device).permute(0, 3, 1, 2).float() / 255.0
+
+    def normalise(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, 3, h, w) in [0, 1] -> ImageNet-normalised, in which 0 is the ImageNet mean colour."""
+        return (x - self.mean) / self.std
+
+    @torch.no_grad()
+    def encode(self, x: torch.Tensor) -> BackboneOutput:
+        """x: (B, 3, h, w) normalised images at the input size -> their features."""
         with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.device.type == "cuda"):
             scene, patches = self._forward(x)
         return BackboneOutput(scene=scene.float().cpu(), patches=patches.float().cpu())

@@ -31,6 +31,10 @@ from .segmentation import AutoMaskConfig
 from .tracking import TrackerConfig
 
 
+SLOT_FEATURES = ("pooled", "masked-crop")
+"""How object and part slots get their features (`PrecomputeConfig.slot_features`)."""
+
+
 @dataclass
 class PrecomputeConfig:
     """Everything that decides the content of a cache (and so its fingerprint)."""
@@ -71,6 +75,10 @@ class PrecomputeConfig:
     """(h, w) at which masks are stored for drawing."""
     store_dense: bool = False
     """Also store the backbone's patch grid (the paper's dense-feature baseline)."""
+    slot_features: str = "pooled"
+    """`pooled` (the paper's, the default): object and part features average the whole frame's patch features
+    over each mask; `masked-crop` (not in the paper): each object and part is encoded from its own crop with
+    everything outside its mask set to the ImageNet mean, so nothing else in the frame reaches its feature."""
     batch_size: int = 8
     """Frames per backbone / SAM encoder call."""
     device: str = "cpu"
@@ -84,6 +92,8 @@ class PrecomputeConfig:
             raise HodorError(f"masks must be 'sam' or 'simulator', not {self.masks!r}")
         if self.frames not in ("dataset", "render"):
             raise HodorError(f"frames must be 'dataset' or 'render', not {self.frames!r}")
+        if self.slot_features not in SLOT_FEATURES:
+            raise HodorError(f"--slot-features must be one of {', '.join(SLOT_FEATURES)}, not {self.slot_features!r}")
         if self.batch_size < 1:
             raise HodorError("--batch-size must be at least 1")
         if min(self.input_size) < 1:

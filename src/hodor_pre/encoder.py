@@ -3,7 +3,8 @@
 Per frame: the backbone gives a scene feature and a patch grid; an object source gives one mask per
 entity (detected and segmented on the first frame, then tracked); part candidates (SAM's automatic masks)
 are assigned to objects by the part rules; every mask is turned into a slot by pooling the patch grid
-over it and taking its tightest box.
+over it (or, with `slot_features = "masked-crop"`, not in the paper, by encoding its own masked crop: crops.py)
+and taking its tightest box.
 
 Online use is `reset(first_frame, task)` then `step(frame)` per frame; `encode_episode` does the same for
 a whole episode with the backbone and the SAM image encoder batched over frames, so the slots agree with
@@ -23,6 +24,7 @@ import torch
 from hodor_schemas import SlotTree
 
 from .backbone import Backbone, BackboneOutput
+from .crops import masked_crop_features
 from .parts import PartRules, assign_parts
 from .pooling import masks_to_boxes, pool_masks, resize_masks
 
@@ -93,13 +95,16 @@ class SlotTreeEncoder:
         mask_size: tuple[int, int],
         store_dense: bool = False,
         timer: StageTimer | None = None,
+        slot_features: str = "pooled",
     ):
+        """slot_features: `pooled` (the paper's) or `masked-crop` (`PrecomputeConfig.slot_features`)."""
         self.backbone = backbone
         self.source = source
         self.num_objects = num_objects
         self.parts = parts
         self.mask_size = mask_size
         self.store_dense = store_dense
+        self.slot_features = slot_features
         self.timer = timer or StageTimer()
         self._started = False
 
@@ -147,14 +152,21 @@ class SlotTreeEncoder:
             with self.timer("assign_parts"):
                 part = assign_parts(obj_masks, obj_valid, candidates, self.parts)
             with self.timer("pool"):
-                trees.append(self._tree(feats.scene[i], feats.patches[i], obj_masks, obj_valid, part))
+                trees.append(self._tree(frame, feats.scene[i], feats.patches[i], obj_masks, obj_valid, part))
         return trees
 
-    def _tree(self, scene, patches, obj_masks, obj_valid, part) -> SlotTree:
-        obj_feat, obj_nonempty = pool_masks(patches, obj_masks)  # (K, D), (K,)
-        obj_valid = obj_valid & obj_nonempty
-        part_feat, part_nonempty = pool_masks(patches, part.masks)  # (P, D), (P,)
-        part_valid = part.valid & part_nonempty
+    def _slot_features(self, frame: np.ndarray, patches: torch.Tensor, masks: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """masks (N, H, W) bool -> features (N, D) and nonempty (N,) bool, in one backbone call for all crops."""
+        if self.slot_features == "masked-crop":
+            return masked_crop_features(self.backbone, frame, masks)
+        return pool_masks(patches, masks)
+
+    def _tree(self, frame, scene, patches, obj_masks, obj_valid, part) -> SlotTree:
+        k = obj_masks.shape[0]
+        feat, nonempty = self._slot_features(frame, patches, torch.cat([obj_masks, part.masks]))  # (K + P, D), (K + P,)
+        obj_feat, part_feat = feat[:k], feat[k:]
+        obj_valid = obj_valid & nonempty[:k]
+        part_valid = part.valid & nonempty[k:]
         return SlotTree(
             scene_feature=scene.numpy(),
             scene_box=np.array([0.0, 0.0, 1.0, 1.0], np.float32),

@@ -53,7 +53,8 @@ class Pipeline:
             else:
                 self.source = self._sam_source(cfg, plan)
         self.encoder = SlotTreeEncoder(
-            self.backbone, self.source, len(plan.entities), cfg.parts, cfg.mask_size, cfg.store_dense, timer=self.timer
+            self.backbone, self.source, len(plan.entities), cfg.parts, cfg.mask_size, cfg.store_dense, timer=self.timer,
+            slot_features=cfg.slot_features,
         )
 
     def _sam_source(self, cfg: PrecomputeConfig, plan: EntityPlan) -> SamTrackSource:

@@ -25,10 +25,20 @@ def pool_masks(patches: torch.Tensor, masks: torch.Tensor) -> tuple[torch.Tensor
     cell's weight. Empty masks give zero features and nonempty False.
     """
     w = mask_weights(masks, patches.shape[:2]).flatten(1)  # (N, gh*gw)
-    total = w.sum(1)  # (N,)
-    feats = w @ patches.flatten(0, 1) / total.clamp_min(1e-12)[:, None]  # (N, D)
+    return _weighted_mean(w @ patches.flatten(0, 1), w.sum(1))
+
+
+def pool_each(patches: torch.Tensor, weights: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Weighted average of each image's own patch features: patches (N, gh, gw, D), weights (N, gh, gw) in
+    [0, 1] -> features (N, D), nonempty (N,) bool (as `pool_masks`, one grid per mask)."""
+    w = weights.flatten(1)  # (N, gh*gw)
+    return _weighted_mean(torch.einsum("ng,ngd->nd", w, patches.flatten(1, 2)), w.sum(1))
+
+
+def _weighted_mean(weighted_sum: torch.Tensor, total: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """weighted_sum (N, D), total weight (N,) -> means (N, D), zero where the weight is 0, and nonempty (N,)."""
     nonempty = total > 0
-    return feats * nonempty[:, None], nonempty
+    return weighted_sum / total.clamp_min(1e-12)[:, None] * nonempty[:, None], nonempty
 
 
 def masks_to_boxes(masks: torch.Tensor) -> torch.Tensor:

@@ -15,7 +15,7 @@ from hodor_pre.tracking import TrackerConfig
 ENTITIES = ["red block", "blue bowl"]
 
 
-def _encoder(store_dense=False):
+def _encoder(store_dense=False, slot_features="pooled"):
     backbone = load_backbone("tiny-random", "cpu", (56, 56), seed=0)
     sam, _ = load_sam("tiny-random", "cpu", seed=1)
     detector = load_detector("tiny-random", "cpu", box_threshold=0.0, seed=2)
@@ -23,18 +23,21 @@ def _encoder(store_dense=False):
         FrameSegmenter(sam, AutoMaskConfig(points_per_side=4, pred_iou_thresh=0, stability_score_thresh=0)),
         TrackerConfig(), ENTITIES, detector,
     )
-    return SlotTreeEncoder(backbone, source, len(ENTITIES), PartRules(max_parts=3), (32, 32), store_dense=store_dense)
+    return SlotTreeEncoder(
+        backbone, source, len(ENTITIES), PartRules(max_parts=3), (32, 32), store_dense=store_dense, slot_features=slot_features
+    )
 
 
 def _frames(n=6, size=64):
     return np.stack([draw_scene(size, np.array([0.25 + 0.5 * t / max(1, n - 1), 0.35]), np.array([0.7, 0.7]), (220, 40, 40), 1.0) for t in range(n)])
 
 
-def test_online_equals_batched():
+@pytest.mark.parametrize("slot_features", ["pooled", "masked-crop"])
+def test_online_equals_batched(slot_features):
     frames = _frames()
     episode = EpisodeStart(task="put the red block in the blue bowl", active=np.array([True, True]))
-    batched = _encoder().encode_episode(frames, episode, batch_size=4)
-    enc = _encoder()
+    batched = _encoder(slot_features=slot_features).encode_episode(frames, episode, batch_size=4)
+    enc = _encoder(slot_features=slot_features)
     online = [enc.reset(frames[0], episode)] + [enc.step(f) for f in frames[1:]]
     for t, tree in enumerate(online):
         ref = batched.frame(t)
@@ -44,6 +47,7 @@ def test_online_equals_batched():
         np.testing.assert_array_equal(tree.part_parent, ref.part_parent)
         np.testing.assert_allclose(tree.scene_feature, ref.scene_feature, atol=1e-4)
         np.testing.assert_allclose(tree.object_feature, ref.object_feature, atol=1e-4)
+        np.testing.assert_allclose(tree.part_feature, ref.part_feature, atol=1e-4)
         np.testing.assert_allclose(tree.object_box, ref.object_box, atol=1e-6)
 
 
