@@ -17,7 +17,8 @@ from . import SIM_META
 
 class KitchenReplay:
     def __init__(self, record: dict[str, Any]):
-        """record: the recording's `meta/hodor_sim.json` (task, camera, image size, versions)."""
+        """record: the recording's `meta/hodor_sim.json` (task, camera, image size, versions); an added `scene`
+        (which recordings never hold: they are made in `ind`) renders their states in that scene's colours."""
         from .kitchen import KitchenEnv
         from .objects import KITCHEN_OBJECTS
         from .rendering import CameraConfig
@@ -28,7 +29,8 @@ class KitchenReplay:
         self._objects = list(KITCHEN_OBJECTS)
         self._camera = CameraConfig.from_dict(record["camera"])
         self._size = int(record["image_size"])
-        self._model = KitchenEnv(task=record["task"], render=False).model  # only the model is needed, to render states
+        # Only the model is needed, to render states.
+        self._model = KitchenEnv(task=record["task"], scene=record.get("scene", "ind"), render=False).model
 
     @classmethod
     def read_recording(cls, root: Path) -> dict[str, Any] | None:
