@@ -10,7 +10,7 @@ from hodor_schemas.errors import HodorError
 from .base import app, state
 
 # Command modules register their commands on `app` when imported.
-from . import bench_cmd, eval_cmd, inspect_cmd, precompute_cmd, sim_cmd, train_cmd  # noqa: E402,F401
+from . import bench_cmd, diagnose_cmd, eval_cmd, inspect_cmd, precompute_cmd, sim_cmd, train_cmd  # noqa: E402,F401
 
 
 def main() -> None:

@@ -1,0 +1,63 @@
+"""`hodor diagnose ...`: diagnostics of the encoder (how far distractors reach the slots)."""
+
+import json
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from hodor_schemas.devices import resolve_device
+
+from .base import app, parse_episodes
+from .options import ConfigOptions
+
+diagnose_app = typer.Typer(help="Diagnostics of the slot encoder.", no_args_is_help=True)
+app.add_typer(diagnose_app, name="diagnose")
+
+PRECOMPUTE = ConfigOptions("hodor_pre.config", "PrecomputeConfig")
+
+
+@diagnose_app.command("invariance")
+def invariance_cmd(
+    task: str = typer.Option(..., help="microwave, slide cabinet, hinge cabinet, light switch or bottom burner."),
+    starts: int = typer.Option(3, help="Seeded expert episodes whose states are rendered (seeds seed, seed + 1, ...)."),
+    frames: int = typer.Option(10, help="States per episode, evenly spaced from its first to its last."),
+    seed: int = typer.Option(0, help="Seed of the first expert episode."),
+    dataset: Optional[str] = typer.Option(None, help="A hodor sim record recording whose stored states are used instead of expert runs."),
+    episodes: Optional[str] = typer.Option(None, help="With --dataset: episodes like 0,2,5-7 (default: all)."),
+    scenes: Optional[str] = typer.Option(None, help="Comma-separated OoD scenes (default: all of them)."),
+    image_size: int = typer.Option(224, help="Square camera frames of the expert's states, pixels (a recording keeps its own)."),
+    preset: str = PRECOMPUTE("preset", default="offline", help="Precompute preset of the encoder; it needs simulator masks (offline)."),
+    backbone: Optional[str] = PRECOMPUTE("backbone", default=None),
+    input_size: Optional[int] = PRECOMPUTE("input_size", default=None, extra_help="Given here as one side: a square."),
+    slot_features: Optional[str] = PRECOMPUTE("slot_features", default=None),
+    device: str = typer.Option("auto", help="cpu, cuda, cuda:N, or auto."),
+    out: Optional[Path] = typer.Option(None, help="Also write the report as JSON here."),
+) -> None:
+    """Render the same physics states in ind and in each OoD scene, encode them, and report per slot the relative
+    change of its feature (mean and max over the frames on which the slot is valid in both)."""
+    from dataclasses import asdict
+
+    from hodor_pre.config import resolve_config
+    from hodor_schemas import HodorError
+    from hodor_sim.invariance import OOD_SCENES, check_ood_scenes, expert_record, expert_states, format_report, recording_states, run_invariance
+    from hodor_sim.kitchen import check_task
+
+    if starts < 1 or frames < 1:
+        raise HodorError("--starts and --frames must be at least 1")
+    cfg = resolve_config(preset, {
+        "backbone": backbone, "input_size": None if input_size is None else (input_size, input_size),
+        "slot_features": slot_features, "device": str(resolve_device(device)),
+    })
+    chosen = check_ood_scenes(tuple(s.strip() for s in scenes.split(",")) if scenes else OOD_SCENES)
+    if dataset is None:
+        record, states = expert_record(check_task(task), image_size), expert_states(task, starts, frames, seed)
+    else:
+        record, states = recording_states(dataset, parse_episodes(episodes), frames)
+        if record["task"] != task:
+            raise HodorError(f"{dataset} records task {record['task']!r}, not {task!r}")
+    report = run_invariance(cfg, record, states, chosen, source=dataset or "expert")
+    typer.echo(format_report(report))
+    if out is not None:
+        out.write_text(json.dumps(asdict(report), indent=2))
+        typer.echo(f"report written to {out}")
