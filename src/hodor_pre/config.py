@@ -12,7 +12,8 @@ Presets:
   Frames are re-rendered from the stored simulator states rather than decoded from the dataset's AV1 video:
   the online encoder sees raw renders, and the codec's loss (CRF 20) moved MobileNetV2's scene and object
   features by 11-12 % (relative L2) on the same frame, a train/test gap that belongs to the recording, not to
-  the representations the benchmark compares.
+  the representations the benchmark compares. Up to 6 part slots per object, not 4: the simulator's parts
+  of every kitchen object then all fit, the handle a task pulls among them (parts.py says why).
 """
 
 from __future__ import annotations
@@ -149,7 +150,10 @@ PRESETS: dict[str, dict] = {
         "auto_masks": AutoMaskConfig(points_per_side=4, pred_iou_thresh=0.0, stability_score_thresh=0.0),
         "box_threshold": 0.0,
     },
-    "offline": {"masks": "simulator", "frames": "render", "backbone": MOBILENET_V2, "input_size": (448, 448)},
+    "offline": {
+        "masks": "simulator", "frames": "render", "backbone": MOBILENET_V2, "input_size": (448, 448),
+        "parts": PartRules(max_parts=6),
+    },
 }
 
 
