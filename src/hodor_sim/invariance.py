@@ -14,7 +14,6 @@ both renders.
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass, field
 
 import numpy as np
