@@ -188,7 +188,7 @@ class TrainConfig:
     out: str
     """Run folder."""
     steps: int = 10_000
-    """Total optimisation steps. With --resume, a larger value extends the run (see `lr_at`)."""
+    """Total optimisation steps. With --resume, a larger value extends the run."""
     batch_size: int = 64
     lr: float = 3e-4
     """Peak learning rate of AdamW."""
