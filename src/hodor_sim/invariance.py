@@ -24,7 +24,7 @@ from hodor_pre.pipeline import EntityPlan, Pipeline
 from hodor_pre.replay import STATE_KEY, find_recording
 from hodor_schemas import HodorError, SlotTree
 
-from .kitchen import KitchenEnv
+from .kitchen import ENV_ID, KitchenEnv
 from .objects import TASK_TEXT
 from .record import CAMERA_KEY
 from .rendering import CameraConfig
@@ -96,7 +96,7 @@ def recording_states(dataset: str, episodes: list[int] | None, frames: int) -> t
     from hodor_pre import lerobot_io
 
     record = find_recording(dataset)
-    if record is None or record.get("env") != "FrankaKitchen-v1":
+    if record is None or record.get("env") != ENV_ID:
         raise HodorError(f"{dataset} is not a kitchen recording (hodor sim record): it stores no physics states to re-render")
     src = lerobot_io.open_lerobot(dataset, None, episodes, None)
     out = []
@@ -108,7 +108,7 @@ def recording_states(dataset: str, episodes: list[int] | None, frames: int) -> t
 
 def expert_record(task: str, image_size: int) -> dict:
     """The simulator record of a recording of `task` with the default camera, for the expert's states."""
-    return {"env": "FrankaKitchen-v1", "task": task, "camera_key": CAMERA_KEY, "camera": CameraConfig().as_dict(),
+    return {"env": ENV_ID, "task": task, "camera_key": CAMERA_KEY, "camera": CameraConfig().as_dict(),
             "image_size": image_size, "versions": {}}
 
 

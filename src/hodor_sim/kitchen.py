@@ -38,6 +38,9 @@ from .scenes import apply_scene, check_scene
 
 gym.register_envs(gymnasium_robotics)
 
+ENV_ID = "FrankaKitchen-v1"
+"""The gymnasium-robotics env, and the `env` name kitchen recordings give (their simulator's entry-point name)."""
+
 TASKS = ("microwave", "slide cabinet", "hinge cabinet", "light switch", "bottom burner")
 
 ARM_DOF = 7
@@ -155,7 +158,7 @@ class KitchenEnv:
         # The env's own termination and time limit are off: success and the step cap are
         # decided here so that an episode can be judged and cut the same way everywhere.
         self._env = gym.make(
-            "FrankaKitchen-v1",
+            ENV_ID,
             tasks_to_complete=[config.task],
             terminate_on_tasks_completed=False,
             remove_task_when_completed=False,

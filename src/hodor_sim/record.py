@@ -26,7 +26,7 @@ from hodor_pre.replay import STATE_KEY
 from hodor_schemas import HodorError
 
 from . import SIM_META
-from .kitchen import ACTION_DIM, STATE_DIM, KitchenConfig, KitchenEnv
+from .kitchen import ACTION_DIM, ENV_ID, STATE_DIM, KitchenConfig, KitchenEnv
 from .objects import TASK_TEXT
 
 CAMERA_KEY = "observation.images.scene"
@@ -135,7 +135,7 @@ def record(cfg: RecordConfig, out: str | Path, overwrite: bool = False, progress
             f"{cfg.episodes} episodes asked for: lower --action-noise or raise --max-attempts"
         )
     meta = {
-        "env": "FrankaKitchen-v1", "task": kitchen.task, "task_text": TASK_TEXT[kitchen.task], "camera_key": CAMERA_KEY,
+        "env": ENV_ID, "task": kitchen.task, "task_text": TASK_TEXT[kitchen.task], "camera_key": CAMERA_KEY,
         "camera": kitchen.camera.as_dict(), "image_size": kitchen.image_size, "seed": kitchen.seed, "init_noise": kitchen.init_noise,
         "action_noise": kitchen.action_noise, "layout": kitchen.layout, "layout_range": kitchen.layout_range, "video_crf": cfg.video_crf, "episode_seeds": summary.seeds,
         "episode_steps": summary.steps, "attempts": summary.attempts, "state_spec": "mjSTATE_PHYSICS" + ("+layout_offset" if kitchen.layout == "random" else ""),
