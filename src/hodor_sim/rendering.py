@@ -4,8 +4,8 @@
   * `get_state` / `restore_state`: the full physics state (layout `STATE_SPEC`), so that a model can be
     put into a recorded state and re-rendered exactly (frames, segmentation masks); a stored state may
     carry the furniture's offset after it (`hodor_sim.layout`), which `restore_state` applies first,
-  * `make_renderer`: a `Renderer` with the kitchen's slow rendering defaults switched off, which frees
-    its GL objects in its own context.
+  * `make_renderer`: a `Renderer` with the kitchen's slow rendering defaults switched off and its robot
+    meshes simplified (`simplify_meshes`), which frees its GL objects in its own context.
 
 `hodor_sim.kitchen` (the env) and `hodor_sim.objects` (object masks and frames of stored states) both
 build on these; this module imports neither.
@@ -26,6 +26,9 @@ from .layout import LAYOUT_SIZE, apply_offset, split_state
 
 # The physics state: qpos, qvel and actuator activations; enough to re-render exactly.
 STATE_SPEC = mujoco.mjtState.mjSTATE_PHYSICS
+
+MESH_FACE_LIMIT = 4000
+"""Visual meshes with more triangles than this are simplified to half of it before rendering (`simplify_meshes`)."""
 
 
 @dataclass
@@ -133,14 +136,57 @@ def _close_open_renderers() -> None:
         renderer.close()
 
 
+def simplify_meshes(model: mujoco.MjModel, limit: int = MESH_FACE_LIMIT) -> None:
+    """Simplify, in `model`, every mesh of more than `limit` triangles that only ever gets drawn, to `limit` / 2.
+
+    The Franka's nine visual meshes hold 134k of the kitchen's 142k triangles, more than a 224 px frame has
+    pixels, and a software renderer's cost is in its vertices: drawing the robot takes half of every frame.
+    Quadric decimation (fast-simplification) to 2000 triangles a link halves the time of an RGB frame and of
+    a segmentation pass; at 224 px about 1 % of the pixels change by more than 10 levels (tests/sim). Every
+    renderer of a model goes through here, so frames and masks stay consistent with each other whenever and
+    wherever they are rendered. Only meshes whose geoms never collide are touched, and the simulation reads
+    no visual mesh, so physics is unchanged; a mesh already at most `limit` is left as it is, so calling this
+    again changes nothing. Vertex normals are the area-weighted normals of the simplified faces.
+    """
+    import fast_simplification
+
+    mesh_geoms = model.geom_type == mujoco.mjtGeom.mjGEOM_MESH
+    for mesh in np.flatnonzero(model.mesh_facenum > limit):
+        geoms = mesh_geoms & (model.geom_dataid == mesh)
+        if model.geom_contype[geoms].any() or model.geom_conaffinity[geoms].any() or model.mesh_texcoordadr[mesh] >= 0:
+            continue
+        v0, nv = model.mesh_vertadr[mesh], model.mesh_vertnum[mesh]
+        f0, nf = model.mesh_faceadr[mesh], model.mesh_facenum[mesh]
+        points, faces = fast_simplification.simplify(
+            model.mesh_vert[v0 : v0 + nv].astype(np.float64), model.mesh_face[f0 : f0 + nf].astype(np.int64), target_count=limit // 2
+        )  # (V', 3), (F', 3) indices into points
+        if len(points) > model.mesh_normalnum[mesh]:
+            continue  # no room for a normal per vertex in the mesh's own range
+        corners = points[faces]  # (F', 3, 3)
+        face_normal = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])  # (F', 3), length ~ area
+        normal = np.zeros_like(points)
+        np.add.at(normal, faces.ravel(), np.repeat(face_normal, 3, axis=0))
+        normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)
+        # The simplified mesh takes the first slots of the mesh's own ranges; the counts shrink to it.
+        n0 = model.mesh_normaladr[mesh]
+        model.mesh_vert[v0 : v0 + len(points)] = points
+        model.mesh_normal[n0 : n0 + len(points)] = normal
+        model.mesh_face[f0 : f0 + len(faces)] = faces
+        model.mesh_facenormal[f0 : f0 + len(faces)] = faces
+        model.mesh_vertnum[mesh] = model.mesh_normalnum[mesh] = len(points)
+        model.mesh_facenum[mesh] = len(faces)
+
+
 def make_renderer(model: mujoco.MjModel, image_size: int) -> mujoco.Renderer:
-    """A `mujoco.Renderer` with the kitchen's slow defaults switched off.
+    """A `mujoco.Renderer` with the kitchen's slow defaults switched off and its robot simplified.
 
     The kitchen asks for 4096^2 shadow maps, 8x multisampling and a 2560x1920 offscreen
     buffer, which renders at 1-2 fps on a CPU. Shadows, multisampling and reflections off and a
-    buffer of the render size bring it to about 30 fps at 224x224. This edits `model`'s
-    visual settings, which only rendering reads.
+    buffer of the render size bring it to about 30 fps at 224x224; simplified robot meshes
+    (`simplify_meshes`) to about 60. This edits `model`'s visual settings and visual meshes,
+    which only rendering reads.
     """
+    simplify_meshes(model)
     model.light_castshadow[:] = 0
     model.vis.quality.shadowsize = 0
     model.vis.quality.offsamples = 0
