@@ -31,6 +31,7 @@ def invariance_cmd(
     backbone: Optional[str] = PRECOMPUTE("backbone", default=None),
     input_size: Optional[int] = PRECOMPUTE("input_size", default=None, extra_help="Given here as one side: a square."),
     slot_features: Optional[str] = PRECOMPUTE("slot_features", default=None),
+    crop_size: Optional[int] = PRECOMPUTE("crop_size", default=None, extra_help="Given here as one side: a square."),
     device: str = typer.Option("auto", help="cpu, cuda, cuda:N, or auto."),
     out: Optional[Path] = typer.Option(None, help="Also write the report as JSON here."),
 ) -> None:
@@ -47,7 +48,8 @@ def invariance_cmd(
         raise HodorError("--starts and --frames must be at least 1")
     cfg = resolve_config(preset, {
         "backbone": backbone, "input_size": None if input_size is None else (input_size, input_size),
-        "slot_features": slot_features, "device": str(resolve_device(device)),
+        "slot_features": slot_features, "crop_size": None if crop_size is None else (crop_size, crop_size),
+        "device": str(resolve_device(device)),
     })
     chosen = check_ood_scenes(tuple(s.strip() for s in scenes.split(",")) if scenes else OOD_SCENES)
     if dataset is None:

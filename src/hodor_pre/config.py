@@ -80,6 +80,9 @@ class PrecomputeConfig:
     """`pooled` (the paper's, the default): object and part features average the whole frame's patch features
     over each mask; `masked-crop` (not in the paper): each object and part is encoded from its own crop with
     everything outside its mask set to the ImageNet mean, so nothing else in the frame reaches its feature."""
+    crop_size: tuple[int, int] | None = None
+    """(h, w) the backbone sees each masked crop at (`masked-crop` only); None: `input_size`. A crop holds one
+    object or part, so it needs fewer pixels than the whole frame: half the side costs a quarter per slot."""
     batch_size: int = 8
     """Frames per backbone / SAM encoder call."""
     device: str = "cpu"
@@ -99,6 +102,8 @@ class PrecomputeConfig:
             raise HodorError("--batch-size must be at least 1")
         if min(self.input_size) < 1:
             raise HodorError(f"--input-size {self.input_size[0]} must be positive (pixels the backbone sees)")
+        if self.crop_size is not None and min(self.crop_size) < 1:
+            raise HodorError(f"--crop-size {self.crop_size[0]} must be positive (pixels the backbone sees of each crop)")
         if min(self.mask_size) < 1:
             raise HodorError(f"--mask-size {self.mask_size[0]} must be at least 1 (pixels of the stored masks)")
         if self.max_objects < 1:
@@ -127,9 +132,9 @@ class PrecomputeConfig:
     def from_dict(cls, values: dict) -> "PrecomputeConfig":
         """Rebuild the config a cache or checkpoint recorded (`to_dict`'s inverse)."""
         nested = {"auto_masks": AutoMaskConfig, "parts": PartRules, "tracker": TrackerConfig}
-        tuples = ("input_size", "mask_size")
+        tuples = ("input_size", "mask_size", "crop_size")
         return cls(**{
-            k: nested[k](**v) if k in nested else tuple(v) if k in tuples else v
+            k: nested[k](**v) if k in nested else tuple(v) if k in tuples and v is not None else v
             for k, v in values.items()
         })
 

@@ -40,9 +40,13 @@ def crop_transforms(masks: torch.Tensor, input_size: tuple[int, int]) -> torch.T
 
 
 @torch.no_grad()
-def masked_crop_features(backbone: Backbone, frame: np.ndarray, masks: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Each mask's feature from its own masked crop: frame (H, W, 3) uint8, masks (N, H, W) bool ->
-    features (N, D), nonempty (N,) bool; an empty mask gets a zero feature and no backbone pass."""
+def masked_crop_features(
+    backbone: Backbone, frame: np.ndarray, masks: torch.Tensor, size: tuple[int, int] | None = None
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Each mask's feature from its own masked crop, seen by the backbone at `size` (default: its input size):
+    frame (H, W, 3) uint8, masks (N, H, W) bool -> features (N, D), nonempty (N,) bool; an empty mask gets a
+    zero feature and no backbone pass."""
+    size = tuple(size or backbone.input_size)
     nonempty = masks.flatten(1).any(1)  # (N,)
     feats = torch.zeros((len(masks), backbone.slot_dim))
     kept = masks[nonempty]  # (n, H, W)
@@ -51,8 +55,8 @@ def masked_crop_features(backbone: Backbone, frame: np.ndarray, masks: torch.Ten
     inside = kept[:, None].to(backbone.device, torch.float32)  # (n, 1, H, W)
     # Masked in the normalised space, where the ImageNet mean is 0: outside pixels become the mean colour.
     masked = backbone.normalise(backbone.to_unit(frame[None])) * inside  # (n, 3, H, W)
-    theta = crop_transforms(kept, backbone.input_size).to(backbone.device)
-    grid = F.affine_grid(theta, [len(kept), 1, *backbone.input_size], align_corners=False)  # (n, h, w, 2)
+    theta = crop_transforms(kept, size).to(backbone.device)
+    grid = F.affine_grid(theta, [len(kept), 1, *size], align_corners=False)  # (n, h, w, 2)
     crops = F.grid_sample(masked, grid, mode="bilinear", padding_mode="zeros", align_corners=False)  # (n, 3, h, w)
     coverage = F.grid_sample(inside, grid, mode="bilinear", padding_mode="zeros", align_corners=False)  # (n, 1, h, w)
     patches = backbone.encode(crops).patches  # (n, gh, gw, D)

@@ -96,8 +96,13 @@ class SlotTreeEncoder:
         store_dense: bool = False,
         timer: StageTimer | None = None,
         slot_features: str = "pooled",
+        crop_size: tuple[int, int] | None = None,
+        read_objects: tuple[bool, ...] | None = None,
     ):
-        """slot_features: `pooled` (the paper's) or `masked-crop` (`PrecomputeConfig.slot_features`)."""
+        """slot_features: `pooled` (the paper's) or `masked-crop` (`PrecomputeConfig.slot_features`), whose
+        crops the backbone sees at `crop_size` (None: its input size). read_objects: (K,) the object slots
+        whose object and part features are computed (None: all); the others come out as invalid slots. Online,
+        a policy that reads one object of a cache of every object so pays for that one object's crops."""
         self.backbone = backbone
         self.source = source
         self.num_objects = num_objects
@@ -105,6 +110,8 @@ class SlotTreeEncoder:
         self.mask_size = mask_size
         self.store_dense = store_dense
         self.slot_features = slot_features
+        self.crop_size = crop_size
+        self.read_objects = None if read_objects is None else torch.as_tensor(read_objects, dtype=torch.bool)
         self.timer = timer or StageTimer()
         self._started = False
 
@@ -158,12 +165,17 @@ class SlotTreeEncoder:
     def _slot_features(self, frame: np.ndarray, patches: torch.Tensor, masks: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """masks (N, H, W) bool -> features (N, D) and nonempty (N,) bool, in one backbone call for all crops."""
         if self.slot_features == "masked-crop":
-            return masked_crop_features(self.backbone, frame, masks)
+            return masked_crop_features(self.backbone, frame, masks, self.crop_size)
         return pool_masks(patches, masks)
 
     def _tree(self, frame, scene, patches, obj_masks, obj_valid, part) -> SlotTree:
         k = obj_masks.shape[0]
-        feat, nonempty = self._slot_features(frame, patches, torch.cat([obj_masks, part.masks]))  # (K + P, D), (K + P,)
+        masks = torch.cat([obj_masks, part.masks])  # (K + P, H, W)
+        if self.read_objects is not None:
+            # An unread slot's mask is emptied: it gets no feature (and no crop) and so comes out invalid.
+            read_part = (part.parent >= 0) & self.read_objects[part.parent.clamp(min=0)]  # (P,)
+            masks = masks & torch.cat([self.read_objects, read_part])[:, None, None]
+        feat, nonempty = self._slot_features(frame, patches, masks)  # (K + P, D), (K + P,)
         obj_feat, part_feat = feat[:k], feat[k:]
         obj_valid = obj_valid & nonempty[:k]
         part_valid = part.valid & nonempty[k:]

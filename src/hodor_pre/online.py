@@ -20,8 +20,10 @@ from .replay import open_replay
 
 
 class OnlineEncoder:
-    def __init__(self, record: EncoderRecord, device: str = "cpu"):
-        """record: the encoder record of a checkpoint (`EncoderRecord.from_dict(policy.metadata["encoder"])`)."""
+    def __init__(self, record: EncoderRecord, device: str = "cpu", read_objects: tuple[bool, ...] | None = None):
+        """record: the encoder record of a checkpoint (`EncoderRecord.from_dict(policy.metadata["encoder"])`);
+        read_objects: per entity, whether the policy reads its object or part slots
+        (`PolicyConfig.object_slots_read`): only those get features, the others stay invalid. None: all."""
         cfg = PrecomputeConfig.from_dict(record.config)
         cfg.device = str(device)
         if cfg.boxes_file and not cfg.redetect_every:
@@ -36,7 +38,7 @@ class OnlineEncoder:
         self.camera = record.cameras[0]
         # Online, frames come from the live simulator: the replay only renders masks.
         replay = open_replay(record.simulator) if cfg.masks == "simulator" else None
-        self.pipeline = Pipeline(cfg, EntityPlan(self.entities, {}, record.objects_mode), replay)
+        self.pipeline = Pipeline(cfg, EntityPlan(self.entities, {}, record.objects_mode), replay, read_objects)
         self._extract = make_extractor(cfg) if record.objects_mode == "task" else None
 
     def active_for(self, task: str) -> np.ndarray:

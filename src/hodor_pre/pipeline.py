@@ -39,8 +39,10 @@ def make_extractor(cfg: PrecomputeConfig):
 class Pipeline:
     """The models, loaded once, and the encoder built on them."""
 
-    def __init__(self, cfg: PrecomputeConfig, plan: EntityPlan, replay: Replay | None = None):
-        """replay: the recording's simulator, needed for simulator masks (`cfg.masks == "simulator"`)."""
+    def __init__(self, cfg: PrecomputeConfig, plan: EntityPlan, replay: Replay | None = None,
+                 read_objects: tuple[bool, ...] | None = None):
+        """replay: the recording's simulator, needed for simulator masks (`cfg.masks == "simulator"`);
+        read_objects: the object slots whose features are computed (`SlotTreeEncoder`; None: all)."""
         torch.manual_seed(cfg.seed)
         self.timer = StageTimer()
         self.models: dict[str, dict] = {}
@@ -54,7 +56,7 @@ class Pipeline:
                 self.source = self._sam_source(cfg, plan)
         self.encoder = SlotTreeEncoder(
             self.backbone, self.source, len(plan.entities), cfg.parts, cfg.mask_size, cfg.store_dense, timer=self.timer,
-            slot_features=cfg.slot_features,
+            slot_features=cfg.slot_features, crop_size=cfg.crop_size, read_objects=read_objects,
         )
 
     def _sam_source(self, cfg: PrecomputeConfig, plan: EntityPlan) -> SamTrackSource:

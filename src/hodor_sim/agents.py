@@ -66,5 +66,6 @@ def load_policy(checkpoint: str | Path, device="cpu", encoder: OnlineEncoder | N
     if not policy.config.cameras:
         encoder = None  # the state-only baseline: no foundation model to load
     elif encoder is None:
-        encoder = OnlineEncoder(record, device=device)
+        # Only the slots the policy reads get features: a policy of one object pays for that object's crops.
+        encoder = OnlineEncoder(record, device=device, read_objects=policy.config.object_slots_read(len(record.entities)))
     return PolicyCheckpoint(policy, encoder, record.simulator)

@@ -117,6 +117,14 @@ class PolicyConfig:
         if self.object_slots and (len(self.object_slots) != self.num_objects or self.parts_per_object < 0):
             raise HodorError("object_slots must list num_objects slot indices, with parts_per_object set")
 
+    def object_slots_read(self, cache_objects: int) -> tuple[bool, ...]:
+        """Per object slot of the cache (`cache_objects` of them): whether some camera reads its object or
+        part features. The online encoder computes the features of these slots only."""
+        if not any({"objects", "parts"} & set(cam.levels) for cam in self.cameras):
+            return (False,) * cache_objects
+        slots = set(self.object_slots or range(cache_objects))
+        return tuple(k in slots for k in range(cache_objects))
+
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
 

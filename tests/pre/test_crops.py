@@ -71,3 +71,22 @@ def test_the_setting_recorded_in_a_cache_reaches_the_online_encoders_pipeline():
     pipeline = Pipeline(PrecomputeConfig.from_dict(recorded), EntityPlan(["red block"], {}))  # as OnlineEncoder builds it
     assert pipeline.encoder.slot_features == "masked-crop"
     assert PrecomputeConfig.from_dict({k: v for k, v in recorded.items() if k != "slot_features"}).slot_features == "pooled"
+
+
+def test_crop_size_sets_what_the_backbone_sees_of_each_crop(backbone, monkeypatch):
+    frame, masks = _frame_and_masks()
+    seen = []
+    encode = backbone.encode
+    monkeypatch.setattr(backbone, "encode", lambda x: seen.append(tuple(x.shape)) or encode(x))
+    small, _ = masked_crop_features(backbone, frame, masks, (28, 28))
+    full, _ = masked_crop_features(backbone, frame, masks)
+    assert seen == [(2, 3, 28, 28), (2, 3, 56, 56)]  # the two nonempty masks, at the crop size, then the input size
+    assert small.shape == full.shape and not torch.equal(small, full)
+
+
+def test_crop_size_round_trips_and_is_checked():
+    cfg = PrecomputeConfig(slot_features="masked-crop", crop_size=(112, 112))
+    assert PrecomputeConfig.from_dict(cfg.to_dict()).crop_size == (112, 112)
+    assert PrecomputeConfig.from_dict(PrecomputeConfig().to_dict()).crop_size is None
+    with pytest.raises(HodorError, match="--crop-size"):
+        PrecomputeConfig(crop_size=(0, 0))

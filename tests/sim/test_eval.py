@@ -154,3 +154,51 @@ def test_a_state_only_checkpoint_runs_without_frames_or_encoder(tmp_path, monkey
     # A video still gets its frames.
     evaluate(lambda _env: loaded.agent(), loaded.env_config(), episodes=1, seed=3, max_steps=2, video_dir=tmp_path / "v")
     assert len(list((tmp_path / "v").glob("*.mp4"))) == 1
+
+
+@pytest.mark.slow
+def test_online_encoder_computes_only_the_slots_the_policy_reads(tmp_path, cli):
+    """A policy of the task's object, from a cache of every object: its encoder computes that object's slots
+    (here masked crops at --crop-size) and leaves the rest invalid; its actions are those the full encoder gives."""
+    from hodor_pre.online import OnlineEncoder
+    from hodor_pre.replay import STATE_KEY
+    from hodor_schemas import EncoderRecord, open_cache, spec_from_cache
+    from hodor_sim.kitchen import KitchenEnv
+    from hodor_train.config import policy_config_for_cache
+    from hodor_train.policy import HodorPolicy
+
+    ds, cache = tmp_path / "ds", tmp_path / "c.zarr"
+    assert cli("sim", "record", "--task", TASK, "--episodes", "1", "--seed", "7", "--out", ds, "--image-size", "64")[0] == 0
+    code, _, err = cli("precompute", "--dataset", ds, "--out", cache, "--preset", "offline", "--objects", "all", "--input-size", "64",
+                       "--slot-features", "masked-crop", "--crop-size", "32", "--episodes", "0")
+    assert code == 0, err
+    attrs = dict(open_cache(cache).attrs)
+    record = EncoderRecord.from_dict(attrs)
+    assert tuple(record.config["crop_size"]) == (32, 32)
+    config = policy_config_for_cache(spec_from_cache(open_cache(cache)), levels="scene,objects,parts", objects=(TASK,))
+    read = config.object_slots_read(len(record.entities))
+    k = record.entities.index(TASK)
+    assert read == tuple(i == k for i in range(len(record.entities)))
+    assert not any(policy_config_for_cache(spec_from_cache(open_cache(cache)), levels="scene").object_slots_read(len(record.entities)))
+    policy = HodorPolicy(config).eval()
+
+    env = KitchenEnv(task=TASK, image_size=64, camera=record.simulator["camera"])
+    obs = env.reset(seed=123)
+    extras = {STATE_KEY: env.sim_state()}
+    full, lean = OnlineEncoder(record), OnlineEncoder(record, read_objects=read)
+    cam = record.cameras[0]
+    (got,), (ref,) = lean.reset(obs["image"], "turn on the light switch", extras).values(), full.reset(obs["image"], "turn on the light switch", extras).values()
+    m = record.max_parts
+    assert ref.object_valid[k] and ref.part_valid[k * m:(k + 1) * m].any()
+    # Equal up to batching: the crops go through the backbone in one call, here fewer of them.
+    np.testing.assert_allclose(got.object_feature[k], ref.object_feature[k], rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(got.part_feature[k * m:(k + 1) * m], ref.part_feature[k * m:(k + 1) * m], rtol=1e-4, atol=1e-5)
+    np.testing.assert_array_equal(got.part_valid[k * m:(k + 1) * m], ref.part_valid[k * m:(k + 1) * m])
+    np.testing.assert_array_equal(got.scene_feature, ref.scene_feature)
+    others = np.arange(len(record.entities)) != k
+    assert not got.object_valid[others].any() and not got.object_feature[others].any()
+    assert ref.object_valid[others].any()  # the full encoder did see other objects
+    part_others = np.repeat(others, m)
+    assert not got.part_valid[part_others].any() and ref.part_valid[part_others].any()
+    np.testing.assert_allclose(policy.select_action({cam: got}, obs["state"]), policy.select_action({cam: ref}, obs["state"]), atol=1e-4)
+    env.close()
