@@ -29,6 +29,7 @@ from hodor_schemas import HodorError
 from hodor_schemas.files import write_text_atomic
 
 from . import SIM_META
+from .layout import DEFAULT_RANGE
 from .report import write_report
 from .representations import REPRESENTATIONS, VISUAL, policy_config
 
@@ -63,6 +64,20 @@ class Profile:
     layout: str = "fixed"
     """Kitchen layout of the recordings and hence of the evaluations (hodor_sim.layout): `random` moves the
     furniture in every episode, so that where a handle is can only be seen, not remembered from the joints."""
+    layout_range: float = DEFAULT_RANGE
+    """Half-width (m) of the random layout's furniture offset in x and y."""
+    slot_features: str = "pooled"
+    """`PrecomputeConfig.slot_features` of the cache: `masked-crop` keeps everything outside an object's mask
+    out of its slot (`hodor diagnose invariance`), `pooled` is the paper's."""
+    crop_size: int | None = None
+    """Side of the square the backbone sees each masked crop at (`PrecomputeConfig.crop_size`; None: input_size)."""
+
+    @property
+    def cache_objects(self) -> str | None:
+        """`objects` of the cache: every simulator object where a representation reads them all
+        (no-task-conditioning), else each task's own (None), which is all the others read."""
+        reads_all = any(REPRESENTATIONS[r]["objects"] == "all" and REPRESENTATIONS[r]["levels"] != "none" for r in self.representations)
+        return "all" if reads_all else None
 
     @property
     def checkpoint_steps(self) -> list[int]:
@@ -74,21 +89,34 @@ class Profile:
             raise HodorError(f"profile {self.name}: representations {', '.join(unknown) or 'none'}: choose among {', '.join(REPRESENTATIONS)}")
 
 
+ENCODER = {"input_size": 224, "slot_features": "masked-crop", "crop_size": 112}
+"""The 2-core profiles' cache: MobileNetV2 at 224 px (a quarter of the offline preset's 448), each object and
+part from its own masked crop at 112 px, the mode whose object slots no distractor reaches (docs/results.md,
+invariance). The whole-frame pooled features of the paper let recolouring move an object's slot by up to 60 %."""
+
+KITCHEN = {"layout": "random", "layout_range": 0.10}
+"""The largest furniture offset (+-10 cm) at which every scripted expert still succeeds 10 times in 10
+(docs/results.md, layout): the furthest from where a policy that sees nothing could remember the handles."""
+
 PROFILES = {
-    # About an hour on 2 CPU cores. One large-object task, two demonstration counts, two seeds, two scenes;
-    # MobileNetV2 at 224 px input (4x cheaper than the offline preset's 448, which the large slide cabinet
-    # does not need). Pooled over seeds and counts each representation gets 2 x 2 x 10 = 40 rollouts per
-    # scene and checkpoint: enough to separate rates 30 points apart (stats.detectable_difference(40) = 0.31).
-    # The paper's four representations and the state-only baseline, which costs little (two tokens to train
-    # on, no encoder or rendering to evaluate); the no-state variants would double the visual runs.
-    "quick": Profile("quick", tasks=("slide cabinet",), demo_counts=(5, 20), seeds=(0, 1), steps=800, checkpoints=2,
-                     representations=(*VISUAL, "state-only"),
-                     rollouts=10, scenes=("ind", "distractors-combined"), input_size=224, workers=2, layout="random"),
+    # About an hour on 2 CPU cores: two tasks, one demonstration count, two seeds, two scenes, one checkpoint,
+    # every representation of the paper and the state-only baseline (two tokens to train on, no encoder or
+    # rendering to evaluate); the no-state variants would double the visual runs.
+    "quick": Profile("quick", tasks=("microwave", "hinge cabinet"), demo_counts=(10,), seeds=(0, 1), steps=800,
+                     checkpoints=1, rollouts=10, scenes=("ind", "distractors-combined"), workers=2,
+                     representations=(*VISUAL, "state-only"), **ENCODER, **KITCHEN),
+    # About two and a half hours on 2 CPU cores, sized from scripts/bench_rollouts.py's costs to answer one
+    # question: does HODOR beat the scene vector with few demonstrations, in and out of distribution? Three
+    # tasks, 10 and 25 demonstrations, three seeds, 10 starts per scene: 180 paired rollouts per scene and
+    # representation, pooled (the report states the difference they detect, given the clustering).
+    "standard": Profile("standard", tasks=("microwave", "hinge cabinet", "bottom burner"), demo_counts=(10, 25),
+                        seeds=(0, 1, 2), steps=800, checkpoints=1, rollouts=10, scenes=("ind", "distractors-combined"),
+                        workers=2, representations=("hodor", "scene-only", "state-only"), **ENCODER, **KITCHEN),
     # The paper's scale, for a machine with many cores or a GPU.
     "full": Profile("full", tasks=("slide cabinet", "microwave", "hinge cabinet", "light switch", "bottom burner"),
                     demo_counts=(5, 10, 25, 40), seeds=(0, 1, 2), steps=5000, checkpoints=5, rollouts=50,
                     scenes=("ind", "kettle-moved", "doors-open", "recolored", "distractors-combined"), input_size=448,
-                    workers=max(1, (os.cpu_count() or 2) - 1), layout="random"),
+                    workers=max(1, (os.cpu_count() or 2) - 1), slot_features="masked-crop", **KITCHEN),
 }
 
 
@@ -178,18 +206,22 @@ def prepare_task(task: str, profile: Profile, out: Path, echo) -> tuple[Path, di
     timings = {}
     data = out / "data" / slug(task)
     if data.exists():
-        recorded = json.loads((data / SIM_META).read_text()).get("layout", "fixed")
-        if recorded != profile.layout:
-            raise HodorError(f"{data} was recorded in the {recorded} layout, this bench asks for {profile.layout}: "
-                             "use another --out or the same --layout")
+        meta = json.loads((data / SIM_META).read_text())
+        recorded = meta.get("layout", "fixed"), meta.get("layout_range", DEFAULT_RANGE)
+        if recorded[0] != profile.layout or (profile.layout == "random" and recorded[1] != profile.layout_range):
+            raise HodorError(f"{data} was recorded in the {recorded[0]} layout (range {recorded[1]} m), this bench asks for "
+                             f"{profile.layout} (range {profile.layout_range} m): use another --out or the same --layout")
     else:
         start = time.perf_counter()
-        summary = record(RecordConfig.for_task(task, max(profile.demo_counts), seed=0, layout=profile.layout), data)
+        summary = record(RecordConfig.for_task(task, max(profile.demo_counts), seed=0, layout=profile.layout,
+                                               layout_range=profile.layout_range), data)
         timings["record"] = time.perf_counter() - start
         echo(f"{task}: recorded {summary.kept} demonstrations in {summary.attempts} attempts ({timings['record']:.0f} s)")
     cache = out / "cache" / f"{slug(task)}.zarr"
     start = time.perf_counter()
-    cfg = resolve_config("offline", {"objects": "all", "input_size": (profile.input_size, profile.input_size)})
+    crop = None if profile.crop_size is None else (profile.crop_size, profile.crop_size)
+    cfg = resolve_config("offline", {"objects": profile.cache_objects, "input_size": (profile.input_size, profile.input_size),
+                                     "slot_features": profile.slot_features, "crop_size": crop})
     summary = run_precompute(str(data), cache, cfg, echo=echo)
     if summary.episodes_done:
         timings["precompute"] = time.perf_counter() - start

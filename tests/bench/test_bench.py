@@ -10,9 +10,15 @@ def test_tiny_bench_writes_the_report_and_resumes(tmp_path):
     from hodor_sim.bench import Profile, run_bench
 
     profile = Profile("tiny", tasks=("light switch",), demo_counts=(1, 2), seeds=(0,), steps=4, checkpoints=2, rollouts=1,
-                      scenes=("ind", "recolored"), input_size=224, workers=2, max_steps=2,
-                      representations=("hodor", "no-parts", "scene-only", "state-only", "hodor-no-state"))
+                      scenes=("ind", "recolored"), input_size=224, workers=2, max_steps=2, slot_features="masked-crop",
+                      crop_size=64, representations=("hodor", "no-parts", "scene-only", "state-only", "hodor-no-state"))
     results = run_bench(profile, tmp_path / "b", echo=lambda *_: None)
+    from hodor_schemas import open_cache
+
+    attrs = open_cache(tmp_path / "b" / "cache" / "light-switch.zarr").attrs
+    # No representation of this profile reads every object, so the cache holds the task's alone.
+    assert list(attrs["entities"]) == ["light switch"] and profile.cache_objects is None
+    assert attrs["config"]["slot_features"] == "masked-crop" and list(attrs["config"]["crop_size"]) == [64, 64]
     for name in ("results.json", "results.md", "success_vs_demos.png"):
         assert (tmp_path / "b" / name).stat().st_size > 0
     rows = json.loads((tmp_path / "b" / "results.json").read_text())["rows"]
@@ -41,6 +47,9 @@ def test_each_representation_reads_its_inputs_and_profiles_choose_theirs(tmp_pat
         assert name.removesuffix("-no-state") in VISUAL or name == "state-only"
         assert cfg.object_slots == ((0,) if rep["objects"] == "task" and cfg.cameras else ()), name
     assert "state-only" in PROFILES["quick"].representations and PROFILES["full"].representations == tuple(REPRESENTATIONS)
+    assert PROFILES["quick"].cache_objects == "all"  # no-task-conditioning reads every object
+    assert len(PROFILES["standard"].tasks) >= 3 and "hinge cabinet" in PROFILES["standard"].tasks
+    assert len(PROFILES["quick"].tasks) >= 2 and "slide cabinet" not in PROFILES["quick"].tasks + PROFILES["standard"].tasks
     with pytest.raises(HodorError, match="representations hodr: choose among hodor"):
         Profile("typo", tasks=("light switch",), demo_counts=(1,), seeds=(0,), steps=1, checkpoints=1, rollouts=1,
                 scenes=("ind",), input_size=224, workers=1, representations=("hodr",))
