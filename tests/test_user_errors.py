@@ -6,6 +6,7 @@ import json
 import pytest
 import zarr
 
+from hodor_cli.app import HODOR_ERROR_EXIT
 from hodor_schemas import CacheError, HodorError, InterruptedCacheError, open_cache
 from hodor_schemas.synthetic import make_synthetic_cache
 
@@ -17,7 +18,7 @@ def user_error(result, *needles) -> str:
     """The single `error:` line of a command that failed with a HodorError (exit code 2)."""
     code, _, err = result
     lines = err.strip().splitlines()
-    assert code == 2 and len(lines) == 1 and lines[0].startswith("error: ") and "Traceback" not in err, err
+    assert code == HODOR_ERROR_EXIT and len(lines) == 1 and lines[0].startswith("error: ") and "Traceback" not in err, err
     for needle in needles:
         assert needle in lines[0], lines[0]
     return lines[0]

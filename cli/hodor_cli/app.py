@@ -12,12 +12,16 @@ from .base import app, state
 # Command modules register their commands on `app` when imported.
 from . import bench_cmd, diagnose_cmd, eval_cmd, inspect_cmd, precompute_cmd, sim_cmd, train_cmd  # noqa: E402,F401
 
+# The exit status of a HodorError, something the user can fix (click exits usage errors 2 as well); any other
+# exception exits 1.
+HODOR_ERROR_EXIT = 2
+
 
 def main() -> None:
     try:
         app(standalone_mode=False)
     except HodorError as exc:
-        _fail(f"error: {exc}", exc, code=2)
+        _fail(f"error: {exc}", exc, code=HODOR_ERROR_EXIT)
     except typer.Exit as exc:
         sys.exit(exc.exit_code)
     except typer.TyperException as exc:  # usage errors: unknown option, missing or malformed value

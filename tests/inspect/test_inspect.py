@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import zarr
 
+from hodor_cli.app import HODOR_ERROR_EXIT
 from hodor_pre.viewers.cache_summary import CacheView, false_runs
 from hodor_pre.viewers.drawing import ALPHA, BANNER, font, object_colour, part_shade
 from hodor_pre.viewers.painting import EpisodeSlots, FramePainter, draw_overlay
@@ -244,9 +245,8 @@ def test_false_runs():
 
 def _one_line_error(cli, *args):
     code, stdout, stderr = cli(*args)
-    assert code != 0
     lines = stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("error:"), stderr
+    assert code == HODOR_ERROR_EXIT and len(lines) == 1 and lines[0].startswith("error:"), stderr
     return lines[0]
 
 

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 import zarr
 
+from hodor_cli.app import HODOR_ERROR_EXIT
 from hodor_pre.toy_dataset import ToyDatasetConfig, write_toy_dataset
 from hodor_schemas import open_cache
 
@@ -132,7 +133,7 @@ def test_sigkill_then_resume_equals_clean_run(clean_cache, small_dataset, tmp_pa
 
 def _one_line_error(code, err, *needles):
     lines = [l for l in err.strip().splitlines() if l.startswith("error:")]
-    assert code != 0 and len(lines) == 1 and "Traceback" not in err, err
+    assert code == HODOR_ERROR_EXIT and len(lines) == 1 and "Traceback" not in err, err
     for needle in needles:
         assert needle in lines[0], lines[0]
 

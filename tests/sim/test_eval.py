@@ -5,6 +5,8 @@ import json
 import numpy as np
 import pytest
 
+from hodor_cli.app import HODOR_ERROR_EXIT
+
 TASK = "light switch"
 
 
@@ -70,7 +72,8 @@ def test_expert_eval_json(cli, tmp_path):
 
 def test_eval_needs_one_agent(cli, tmp_path):
     code, _, err = cli("eval", "--task", TASK, "--out", tmp_path / "e.json")
-    assert code != 0 and "--checkpoint" in err and "--expert" in err
+    assert code == HODOR_ERROR_EXIT and len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
+    assert "--checkpoint" in err and "--expert" in err
 
 
 @pytest.mark.slow
@@ -109,7 +112,8 @@ def test_chain_runs_policies_in_order(tmp_path, cli):
 
 def test_chain_needs_two_checkpoints(cli, tmp_path):
     code, _, err = cli("eval", "--chain", "--checkpoint", tmp_path, "--out", tmp_path / "c.json")
-    assert code != 0 and "two or more" in err
+    assert code == HODOR_ERROR_EXIT and len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
+    assert "two or more" in err
 
 
 def test_expert_chain_completes_both_tasks(cli, tmp_path):
@@ -125,7 +129,8 @@ def test_expert_chain_completes_both_tasks(cli, tmp_path):
 
 def test_expert_chain_needs_two_tasks(cli, tmp_path):
     code, _, err = cli("eval", "--chain", "--expert", "--task", "microwave", "--out", tmp_path / "c.json")
-    assert code != 0 and "two or more --task" in err and not (tmp_path / "c.json").exists()
+    assert code == HODOR_ERROR_EXIT and len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
+    assert "two or more --task" in err and not (tmp_path / "c.json").exists()
 
 
 def test_a_state_only_checkpoint_runs_without_frames_or_encoder(tmp_path, monkeypatch):

@@ -2,6 +2,8 @@
 
 import json
 
+from hodor_cli.app import HODOR_ERROR_EXIT
+
 
 def test_masked_crop_slots_ignore_recolouring_and_the_scene_slot_does_not(cli, tmp_path):
     out = tmp_path / "inv.json"
@@ -21,4 +23,5 @@ def test_masked_crop_slots_ignore_recolouring_and_the_scene_slot_does_not(cli, t
 
 def test_unknown_scene_is_one_line(cli):
     code, _, err = cli("diagnose", "invariance", "--task", "microwave", "--starts", "1", "--frames", "1", "--scenes", "ind")
-    assert code == 2 and "unknown scene 'ind'" in err
+    assert code == HODOR_ERROR_EXIT and len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
+    assert "unknown scene 'ind'" in err

@@ -6,6 +6,7 @@ import os
 import numpy as np
 import pytest
 
+from hodor_cli.app import HODOR_ERROR_EXIT
 from hodor_schemas import open_cache
 
 TASK = "light switch"  # the shortest expert episodes (about 41 steps)
@@ -53,7 +54,10 @@ def test_recording_leaves_the_process_time_shared(recorded):
 def test_existing_output_is_refused(recorded, cli):
     out, _ = recorded
     code, _, err = cli("sim", "record", "--task", TASK, "--episodes", "1", "--out", out)
-    assert code != 0 and "already exists" in err
+    # The progress bar is already on stderr when the recorder finds the folder; the error is one line after it.
+    errors = [line for line in err.splitlines() if line.startswith("error:")]
+    assert code == HODOR_ERROR_EXIT and len(errors) == 1 and "Traceback" not in err, err
+    assert "already exists" in err
 
 
 def test_record_config_holds_the_kitchen_config():
@@ -72,7 +76,8 @@ def test_record_config_holds_the_kitchen_config():
 
 def test_unknown_task(cli, tmp_path):
     code, _, err = cli("sim", "record", "--task", "oven", "--episodes", "1", "--out", tmp_path / "x")
-    assert code != 0 and "unknown task 'oven'" in err and "microwave" in err
+    assert code == HODOR_ERROR_EXIT and len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
+    assert "unknown task 'oven'" in err and "microwave" in err
 
 
 @pytest.mark.slow
@@ -151,4 +156,5 @@ def test_rendered_frames_are_the_online_frames(recorded):
 
 def test_offline_preset_needs_a_recorded_dataset(toy_dataset, cli, tmp_path):
     code, _, err = cli("precompute", "--dataset", toy_dataset, "--out", tmp_path / "c.zarr", "--preset", "offline", "--objects", "microwave")
-    assert code != 0 and "hodor sim record" in err
+    assert code == HODOR_ERROR_EXIT and len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
+    assert "hodor sim record" in err
