@@ -27,6 +27,7 @@ def precompute(
     objects: Optional[str] = PRECOMPUTE("objects"),
     max_objects: Optional[int] = PRECOMPUTE("max_objects", default=None),
     entity_model: Optional[str] = PRECOMPUTE("entity_model"),
+    trust_remote_code: bool = PRECOMPUTE("trust_remote_code", "--trust-remote-code"),
     boxes: Optional[Path] = PRECOMPUTE("boxes_file", default=None),
     frames: Optional[str] = PRECOMPUTE("frames", default=None, extra_help="The offline preset's default is render."),
     backbone: Optional[str] = PRECOMPUTE("backbone", default=None),
@@ -56,6 +57,7 @@ def precompute(
         preset,
         {
             "objects": objects, "max_objects": max_objects, "entity_model": entity_model,
+            "trust_remote_code": trust_remote_code or None,
             "boxes_file": str(boxes) if boxes else None, "frames": frames, "backbone": backbone, "input_size": square(input_size),
             "detector": detector, "box_threshold": box_threshold, "sam": sam, "redetect_every": redetect_every,
             "mask_size": square(mask_size), "store_dense": store_dense or None, "slot_features": slot_features,

@@ -70,6 +70,9 @@ class PrecomputeConfig:
     """K for `objects = all`."""
     entity_model: str | None = None
     """Instruction-tuned LLM (hub id or path) that names task-relevant objects; None: built-in rules."""
+    trust_remote_code: bool = False
+    """Let the entity model's checkpoint run its own Python code (transformers' trust_remote_code), for an LLM
+    whose architecture transformers does not ship; only for a checkpoint you trust."""
     boxes_file: str | None = None
     """JSON file of hand-annotated first-frame boxes (see boxes.py) used instead of the detector."""
     mask_size: tuple[int, int] = (112, 112)

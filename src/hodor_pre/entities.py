@@ -4,8 +4,9 @@ Three sources, all returning lowercase names in order of first mention:
 
 - `extract_entities`: the built-in extractor, deterministic rules over the task text (no model).
 - `LLMEntityExtractor`: the paper's method, an instruction-tuned LLM asked
-  `Imagine you are a robot performing the task "<task>", what are the task-relevant objects?`,
-  whose free-text answer `parse_entity_list` turns into names.
+  `Imagine you are a robot performing the task "<task>", what are the task-relevant objects?`
+  (followed by a request for a comma-separated list, see `PROMPT`), whose free-text answer
+  `parse_entity_list` turns into names.
 - names given by the user (`--objects "a,b"`), handled by the caller.
 
 `dataset_entities` fixes the dataset-level slot order: slot i is the same entity in every episode, and an
@@ -16,6 +17,7 @@ from __future__ import annotations
 
 import re
 from collections.abc import Callable, Iterable
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -187,10 +189,24 @@ def extract_entities(task: str) -> list[str]:
 # LLM extractor (the paper's method)
 # ---------------------------------------------------------------------------------------------------------
 
-PROMPT = 'Imagine you are a robot performing the task "{task}", what are the task-relevant objects?'
+# The paper's question, verbatim, opens the prompt. The sentence after it is not in the paper: asked the
+# question alone, chat models answer with headings, tables and a paragraph per object, which spends the token
+# budget on text that holds no names and gives the parser more to misread; asked for a list, they name the
+# objects and stop.
+QUESTION = 'Imagine you are a robot performing the task "{task}", what are the task-relevant objects?'
+PROMPT = QUESTION + " Answer with a comma-separated list of the object names only."
 
-_LIST_ITEM = re.compile(r"^\s*(?:\d+\s*[.):]|[-*+\u2022\u2013])\s+(.*)$")
+# Room for an answer that ignores the requested format: a numbered list with a sentence per object takes
+# 30-40 tokens an object. An answer that still reaches the limit loses only its unfinished last item.
+MAX_NEW_TOKENS = 384
+
+_LIST_ITEM = re.compile(r"^(\s*)(?:\d+\s*[.):]|[-*+\u2022\u2013])\s+(.*)$")
 _INLINE_NUMBER = re.compile(r"\s+(?=\d+[.)]\s)")  # "1. eggplant 2. pot": a new item starts at "2."
+_HEADING = re.compile(r"^\s*#")
+_BOLD_LINE = re.compile(r"^\s*\*\*[^*]+\*\*:?\s*$")  # "**Objects to manipulate:**" on a line of its own
+_TABLE_ROW = re.compile(r"^\s*\|")
+_TABLE_SEPARATOR = re.compile(r"^[\s|:-]+$")  # |---|:---:|
+_NAME_COLUMN = re.compile(r"\b(?:objects?|names?|items?|entity|entities)\b", re.I)
 # The word after which prose names the objects: "The task-relevant objects are: ...", "... include ...".
 _ANSWER_CUE = re.compile(r"\b(?:are|is|include|includes|would be|will be)\b\s*:?|:")
 # Where an item's explanation starts: "Eggplant - the object to pick", "pot (the container)".
@@ -198,19 +214,100 @@ _EXPLANATION = re.compile(
     r"\s*(?:[,:(\[]|\s[-\u2013\u2014]\s|\bwhich\b|\bthat\b|\bto be\b|\bwhere\b|\bbecause\b|\bsince\b"
     r"|\bused\b|\bas the\b|\bfor the\b)"
 )
+# Markdown emphasis (**x**, *x*, `x`, _x_) and quotes; an underscore inside a word ("coke_can") stays.
+_EMPHASIS = re.compile(r"[*`\"\u201c\u201d]|(?<!\w)_+|_+(?!\w)")
+# Where a name can end: a name that runs to the end of a cut answer may be unfinished ("blue bo").
+_ITEM_BOUNDARY = re.compile(r"[\n,;:]|[.!?](?=\s)")
 _LEADING_ARTICLE = re.compile(r"^(?:the|a|an|some|both|its|their)\s+")
 _MAX_NAME_WORDS = 6  # longer fragments are prose the parser failed to cut, not names
 
 
 def _clean_name(item: str) -> str:
-    item = re.sub(r"[*_`\"\u201c\u201d]", "", item)  # markdown emphasis and quotes
-    item = _EXPLANATION.split(item, maxsplit=1)[0]
+    item = _EXPLANATION.split(_EMPHASIS.sub("", item), maxsplit=1)[0]
     item = re.sub(r"\s+", " ", item.strip().strip(".!?;,'").strip().lower())
     return _LEADING_ARTICLE.sub("", item)
 
 
-def _prose_items(text: str) -> list[str]:
-    """The comma/"and" list after the cue that follows the first "object(s)", to the end of its sentence."""
+def _without_thinking(text: str) -> str:
+    """The answer after a reasoning block: "<think>...</think>" (only its end where the chat template opens
+    it in the prompt); an unclosed block was cut at the token limit and holds no answer."""
+    return text.rsplit("</think>", 1)[-1].split("<think>", 1)[0]
+
+
+def _finished_part(text: str) -> str:
+    """A cut answer up to its last name boundary: the text after it stopped mid-name ("blue bo")."""
+    ends = [m.end() for m in _ITEM_BOUNDARY.finditer(text)]
+    return text[: ends[-1]] if ends else ""
+
+
+def _is_label(item: str) -> bool:
+    """A list item written like a group label ("1. **Objects to manipulate:**")."""
+    return _EMPHASIS.sub("", item).rstrip().endswith(":")
+
+
+def _table_cells(row: str) -> list[str]:
+    return [cell.strip() for cell in row.strip().strip("|").split("|")]
+
+
+def _name_column(header: list[str]) -> int:
+    """The table column headed like names ("Object", "Item"), else the first."""
+    return next((i for i, cell in enumerate(header) if _NAME_COLUMN.search(cell)), 0)
+
+
+def _entries(lines: list[str]) -> list[tuple[int, str]]:
+    """(indent, text) of each list item and of the names cell of each table body row, in order."""
+    entries: list[tuple[int, str]] = []
+    header: list[str] = []
+    column = None  # the names column while in a table's body
+    for line in lines:
+        if _TABLE_ROW.match(line):
+            if _TABLE_SEPARATOR.match(line):
+                column = _name_column(header)
+            elif column is None:
+                header = _table_cells(line)
+            elif column < len(cells := _table_cells(line)):
+                entries.append((0, cells[column]))
+            continue
+        column = None
+        if m := _LIST_ITEM.match(line):
+            entries.append((len(m.group(1)), m.group(2)))
+    return entries
+
+
+def _structured_items(lines: list[str]) -> list[str]:
+    """The items of the answer's lists and the names column of its tables.
+
+    An item that labels the sub-items under it ("Objects to manipulate:") is left out and they are names;
+    the sub-items of a name are its details ("Role: the object to pick") and are left out. A label-like item
+    without sub-items ("1. **Red block:**" and a paragraph under it) is a name.
+    """
+    entries = _entries(lines)
+    items: list[str] = []
+    parents: list[tuple[int, bool]] = []  # (indent, whether its sub-items are names) of the enclosing items
+    for i, (indent, item) in enumerate(entries):
+        while parents and parents[-1][0] >= indent:
+            parents.pop()
+        among_names = not parents or parents[-1][1]
+        label = _is_label(item) and i + 1 < len(entries) and entries[i + 1][0] > indent
+        if among_names and not label:
+            items.append(item)
+        parents.append((indent, among_names and label))
+    return items
+
+
+def _is_lead_in(line: str) -> bool:
+    """A line that frames the answer rather than giving it: a markdown or bold heading, a table row, or a
+    lead-in ("Here are the objects:", "Sure!")."""
+    plain = _EMPHASIS.sub("", line).rstrip()
+    return bool(
+        _HEADING.match(line) or _BOLD_LINE.match(line) or _TABLE_ROW.match(line) or plain.endswith((":", "!"))
+    )
+
+
+def _prose_items(lines: list[str]) -> list[str]:
+    """The comma/"and" list after the cue that follows the first "object(s)", to the end of its sentence;
+    without such a cue, the first line's. Headings, table rows and lead-in lines are no part of it."""
+    text = "\n".join(line for line in lines if not _is_lead_in(line))
     mention = re.search(r"\bobjects?\b", text, re.I)
     start = mention.end() if mention else 0
     cue = _ANSWER_CUE.search(text, start)
@@ -219,28 +316,42 @@ def _prose_items(text: str) -> list[str]:
     return re.split(r",|;|&|\band\b|\bor\b", answer)
 
 
-def parse_entity_list(text: str) -> list[str]:
+def parse_entity_list(text: str, truncated: bool = False) -> list[str]:
     """Object names in an LLM's free-text answer.
 
-    Handles numbered and bulleted lists (one name per item, explanations after ":", " - " or "(" cut off)
-    and prose such as "The task-relevant objects are: a, b and c." (the list after the cue, up to the end
-    of the sentence, split at commas, "and", "or"). Markdown emphasis and quotes are removed; names are
-    lowercase, without leading articles, deduplicated in order.
+    Handles numbered and bulleted lists (one name per item, explanations after ":", " - " or "(" cut off;
+    group labels and per-name details in sub-lists left out), markdown tables (the column headed "object",
+    "name" or "item", else the first), and prose such as "The task-relevant objects are: a, b and c." or a
+    comma-separated line (the list after the cue, up to the end of the sentence, split at commas, "and",
+    "or"). Reasoning in <think> blocks, markdown headings, bold heading lines and lead-ins ("Sure!") are
+    skipped. `truncated`: generation stopped at its token limit, so the name the text ends in may be cut
+    short and is dropped. Names are lowercase, without emphasis, quotes or leading articles, deduplicated
+    in order.
     """
-    lines = _INLINE_NUMBER.sub("\n", text).splitlines()
-    items = [m.group(1) for line in lines if (m := _LIST_ITEM.match(line))]
+    if truncated:
+        text = _finished_part(text)
+    lines = _INLINE_NUMBER.sub("\n", _without_thinking(text)).splitlines()
     names: list[str] = []
-    for item in items or _prose_items(text):
+    for item in _structured_items(lines) or _prose_items(lines):
         name = _clean_name(item)
-        if name and len(name.split()) <= _MAX_NAME_WORDS and name not in names:
+        if re.search(r"[a-z]", name) and len(name.split()) <= _MAX_NAME_WORDS and name not in names:
             names.append(name)
     return names
+
+
+@dataclass(frozen=True)
+class Answer:
+    """What a model generated for a prompt."""
+
+    text: str
+    truncated: bool = False
+    """Generation stopped at its token limit instead of ending the answer."""
 
 
 class TransformersGenerator:
     """Greedy text generation with a transformers causal LM: prompt in, the new text out."""
 
-    def __init__(self, model, tokenizer, device: str = "cpu", max_new_tokens: int = 64):
+    def __init__(self, model, tokenizer, device: str = "cpu", max_new_tokens: int = MAX_NEW_TOKENS):
         self.model = model
         self.tokenizer = tokenizer
         self.device = device
@@ -252,12 +363,22 @@ class TransformersGenerator:
             return self.tokenizer.apply_chat_template(
                 [{"role": "user", "content": prompt}],
                 add_generation_prompt=True,
+                # Thinking templates (Qwen3's) otherwise spend the token budget on reasoning before the
+                # answer; a template that does not read the variable ignores it.
+                enable_thinking=False,
                 return_tensors="pt",
                 return_dict=True,
             )["input_ids"]
         return self.tokenizer(prompt, return_tensors="pt")["input_ids"]
 
-    def __call__(self, prompt: str) -> str:
+    def _end_ids(self) -> set[int]:
+        """Tokens that end an answer: the generation config may list several (a chat model's end of turn
+        besides its end of text), the tokenizer names one."""
+        configured = self.model.generation_config.eos_token_id
+        ids = set(configured) if isinstance(configured, list) else {configured}
+        return (ids | {self.tokenizer.eos_token_id}) - {None}
+
+    def __call__(self, prompt: str) -> Answer:
         import torch
 
         input_ids = self.encode(prompt).to(self.device)  # (1, L)
@@ -272,33 +393,43 @@ class TransformersGenerator:
                 max_new_tokens=self.max_new_tokens,
                 pad_token_id=pad_id,
             )  # (1, L + new)
-        return self.tokenizer.decode(output[0, input_ids.shape[1]:], skip_special_tokens=True)
+        new = output[0, input_ids.shape[1]:].tolist()
+        # At the limit the answer was cut, unless the limit fell on the token that ends it.
+        truncated = len(new) >= self.max_new_tokens and new[-1] not in self._end_ids()
+        return Answer(self.tokenizer.decode(new, skip_special_tokens=True), truncated)
 
 
 class LLMEntityExtractor:
     """The paper's entity extractor: ask an instruction-tuned LLM, parse its answer into names.
 
-    `generate` maps a prompt to the model's answer text; `from_pretrained` builds it from a transformers
+    `generate` maps a prompt to the model's `Answer`; `from_pretrained` builds it from a transformers
     checkpoint, and tests pass a function returning canned answers.
     """
 
-    def __init__(self, generate: Callable[[str], str]):
+    def __init__(self, generate: Callable[[str], Answer]):
         self.generate = generate
 
     @classmethod
     def from_pretrained(
-        cls, model_id_or_path: str, device: str = "cpu", max_new_tokens: int = 64
+        cls, model_id_or_path: str, device: str = "cpu", max_new_tokens: int = MAX_NEW_TOKENS,
+        trust_remote_code: bool = False,
     ) -> LLMEntityExtractor:
+        """trust_remote_code: let the checkpoint run its own modelling code (transformers' option)."""
         from transformers import AutoModelForCausalLM, AutoTokenizer
 
         from .models import hf_from_pretrained
 
-        tokenizer = hf_from_pretrained(AutoTokenizer, model_id_or_path, "entity model tokenizer")
-        model = hf_from_pretrained(AutoModelForCausalLM, model_id_or_path, "entity model").to(device).eval()
-        return cls(TransformersGenerator(model, tokenizer, device, max_new_tokens))
+        tokenizer = hf_from_pretrained(
+            AutoTokenizer, model_id_or_path, "entity model tokenizer", trust_remote_code=trust_remote_code
+        )
+        model = hf_from_pretrained(
+            AutoModelForCausalLM, model_id_or_path, "entity model", trust_remote_code=trust_remote_code
+        )
+        return cls(TransformersGenerator(model.to(device).eval(), tokenizer, device, max_new_tokens))
 
     def __call__(self, task: str) -> list[str]:
-        return parse_entity_list(self.generate(PROMPT.format(task=task)))
+        answer = self.generate(PROMPT.format(task=task))
+        return parse_entity_list(answer.text, truncated=answer.truncated)
 
 
 # ---------------------------------------------------------------------------------------------------------

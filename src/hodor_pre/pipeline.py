@@ -29,11 +29,15 @@ class EntityPlan:
     mode: str = "task"
     """`task` (named from each task's text), `named` (--objects a,b) or `all` (no task conditioning: every
     simulator object, or with SAM masks every object SAM proposes on the first frame)."""
+    per_task: dict[str, list[str]] | None = None
+    """Mode `task`: task text -> the entities named from it, as the extractor gave them."""
 
 
 def make_extractor(cfg: PrecomputeConfig):
-    """The entity extractor the settings name: the built-in rules, or an LLM with the paper's prompt."""
-    return LLMEntityExtractor.from_pretrained(cfg.entity_model, device=cfg.device) if cfg.entity_model else extract_entities
+    """The entity extractor the settings name: the built-in rules, or an LLM asked the paper's question."""
+    if not cfg.entity_model:
+        return extract_entities
+    return LLMEntityExtractor.from_pretrained(cfg.entity_model, device=cfg.device, trust_remote_code=cfg.trust_remote_code)
 
 
 class Pipeline:

@@ -3,8 +3,11 @@
 import pytest
 import torch
 
+from hodor_pre import models
+from hodor_pre.config import PrecomputeConfig
 from hodor_pre.entities import (
     PROMPT,
+    Answer,
     LLMEntityExtractor,
     TransformersGenerator,
     dataset_entities,
@@ -12,6 +15,8 @@ from hodor_pre.entities import (
     parse_entity_list,
     slot_validity,
 )
+from hodor_pre.pipeline import make_extractor
+from hodor_schemas import HodorError
 
 # (task, expected entities in order of first mention). Phrasing taken from LeRobot (pusht, aloha, koch,
 # so100), Open X-Embodiment (RT-1 / fractal), Bridge, LIBERO, Language Table and Franka Kitchen.
@@ -158,44 +163,117 @@ def test_parse_entity_list(answer, expected):
     assert parse_entity_list(answer) == expected
 
 
-def test_llm_extractor_sends_the_paper_prompt_and_parses_the_answer():
+RED_BLUE = '"pick up the red block and place it in the blue bowl"'
+# (answer, whether generation stopped at the token limit, expected names): answers in the styles chat models
+# give to the paper's question, with and without the request for a comma-separated list.
+CHAT_ANSWERS = {
+    "numbered bold with explanations": (
+        f"As a robot performing the task {RED_BLUE}, the task-relevant objects are:\n\n"
+        "1. **Red block**: This is the object I need to grasp and lift.\n"
+        "2. **Blue bowl**: This is the container where the red block must be placed.\n\n"
+        "These two objects are essential for completing the task successfully.",
+        False, ["red block", "blue bowl"]),
+    "bold heading line and bullets": (
+        "**Task-relevant objects:**\n\n"
+        "- **Eggplant** \u2013 the vegetable to pick up\n"
+        "- **Pot** \u2013 the container to put it in\n",
+        False, ["eggplant", "pot"]),
+    "markdown table": (
+        "Here are the task-relevant objects for this task:\n\n"
+        "| # | Object | Role |\n"
+        "|---|--------|------|\n"
+        "| 1 | **Red block** | The object to pick up |\n"
+        "| 2 | **Blue bowl** | The target container |\n\n"
+        "Both are needed to complete the task.",
+        False, ["red block", "blue bowl"]),
+    "headings and grouped list": (
+        "### Task-relevant objects\n\n"
+        "1. **Objects to manipulate:**\n"
+        "   - Red block\n"
+        "2. **Target locations:**\n"
+        "   - Blue bowl\n\n"
+        "### Why these objects\n"
+        "The red block must be moved, and the blue bowl receives it.",
+        False, ["red block", "blue bowl"]),
+    "names with detail bullets": (
+        "1. **Kettle**\n"
+        "   - Role: the object to move\n"
+        "   - Location: on the bottom right burner\n"
+        "2. **Top left burner**\n"
+        "   - Role: where the kettle goes",
+        False, ["kettle", "top left burner"]),
+    "bold names with a colon, explanations below": (
+        "1. **Red block:**\n   The object I need to pick up.\n2. **Blue bowl:**\n   The container it goes into.",
+        False, ["red block", "blue bowl"]),
+    "prose sentence": (
+        "The task-relevant objects are the red block and the blue bowl.", False, ["red block", "blue bowl"]),
+    "comma-separated line": ("Eggplant, pot, sink", False, ["eggplant", "pot", "sink"]),
+    "lead-in line, then the list": ("Sure!\n\n`red block`, `blue bowl`", False, ["red block", "blue bowl"]),
+    "thinking block": (
+        "<think>\nThe user wants the objects for \"put eggplant in pot\". The objects are the eggplant, the pot, "
+        "and maybe the stove it stands on.\n</think>\n\nEggplant, pot",
+        False, ["eggplant", "pot"]),
+    "thinking opened by the template": (
+        "Okay, the objects here are the cup and perhaps the table.\n</think>\n\ncup, saucer", False, ["cup", "saucer"]),
+    "cut mid-item at the token limit": (
+        f"As a robot performing the task {RED_BLUE}, the task-relevant objects are:\n\n"
+        "1. **Red block**: The object to grasp and lift.\n"
+        "2. **Blue",
+        True, ["red block"]),
+    "comma-separated line cut at the token limit": ("red block, blue bowl, gre", True, ["red block", "blue bowl"]),
+    "thinking cut at the token limit": ("<think>\nThe task says to pick up the red block and", True, []),
+}
+
+
+def test_parse_entity_list_on_chat_answers():
+    got = {style: parse_entity_list(answer, truncated=cut) for style, (answer, cut, _) in CHAT_ANSWERS.items()}
+    assert got == {style: expected for style, (_, _, expected) in CHAT_ANSWERS.items()}
+
+
+def test_llm_extractor_asks_the_paper_question_for_a_list_and_parses_the_answer():
     prompts = []
 
     def generate(prompt):
         prompts.append(prompt)
-        return "The task-relevant objects are:\n1. Eggplant - to be picked\n2. Pot - the container"
+        return Answer("The task-relevant objects are:\n1. Eggplant - to be picked\n2. Pot - the cont", truncated=True)
 
     extractor = LLMEntityExtractor(generate)
-    assert extractor("put eggplant in pot") == ["eggplant", "pot"]
-    assert prompts == [
-        'Imagine you are a robot performing the task "put eggplant in pot", '
-        "what are the task-relevant objects?"
-    ]
+    assert extractor("put eggplant in pot") == ["eggplant"]  # the item cut at the token limit is dropped
+    paper = 'Imagine you are a robot performing the task "put eggplant in pot", what are the task-relevant objects?'
+    assert prompts == [paper + " Answer with a comma-separated list of the object names only."]
 
 
 def _tiny_chat_model(path):
-    """A random 1-layer Llama and a word-level tokenizer with a chat template, saved like a hub checkpoint."""
+    """A random 1-layer Llama and a word-level tokenizer with a chat template, saved like a hub checkpoint.
+
+    The template opens the answer with an empty thinking block when `enable_thinking` is false, as Qwen3's does.
+    """
     from tokenizers import Tokenizer, models, normalizers, pre_tokenizers
     from transformers import LlamaConfig, LlamaForCausalLM, PreTrainedTokenizerFast
 
-    words = 'imagine you are a robot performing the task put eggplant in pot what - relevant objects ? " ,'
-    vocab = {w: i for i, w in enumerate(["[UNK]", "<eos>", "<user>", "<assistant>", *words.split()])}
+    words = (
+        'imagine you are a robot performing the task put eggplant in pot what - relevant objects ? " , '
+        "answer with comma separated list of object names only ."
+    )
+    special = ["<user>", "<assistant>", "<think>", "</think>"]
+    vocab = {w: i for i, w in enumerate(["[UNK]", "<eos>", *special, *words.split()])}
     assert len(set(vocab.values())) == len(vocab) == max(vocab.values()) + 1
     backend = Tokenizer(models.WordLevel(vocab, unk_token="[UNK]"))
     backend.normalizer = normalizers.Lowercase()
     backend.pre_tokenizer = pre_tokenizers.BertPreTokenizer()  # words and single punctuation marks
     tokenizer = PreTrainedTokenizerFast(
         tokenizer_object=backend, unk_token="[UNK]", eos_token="<eos>",
-        additional_special_tokens=["<user>", "<assistant>"],
+        additional_special_tokens=special,
     )
     tokenizer.chat_template = (
         "{% for m in messages %}<user> {{ m['content'] }}{% endfor %}"
-        "{% if add_generation_prompt %} <assistant>{% endif %}"
+        "{% if add_generation_prompt %} <assistant>"
+        "{% if enable_thinking is defined and enable_thinking is false %} <think> </think>{% endif %}{% endif %}"
     )
     torch.manual_seed(0)
     config = LlamaConfig(
         vocab_size=len(vocab), hidden_size=16, intermediate_size=32, num_hidden_layers=1,
-        num_attention_heads=2, num_key_value_heads=2, max_position_embeddings=64,
+        num_attention_heads=2, num_key_value_heads=2, max_position_embeddings=512,
         bos_token_id=None, eos_token_id=1, pad_token_id=1,
     )
     LlamaForCausalLM(config).save_pretrained(path)
@@ -214,18 +292,84 @@ def test_llm_extractor_from_pretrained_runs_greedy_chat_generation(tmp_path):
     prompt = PROMPT.format(task="put eggplant in pot")
     ids = generator.encode(prompt)[0].tolist()
     user, assistant = tokenizer.convert_tokens_to_ids(["<user>", "<assistant>"])
-    assert ids[0] == user and ids[-1] == assistant  # one user turn, then the generation prompt
-    assert ids[1:-1] == tokenizer(prompt)["input_ids"]  # the exact prompt, nothing unknown
+    assert ids[0] == user and ids[-3] == assistant  # one user turn, then the generation prompt
+    assert ids[1:-3] == tokenizer(prompt)["input_ids"]  # the exact prompt, nothing unknown
     assert tokenizer.unk_token_id not in ids
 
     answer = generator(prompt)
-    assert isinstance(answer, str)
-    assert len(tokenizer(answer)["input_ids"]) <= 6  # only the new tokens come back
+    assert isinstance(answer.text, str)
+    assert len(tokenizer(answer.text)["input_ids"]) <= 6  # only the new tokens come back
     assert generator(prompt) == answer  # greedy
-    assert extractor("put eggplant in pot") == parse_entity_list(answer)
+    assert extractor("put eggplant in pot") == parse_entity_list(answer.text, truncated=answer.truncated)
 
     generator.tokenizer.chat_template = None  # a base model: the prompt goes in as plain text
     assert generator.encode(prompt)[0].tolist() == tokenizer(prompt)["input_ids"]
+
+
+def test_llm_generation_has_room_for_an_answer_and_thinking_is_off(tmp_path, monkeypatch):
+    torch.set_num_threads(1)
+    tokenizer = _tiny_chat_model(tmp_path)
+    generator = LLMEntityExtractor.from_pretrained(str(tmp_path)).generate
+    calls = []
+    generate = generator.model.generate
+
+    def spy(*args, **kwargs):
+        calls.append(kwargs)
+        return generate(*args, **kwargs)
+
+    monkeypatch.setattr(generator.model, "generate", spy)
+    prompt = PROMPT.format(task="put eggplant in pot")
+    generator(prompt)
+    assert calls[0]["max_new_tokens"] >= 256  # a numbered list with an explanation per object fits
+    # enable_thinking=False reached the template, which then closes the thinking block before the answer.
+    think, end_think = tokenizer.convert_tokens_to_ids(["<think>", "</think>"])
+    assert generator.encode(prompt)[0, -2:].tolist() == [think, end_think]
+
+
+def test_llm_generator_tells_an_answer_cut_at_the_token_limit(tmp_path):
+    torch.set_num_threads(1)
+    _tiny_chat_model(tmp_path)
+    prompt = PROMPT.format(task="put eggplant in pot")
+    generator = LLMEntityExtractor.from_pretrained(str(tmp_path), max_new_tokens=3).generate
+    generator.model.generation_config.suppress_tokens = [generator.tokenizer.eos_token_id]
+    assert generator(prompt).truncated  # no end token: generation ran out of tokens
+
+    generator = LLMEntityExtractor.from_pretrained(str(tmp_path), max_new_tokens=1).generate
+    generator.model.generation_config.eos_token_id = list(range(generator.model.config.vocab_size))
+    assert not generator(prompt).truncated  # its one token, at the limit, ends the answer
+
+
+def test_trust_remote_code_reaches_the_entity_model_loaders(tmp_path, monkeypatch):
+    torch.set_num_threads(1)
+    _tiny_chat_model(tmp_path)
+    seen = []
+    load = models.hf_from_pretrained
+
+    def spy(cls, name, what, **kwargs):
+        seen.append((what, kwargs))
+        return load(cls, name, what, **kwargs)
+
+    monkeypatch.setattr(models, "hf_from_pretrained", spy)
+    for trust in (False, True):
+        seen.clear()
+        make_extractor(PrecomputeConfig(entity_model=str(tmp_path), trust_remote_code=trust))
+        assert seen == [(what, {"trust_remote_code": trust}) for what in ("entity model tokenizer", "entity model")]
+
+
+def test_precompute_trust_remote_code_flag(cli, monkeypatch, tmp_path):
+    import hodor_pre.precompute
+
+    configs = []
+
+    def stop(dataset, out, cfg, **kwargs):
+        configs.append(cfg)
+        raise HodorError("stop here")
+
+    monkeypatch.setattr(hodor_pre.precompute, "run_precompute", stop)
+    run = ("precompute", "--dataset", tmp_path, "--out", tmp_path / "c.zarr", "--entity-model", "some-llm")
+    cli(*run)
+    cli(*run, "--trust-remote-code")
+    assert [cfg.trust_remote_code for cfg in configs] == [False, True]
 
 
 def test_dataset_entities_order_and_invalid_slots():
