@@ -1,12 +1,16 @@
 """report.aggregate, markdown and plot on hand-made evaluation JSONs."""
 
+import json
 import random
+from dataclasses import asdict
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
 from hodor_schemas import HodorError
 
+from hodor_sim.bench import Run
+from hodor_sim.evaluate import EpisodeResult, EvalResult
 from hodor_sim.report import aggregate, markdown, plot
 
 STARTS = list(range(100_000, 100_010))
@@ -18,19 +22,27 @@ def profile(**changes):
     return SimpleNamespace(**{**base, **changes})
 
 
-def result(outcomes, order=None):
-    episodes = [{"seed": s, "success": bool(o), "steps": 10} for s, o in zip(STARTS, outcomes)]
+def result(outcomes, task, scene, order=None):
+    episodes = [EpisodeResult(seed=s, success=bool(o), steps=10) for s, o in zip(STARTS, outcomes)]
     if order is not None:  # the file's episode order must not matter, only their seeds
         random.Random(order).shuffle(episodes)
-    return {"episodes": len(outcomes), "successes": sum(outcomes), "success_rate": sum(outcomes) / len(outcomes),
-            "per_episode": episodes}
+    successes = int(sum(outcomes))
+    return EvalResult(task=task, scene=scene, layout="fixed", layout_range=0.1, seed=STARTS[0], episodes=len(outcomes),
+                      successes=successes, success_rate=successes / len(outcomes), max_steps=114,
+                      per_episode=episodes).as_dict()
 
 
 def evaluation(rep, outcomes, task="slide cabinet", demos=5, seed=0, earlier=(), scenes=("ind",), order=None):
-    """One run's JSON; `outcomes` at step 1000, `earlier` the outcomes of steps 200, 400, ... before it."""
+    """One run's JSON as bench.eval_job writes it; `outcomes` at step 1000, `earlier` the outcomes of steps
+    200, 400, ... before it."""
     steps = [str(200 * (i + 1)) for i in range(len(earlier))] + ["1000"]
-    checkpoints = {step: {sc: result(o, order) for sc in scenes} for step, o in zip(steps, [*earlier, outcomes])}
-    return {"run": {"task": task, "representation": rep, "demos": demos, "seed": seed}, "checkpoints": checkpoints}
+    checkpoints = {step: {sc: result(o, task, sc, order) for sc in scenes} for step, o in zip(steps, [*earlier, outcomes])}
+    return json.loads(json.dumps({"run": asdict(Run(task, rep, demos, seed)), "checkpoints": checkpoints}))
+
+
+def hits(successes):
+    """Outcomes over STARTS: success from the starts at these indices."""
+    return [int(i in successes) for i in range(len(STARTS))]
 
 
 def row(results, rep, demos=5, scene="ind"):
@@ -68,6 +80,74 @@ def test_pooling_over_demonstration_counts_and_the_checkpoint_swing():
     assert row(results, "hodor", demos=5)["per_seed"][0]["checkpoint_swing"] == pytest.approx((0.5 + 0.3) / 2)
     (stability,) = results["stability"]
     assert stability["checkpoint_swing"] == pytest.approx(((0.5 + 0.3) / 2 + 0.0) / 2) and stability["runs"] == 2
+
+
+def test_each_seed_has_its_own_final_rate_and_swing_and_the_cell_pools_their_episodes():
+    # Seed 0 is best at steps 200 and 400 (a tie, 0.6), seed 1 at step 400; both report step 1000.
+    evals = [evaluation("hodor", hits(range(3)), seed=0, earlier=(hits(range(6)), hits(range(4, 10)))),
+             evaluation("hodor", hits(range(7)), seed=1, earlier=(hits(range(2)), hits(range(9))))]
+    results = aggregate(profile(), evals)
+    cell = row(results, "hodor")
+    final = cell["final"]
+    assert (final["successes"], final["trials"]) == (3 + 7, 20) and final["rate"] == pytest.approx(0.5)
+    assert final["ci95"][0] <= 0.5 <= final["ci95"][1]
+    per_seed = {s["seed"]: s for s in cell["per_seed"]}
+    assert per_seed[0]["final"] == pytest.approx(0.3) and per_seed[1]["final"] == pytest.approx(0.7)
+    assert per_seed[0]["by_checkpoint"] == {"200": 0.6, "400": 0.6, "1000": 0.3}
+    assert per_seed[1]["by_checkpoint"] == {"200": 0.2, "400": 0.9, "1000": 0.7}
+    # Mean absolute step-to-step change: |0.6 - 0.6| and |0.3 - 0.6|; |0.9 - 0.2| and |0.7 - 0.9|.
+    assert per_seed[0]["checkpoint_swing"] == pytest.approx((0.0 + 0.3) / 2)
+    assert per_seed[1]["checkpoint_swing"] == pytest.approx((0.7 + 0.2) / 2)
+    (stability,) = results["stability"]
+    assert stability["runs"] == 2 and stability["checkpoint_swing"] == pytest.approx((0.15 + 0.45) / 2)
+
+
+def test_pooling_over_demonstration_counts_weighs_each_count_equally():
+    # Two runs at 5 demos (0.2 and 0.4: 0.3), one at 20 (0.9). Per count: (0.3 + 0.9) / 2 = 0.6, where
+    # pooling the 30 episodes would give 15 / 30 = 0.5. A second task has its own pooled rate.
+    evals = [evaluation("hodor", hits(range(2)), demos=5, seed=0), evaluation("hodor", hits(range(4)), demos=5, seed=1),
+             evaluation("hodor", hits(range(9)), demos=20, seed=0),
+             evaluation("hodor", hits(range(1)), task="microwave", demos=5, seed=0),
+             evaluation("hodor", hits(range(5)), task="microwave", demos=20, seed=0)]
+    results = aggregate(profile(tasks=("slide cabinet", "microwave"), demo_counts=(5, 20)), evals)
+    pooled = {p["task"]: p for p in results["pooled"]}
+    assert pooled.keys() == {"slide cabinet", "microwave"}
+    assert pooled["slide cabinet"]["demos"] == [5, 20] and pooled["slide cabinet"]["rate"] == pytest.approx(0.6)
+    assert pooled["microwave"]["rate"] == pytest.approx((0.1 + 0.5) / 2)
+    for p in pooled.values():
+        assert p["ci95"][0] <= p["rate"] <= p["ci95"][1]
+
+
+def test_comparisons_pool_the_cells_both_representations_have_with_equal_weight():
+    # hodor has all four (task, demos) cells; the baseline lacks (microwave, 20), so that cell is left out.
+    # On microwave at 5 demos both succeed 6 times in 10, from different starts: a tie.
+    rates = {("slide cabinet", 5): (hits(range(8)), hits(range(3))), ("slide cabinet", 20): (hits(range(9)), hits(range(8))),
+             ("microwave", 5): (hits(range(6)), hits(range(4, 10))), ("microwave", 20): (hits(range(7)), None)}
+    evals = []
+    for (task, demos), (hodor, baseline) in rates.items():
+        evals.append(evaluation("hodor", hodor, task=task, demos=demos))
+        if baseline is not None:
+            evals.append(evaluation("scene-only", baseline, task=task, demos=demos))
+    results = aggregate(profile(tasks=("slide cabinet", "microwave"), demo_counts=(5, 20), seeds=(0,)), evals)
+    slide, microwave, pooled = (comparison(results, "scene-only", task=t) for t in ("slide cabinet", "microwave", "all"))
+    assert slide["difference"] == pytest.approx(((0.8 - 0.3) + (0.9 - 0.8)) / 2) and slide["demos"] == [5, 20]
+    assert microwave["difference"] == 0.0 and microwave["demos"] == [5] and microwave["rollouts_per_arm"] == 10
+    assert microwave["ci"][0] < 0.0 < microwave["ci"][1]  # a tie from different starts is no evidence either way
+    # Equal weight per (task, demos) cell, not per task (that would be (0.3 + 0.0) / 2).
+    assert pooled["difference"] == pytest.approx((0.5 + 0.1 + 0.0) / 3)
+    assert pooled["tasks"] == ["microwave", "slide cabinet"] and pooled["demos"] == [5, 20] and pooled["rollouts_per_arm"] == 30
+    for c in (slide, microwave, pooled):
+        assert c["ci"][0] <= c["difference"] <= c["ci"][1]
+
+
+def test_a_paired_difference_draws_the_same_starts_for_both_sides():
+    # hodor succeeds from starts 0-5, the baseline from starts 0-2 only: +0.3. Every resample draws the same
+    # starts for both, so no resample puts the baseline ahead; drawn independently, some would.
+    evals = [evaluation("hodor", hits(range(6)), seed=s) for s in (0, 1)]
+    evals += [evaluation("no-parts", hits(range(3)), seed=s) for s in (0, 1)]
+    paired = comparison(aggregate(profile(), evals), "no-parts")
+    assert paired["difference"] == pytest.approx(0.6 - 0.3) and paired["rollouts_per_arm"] == 20
+    assert paired["ci"][0] >= 0.0 and paired["ci"][0] <= 0.3 <= paired["ci"][1]
 
 
 def test_comparisons_have_hodor_minus_the_baseline_per_task_and_pooled():
