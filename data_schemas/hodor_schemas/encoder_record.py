@@ -43,6 +43,9 @@ class EncoderRecord:
     simulator: dict[str, Any] | None = None
     """For simulator recordings: the recording's own record (simulator name, camera, image size, task), from
     which evaluation renders exactly the frames and masks training saw; None for other datasets."""
+    task_entities: dict[str, tuple[str, ...]] | None = None
+    """With `objects_mode` `task`: each task text of the dataset -> the entities named from it. The online encoder
+    reuses these instead of naming them again (an LLM need not load, nor answer otherwise than it did)."""
     schema_version: int = SCHEMA_VERSION
 
     @property
@@ -72,4 +75,6 @@ class EncoderRecord:
             )
         for name in ("entities", "cameras", "mask_size"):
             present[name] = tuple(present[name])
+        if "task_entities" in present:
+            present["task_entities"] = {task: tuple(names) for task, names in present["task_entities"].items()}
         return cls(**present)

@@ -39,13 +39,18 @@ class OnlineEncoder:
         # Online, frames come from the live simulator: the replay only renders masks.
         replay = open_replay(record.simulator) if cfg.masks == "simulator" else None
         self.pipeline = Pipeline(cfg, EntityPlan(self.entities, {}, record.objects_mode), replay, read_objects)
-        self._extract = make_extractor(cfg) if record.objects_mode == "task" else None
+        self._named: dict[str, list[str]] = {task: list(names) for task, names in (record.task_entities or {}).items()}
+        self._extract = None  # built for the first task precompute never saw
 
     def active_for(self, task: str) -> np.ndarray:
-        """(K,) bool: the slots a task involves, decided as precompute decided them."""
-        if self._extract is None:
+        """(K,) bool: the slots a task involves. A task of the dataset gets the entities precompute named for it;
+        only a new task asks the entity extractor (the LLM, where the cache used one), built when first needed."""
+        if self.record.objects_mode != "task":
             return np.ones(len(self.entities), bool)
-        return slot_validity(self.entities, self._extract(task))
+        if task not in self._named:
+            self._extract = self._extract or make_extractor(self.cfg)
+            self._named[task] = self._extract(task)
+        return slot_validity(self.entities, self._named[task])
 
     def reset(self, frame: np.ndarray, task: str, extras: dict | None = None) -> dict[str, SlotTree]:
         """First frame (H, W, 3) uint8 of an episode -> {camera: tree}."""

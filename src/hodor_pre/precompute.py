@@ -66,7 +66,7 @@ def plan_entities(src: lerobot_io.LeRobotSource, cfg: PrecomputeConfig, replay: 
     entities, per_task = dataset_entities(list(dict.fromkeys(tasks.values())), make_extractor(cfg))
     if not entities:
         raise HodorError("no objects could be named from the task texts: pass --objects 'a,b'")
-    return EntityPlan(entities, {ep: slot_validity(entities, per_task[tasks[ep]]) for ep in src.episodes})
+    return EntityPlan(entities, {ep: slot_validity(entities, per_task[tasks[ep]]) for ep in src.episodes}, per_task=per_task)
 
 
 def _frame_size(src: lerobot_io.LeRobotSource, camera: str) -> tuple[int, int]:
@@ -152,7 +152,7 @@ def run_precompute(
         # The simulator record tells evaluation how to render exactly the frames and masks training saw.
         record = EncoderRecord(
             **spec.layout_attrs(), config=cfg.to_dict(), models=pipeline.models, objects_mode=plan.mode, preset=cfg.preset,
-            for_results=cfg.for_results, dataset=src.describe(), simulator=sim_record,
+            for_results=cfg.for_results, dataset=src.describe(), simulator=sim_record, task_entities=plan.per_task,
         )
         attrs = {
             **record.to_dict(), "fingerprint": fingerprint,
