@@ -170,7 +170,8 @@ def camera_array_shapes(spec: CacheSpec, cam: CameraSpec) -> dict[tuple[str, str
     return {(a.level, a.name): (shape, a.dtype) for a, shape in camera_arrays(spec, cam)}
 
 
-def _stats(x: np.ndarray) -> dict[str, np.ndarray]:
+def frame_stats(x: np.ndarray) -> dict[str, np.ndarray]:
+    """Per-dimension mean, std (population), min and max of frames (T, D), as the cache's stats/ store them."""
     x = x.astype(np.float64)
     if x.shape[1] == 0:
         empty = np.zeros((0,), np.float32)
@@ -217,7 +218,7 @@ def create_cache(path: str | Path, spec: CacheSpec, frames: FrameData, attrs: di
     put("frames/action", frames.action.astype(np.float32))
     put("frames/state", frames.state.astype(np.float32).reshape(T, spec.state_dim))
     for key, data in (("action", frames.action), ("state", frames.state.reshape(T, spec.state_dim))):
-        for stat, value in _stats(data).items():
+        for stat, value in frame_stats(data).items():
             put(f"stats/{key}/{stat}", value, chunks=(max(1, value.shape[0]),))
 
     for cam in spec.cameras:

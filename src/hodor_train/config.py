@@ -213,7 +213,8 @@ class TrainConfig:
     val_fraction: float = 0.1
     """Fraction of episodes held out for validation (at least one when the cache has two or more)."""
     episodes: tuple[int, ...] = ()
-    """Dataset episode indices to use (train and validation); empty: every episode of the cache."""
+    """Dataset episode indices to use (train and validation), whose frames the normalisation statistics also come
+    from; empty: every episode of the cache, and the cache's statistics."""
     val_frames: int = 4096
     """Validation frames used at most (evenly spaced over the held-out episodes)."""
     log_every: int = 10

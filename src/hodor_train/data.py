@@ -1,4 +1,5 @@
-"""Training data from a slot-tree cache: episode split, action targets, frame order and batches.
+"""Training data from a slot-tree cache: episode split, normalisation statistics, action targets, frame order
+and batches.
 
 The per-camera arrays the policy reads are held in memory (features stay float16, as stored) when they fit
 in half the available memory, else they are streamed: read a few thousand frames at a time, in contiguous
@@ -26,6 +27,7 @@ import torch
 import zarr
 
 from hodor_schemas import CacheError, open_cache
+from hodor_schemas.layout import frame_stats
 from hodor_schemas.slots import LEVEL_FIELDS, field_path
 
 from .batch import Batch
@@ -61,6 +63,18 @@ def episode_positions(index: np.ndarray, episodes: tuple[int, ...]) -> np.ndarra
     if missing:
         raise CacheError(f"episodes {missing} are not in the cache (it holds episodes {index.min()}-{index.max()})")
     return np.flatnonzero(np.isin(index, episodes))
+
+
+def normalization_stats(root: zarr.Group, episodes: tuple[int, ...]) -> dict[str, dict[str, np.ndarray]]:
+    """{action, state} -> {mean, std, min, max} the policy normalises with: the cache's statistics, or with
+    `episodes` (TrainConfig.episodes) those of these episodes' frames, validation episodes included as in the
+    cache's. A policy trained on a few demonstrations of a larger cache must not know the others' ranges."""
+    if not episodes:
+        return {key: {stat: root[f"stats/{key}/{stat}"][:] for stat in ("mean", "std", "min", "max")} for key in ("action", "state")}
+    starts, lengths = root["episodes/start"][:], root["episodes/length"][:]
+    used = episode_positions(root["episodes/index"][:], episodes)
+    rows = np.concatenate([np.arange(starts[e], starts[e] + lengths[e]) for e in used])
+    return {key: frame_stats(root[f"frames/{key}"][:][rows]) for key in ("action", "state")}
 
 
 def action_targets(starts: np.ndarray, lengths: np.ndarray, horizon: int) -> tuple[np.ndarray, np.ndarray]:

@@ -27,7 +27,7 @@ from .batch import batch_to
 from .checkpoint import (CONFIG_NAME, MODEL_NAME, TRAINING_STATE, load_training_state, load_weights, save_training_state,
                          training_weights)
 from .config import PolicyConfig, TrainConfig
-from .data import CacheData, open_training_cache
+from .data import CacheData, normalization_stats, open_training_cache
 from .ema import EMA
 from .policy import HodorPolicy, masked_mse
 
@@ -241,9 +241,10 @@ def train(cfg: TrainConfig, policy_cfg: PolicyConfig, *, resume: bool = False, o
 
     seed_everything(cfg.seed)
     policy = HodorPolicy(policy_cfg)
-    policy.action_norm.set_stats({k: root[f"stats/action/{k}"][:] for k in ("mean", "std", "min", "max")}, policy_cfg.normalization)
+    stats = normalization_stats(root, cfg.episodes)
+    policy.action_norm.set_stats(stats["action"], policy_cfg.normalization)
     if policy.state_norm is not None:
-        policy.state_norm.set_stats({k: root[f"stats/state/{k}"][:] for k in ("mean", "std", "min", "max")}, policy_cfg.normalization)
+        policy.state_norm.set_stats(stats["state"], policy_cfg.normalization)
     policy.to(device).train()
     optimizer = make_optimizer(policy, cfg)
     if resume:

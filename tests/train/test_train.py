@@ -8,6 +8,7 @@ import signal
 import numpy as np
 import pytest
 import torch
+import zarr
 from safetensors.torch import load_file
 
 from hodor_schemas import HodorError
@@ -243,6 +244,32 @@ def test_a_cache_without_state_trains_and_acts_without_it(tmp_path, configs):
     root = open_cache(cache)
     trees = {key: read_tree(root, key, slice(0, 1)).frame(0) for key in root.attrs["cameras"]}
     assert policy.select_action(trees).shape == (7,)
+
+
+@pytest.mark.parametrize("mode", ["mean_std", "min_max"])
+@pytest.mark.parametrize("episodes", [(), (1, 3, 4)])
+def test_a_checkpoint_normalises_with_the_statistics_of_its_episodes(small_cache, tmp_path, configs, mode, episodes):
+    # Every episode of the cache, or only those of --episodes: a policy trained on a few demonstrations of a
+    # larger cache must not carry the other demonstrations' action range. The held-out validation episodes
+    # count, as they do in the cache's own statistics.
+    run = train(*configs(small_cache, tmp_path / "run", levels="scene", policy={"normalization": mode}, episodes=episodes,
+                         steps=2, log_every=1, val_every=2, save_every=2, read_workers=0), **quiet)
+    root = zarr.open_group(str(small_cache), mode="r")
+    assert root["episodes/index"][:].tolist() == list(range(6))  # dataset episode i is at position i
+    starts, lengths = root["episodes/start"][:], root["episodes/length"][:]
+    rows = np.concatenate([np.arange(starts[e], starts[e] + lengths[e]) for e in episodes or range(6)])
+    policy = HodorPolicy.from_pretrained(run)
+    for name, norm in (("action", policy.action_norm), ("state", policy.state_norm)):
+        frames = root[f"frames/{name}"][:].astype(np.float64)
+        x = frames[rows]
+        if episodes:  # otherwise the cache's statistics would pass as well
+            assert not np.allclose(x.mean(0), frames.mean(0), atol=1e-3), name
+        if mode == "mean_std":
+            shift, scale = x.mean(0), x.std(0)
+        else:
+            shift, scale = (x.max(0) + x.min(0)) / 2, (x.max(0) - x.min(0)) / 2
+        np.testing.assert_allclose(norm.shift.numpy(), shift, rtol=1e-5, atol=1e-6, err_msg=name)
+        np.testing.assert_allclose(norm.scale.numpy(), scale, rtol=1e-5, atol=1e-6, err_msg=name)
 
 
 def _state_action(trees, state):
