@@ -244,6 +244,12 @@ class CacheData:
             batch["state"] = torch.from_numpy(self.state[rows])  # (B, S)
         return batch
 
+    def frames_batch(self, rows: np.ndarray) -> Batch:
+        """A batch of any frame `rows`, in their order, for a loader that picks the frames itself (LeRobot's);
+        streaming reads them from the cache now."""
+        _, take = self._window(rows)
+        return self.make_batch(rows, take(slice(None)))
+
     def _gather(self, rows: np.ndarray) -> dict[tuple[str, str], np.ndarray]:
         return {key: value[rows] for key, value in self.memory.items()}
 

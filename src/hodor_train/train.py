@@ -45,15 +45,33 @@ def lr_at(step: int, cfg: TrainConfig) -> float:
     return low + 0.5 * (cfg.lr - low) * (1 + math.cos(math.pi * progress))
 
 
-def make_optimizer(policy: HodorPolicy, cfg: TrainConfig) -> torch.optim.AdamW:
-    """AdamW with weight decay on linear-layer weights only (as nanoGPT: not on biases, norms, embeddings)."""
+ADAM_BETAS = (0.9, 0.95)
+
+
+def param_groups(policy: HodorPolicy, weight_decay: float) -> list[dict[str, Any]]:
+    """The optimizer's parameter groups: weight decay on linear-layer weights only (as nanoGPT: not on biases,
+    norms, embeddings)."""
     decay = {id(m.weight) for m in policy.modules() if isinstance(m, torch.nn.Linear)}
     params = list(policy.parameters())
-    groups = [
-        {"params": [p for p in params if id(p) in decay], "weight_decay": cfg.weight_decay},
+    return [
+        {"params": [p for p in params if id(p) in decay], "weight_decay": weight_decay},
         {"params": [p for p in params if id(p) not in decay], "weight_decay": 0.0},
     ]
-    return torch.optim.AdamW(groups, lr=cfg.lr, betas=(0.9, 0.95))
+
+
+def make_optimizer(policy: HodorPolicy, cfg: TrainConfig) -> torch.optim.AdamW:
+    """AdamW over `param_groups`."""
+    return torch.optim.AdamW(param_groups(policy, cfg.weight_decay), lr=cfg.lr, betas=ADAM_BETAS)
+
+
+def policy_for_cache(policy_cfg: PolicyConfig, root: zarr.Group, episodes: tuple[int, ...] = ()) -> HodorPolicy:
+    """A new policy whose normalisers hold the statistics of the cache's `episodes` (all when empty)."""
+    policy = HodorPolicy(policy_cfg)
+    stats = normalization_stats(root, episodes)
+    policy.action_norm.set_stats(stats["action"], policy_cfg.normalization)
+    if policy.state_norm is not None:
+        policy.state_norm.set_stats(stats["state"], policy_cfg.normalization)
+    return policy
 
 
 def seed_everything(seed: int) -> None:
@@ -240,11 +258,7 @@ def train(cfg: TrainConfig, policy_cfg: PolicyConfig, *, resume: bool = False, o
     amp = torch.autocast(device.type, dtype=torch.bfloat16, enabled=cfg.amp and device.type == "cuda")
 
     seed_everything(cfg.seed)
-    policy = HodorPolicy(policy_cfg)
-    stats = normalization_stats(root, cfg.episodes)
-    policy.action_norm.set_stats(stats["action"], policy_cfg.normalization)
-    if policy.state_norm is not None:
-        policy.state_norm.set_stats(stats["state"], policy_cfg.normalization)
+    policy = policy_for_cache(policy_cfg, root, cfg.episodes)
     policy.to(device).train()
     optimizer = make_optimizer(policy, cfg)
     if resume:
