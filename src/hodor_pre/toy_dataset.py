@@ -24,7 +24,9 @@ class ToyDatasetConfig:
     episode_lengths: tuple[int, ...] = (12, 9, 15)
     """Frames per episode; unequal on purpose."""
     image_size: int = 64
-    """Square frame size of both cameras."""
+    """Square frame size of the video camera, and of the image camera unless `image_camera_size` is set."""
+    image_camera_size: int = 0
+    """Square frame size of the image camera; 0 means `image_size` (cameras of unequal sizes, as real rigs have)."""
     fps: int = 10
     seed: int = 0
     """Seeds object placement and motion."""
@@ -40,8 +42,8 @@ class ToyDatasetConfig:
     def __post_init__(self) -> None:
         if not self.episode_lengths or min(self.episode_lengths) < 2:
             raise ValueError("every episode needs at least two frames")
-        if self.image_size < 32:
-            raise ValueError("image_size must be at least 32")
+        if self.image_size < 32 or 0 < self.image_camera_size < 32:
+            raise ValueError("image_size and image_camera_size must be at least 32")
 
 
 def draw_scene(size: int, block: np.ndarray, bowl: np.ndarray, colour: tuple[int, int, int], zoom: float) -> np.ndarray:
@@ -67,10 +69,10 @@ def write_toy_dataset(root: str | Path, config: ToyDatasetConfig = ToyDatasetCon
 
     quiet_video_logs()
     root = Path(root)
-    s = config.image_size
+    s, w = config.image_size, config.image_camera_size or config.image_size
     features = {
         config.video_camera: {"dtype": "video", "shape": (s, s, 3), "names": ["height", "width", "channels"]},
-        config.image_camera: {"dtype": "image", "shape": (s, s, 3), "names": ["height", "width", "channels"]},
+        config.image_camera: {"dtype": "image", "shape": (w, w, 3), "names": ["height", "width", "channels"]},
         "observation.state": {"dtype": "float32", "shape": (7,), "names": [f"joint_{i}" for i in range(7)]},
         "action": {"dtype": "float32", "shape": (7,), "names": [f"joint_{i}" for i in range(7)]},
     }
@@ -88,7 +90,7 @@ def write_toy_dataset(root: str | Path, config: ToyDatasetConfig = ToyDatasetCon
             ds.add_frame(
                 {
                     config.video_camera: draw_scene(s, block, bowl, colour, 1.0),
-                    config.image_camera: draw_scene(s, np.array([0.5, 0.5]) + (block - bowl) * 0.5, np.array([0.5, 0.5]), colour, 1.8),
+                    config.image_camera: draw_scene(w, np.array([0.5, 0.5]) + (block - bowl) * 0.5, np.array([0.5, 0.5]), colour, 1.8),
                     "observation.state": state,
                     "action": action,
                     "task": task,
