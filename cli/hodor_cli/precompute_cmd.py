@@ -45,6 +45,7 @@ def precompute(
     crop_size: Optional[int] = PRECOMPUTE("crop_size", default=None, extra_help="Given here as one side: a square."),
     batch_size: Optional[int] = PRECOMPUTE("batch_size", default=None),
     device: str = typer.Option("auto", help="cpu, cuda, cuda:N, or auto."),
+    precision: Optional[str] = PRECOMPUTE("precision", default=None),
     seed: Optional[int] = PRECOMPUTE("seed", default=None),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing cache made with other settings."),
 ) -> None:
@@ -62,7 +63,7 @@ def precompute(
             "detector": detector, "box_threshold": box_threshold, "sam": sam, "redetect_every": redetect_every,
             "mask_size": square(mask_size), "store_dense": store_dense or None, "slot_features": slot_features,
             "crop_size": square(crop_size), "batch_size": batch_size,
-            "device": str(resolve_device(device)), "seed": seed,
+            "device": str(resolve_device(device)), "precision": precision, "seed": seed,
             "auto_masks": {"points_per_side": points_per_side},
             "parts": {"max_parts": max_parts, "inside": part_inside},
         },

@@ -37,8 +37,10 @@ class BackboneOutput:
 class Backbone:
     """A frozen image encoder with a uniform interface; subclasses implement `_forward`."""
 
-    def __init__(self, model: torch.nn.Module, provenance: Provenance, input_size: tuple[int, int], device: str):
+    def __init__(self, model: torch.nn.Module, provenance: Provenance, input_size: tuple[int, int], device: str,
+                 precision: str = "float32"):
         self.model = model.to(device).eval()
+        self.precision = precision  # PrecomputeConfig.precision
         self.provenance = provenance
         self.input_size = input_size  # (h, w) fed to the network
         self.device = torch.device(device)
@@ -66,7 +68,7 @@ class Backbone:
     @torch.no_grad()
     def encode(self, x: torch.Tensor) -> BackboneOutput:
         """x: (B, 3, h, w) normalised images at the input size -> their features."""
-        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.device.type == "cuda"):
+        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.precision == "bfloat16"):
             scene, patches = self._forward(x)
         return BackboneOutput(scene=scene.float().cpu(), patches=patches.float().cpu())
 
@@ -115,8 +117,9 @@ def _mobilenet_checkpoint():
     return path, digest
 
 
-def load_backbone(name: str, device: str, input_size: tuple[int, int], seed: int = 0) -> Backbone:
-    """`facebook/dinov2-*` (hub id or local dir), `mobilenet_v2-imagenet`, or `tiny-random` (a small DINOv2)."""
+def load_backbone(name: str, device: str, input_size: tuple[int, int], seed: int = 0, precision: str = "float32") -> Backbone:
+    """`facebook/dinov2-*` (hub id or local dir), `mobilenet_v2-imagenet`, or `tiny-random` (a small DINOv2),
+    computing in `precision` (`float32` or `bfloat16`)."""
     if min(input_size) < 1:
         raise HodorError(f"--input-size {input_size[0]} must be positive (for example 224)")
     if name == MOBILENET_V2:
@@ -125,14 +128,14 @@ def load_backbone(name: str, device: str, input_size: tuple[int, int], seed: int
         path, digest = _mobilenet_checkpoint()
         model = torchvision.models.mobilenet_v2()
         model.load_state_dict(torch.load(path, map_location="cpu", weights_only=True), strict=True)
-        return MobileNetV2Backbone(model, Provenance(id=MOBILENET_V2, sha256=digest), input_size, device)
+        return MobileNetV2Backbone(model, Provenance(id=MOBILENET_V2, sha256=digest), input_size, device, precision)
     from transformers import Dinov2Config, Dinov2Model
 
     if input_size[0] % 14 or input_size[1] % 14:
         raise HodorError(f"DINOv2 input size {input_size} must be a multiple of its patch size 14 (for example 224)")
     if name == TINY:
         config = Dinov2Config(hidden_size=32, num_hidden_layers=2, num_attention_heads=2, intermediate_size=64, patch_size=14)
-        return Dinov2Backbone(build_tiny(seed, lambda: Dinov2Model(config)), Provenance(id=TINY, seed=seed), input_size, device)
+        return Dinov2Backbone(build_tiny(seed, lambda: Dinov2Model(config)), Provenance(id=TINY, seed=seed), input_size, device, precision)
     model = hf_from_pretrained(Dinov2Model, name, "DINOv2 backbone")
-    return Dinov2Backbone(model, hf_provenance(model, name), input_size, device)
+    return Dinov2Backbone(model, hf_provenance(model, name), input_size, device, precision)
 

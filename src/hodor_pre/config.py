@@ -35,6 +35,9 @@ from .tracking import TrackerConfig
 SLOT_FEATURES = ("pooled", "masked-crop")
 """How object and part slots get their features (`PrecomputeConfig.slot_features`)."""
 
+PRECISIONS = ("float32", "bfloat16")
+"""What the image models compute in (`PrecomputeConfig.precision`)."""
+
 
 @dataclass
 class PrecomputeConfig:
@@ -89,6 +92,11 @@ class PrecomputeConfig:
     batch_size: int = 8
     """Frames per backbone / SAM encoder call."""
     device: str = "cpu"
+    """Where the models run. Not part of a cache's identity: a cache started on one device resumes on another."""
+    precision: str = "float32"
+    """`float32` or `bfloat16` (autocast): what the backbone and SAM's image encoder compute in, on any device.
+    Recorded with the cache, so the online encoder computes the features training saw wherever it runs;
+    bfloat16 roughly halves DINOv2's and SAM's time on a recent GPU."""
     seed: int = 0
     """Seeds tiny-random model weights and any sampling."""
     video_backend: str = "pyav"
@@ -99,6 +107,8 @@ class PrecomputeConfig:
             raise HodorError(f"masks must be 'sam' or 'simulator', not {self.masks!r}")
         if self.frames not in ("dataset", "render"):
             raise HodorError(f"frames must be 'dataset' or 'render', not {self.frames!r}")
+        if self.precision not in PRECISIONS:
+            raise HodorError(f"--precision must be one of {', '.join(PRECISIONS)}, not {self.precision!r}")
         if self.slot_features not in SLOT_FEATURES:
             raise HodorError(f"--slot-features must be one of {', '.join(SLOT_FEATURES)}, not {self.slot_features!r}")
         if self.batch_size < 1:
@@ -131,11 +141,18 @@ class PrecomputeConfig:
     def to_dict(self) -> dict:
         return to_jsonable(self)
 
+    def identity(self) -> dict:
+        """The settings that decide a cache's content (`to_dict` without the device), for its fingerprint."""
+        return {k: v for k, v in self.to_dict().items() if k != "device"}
+
     @classmethod
     def from_dict(cls, values: dict) -> "PrecomputeConfig":
         """Rebuild the config a cache or checkpoint recorded (`to_dict`'s inverse)."""
         nested = {"auto_masks": AutoMaskConfig, "parts": PartRules, "tracker": TrackerConfig}
         tuples = ("input_size", "mask_size", "crop_size")
+        if "precision" not in values:
+            # Written before precision was a setting: the models then ran in bfloat16 exactly when on CUDA.
+            values = {**values, "precision": "bfloat16" if str(values.get("device", "cpu")).startswith("cuda") else "float32"}
         return cls(**{
             k: nested[k](**v) if k in nested else tuple(v) if k in tuples and v is not None else v
             for k, v in values.items()

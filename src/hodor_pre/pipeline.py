@@ -51,7 +51,7 @@ class Pipeline:
         self.timer = StageTimer()
         self.models: dict[str, dict] = {}
         with self.timer("load_models"):
-            self.backbone = load_backbone(cfg.backbone, cfg.device, cfg.input_size, seed=cfg.seed)
+            self.backbone = load_backbone(cfg.backbone, cfg.device, cfg.input_size, seed=cfg.seed, precision=cfg.precision)
             self.models["backbone"] = self.backbone.provenance.as_dict()
             if cfg.masks == "simulator":
                 self.models["masks"] = replay.provenance
@@ -72,6 +72,6 @@ class Pipeline:
             detector = load_detector(cfg.detector, cfg.device, cfg.box_threshold, seed=cfg.seed + 2)
             self.models["detector"] = detector.provenance.as_dict()
         return SamTrackSource(
-            FrameSegmenter(sam, cfg.auto_masks), cfg.tracker, plan.entities, detector,
+            FrameSegmenter(sam, cfg.auto_masks, cfg.precision), cfg.tracker, plan.entities, detector,
             propose=propose, redetect_every=cfg.redetect_every, proposal_inside=cfg.parts.inside, timer=self.timer,
         )

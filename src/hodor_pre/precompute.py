@@ -127,7 +127,7 @@ def run_precompute(
     frames = lerobot_io.read_frame_table(src)
     lengths = [int(src.meta.episodes[ep]["length"]) for ep in src.episodes]
     identity = {
-        "config": cfg.to_dict(), "dataset": src.describe(), "episodes": src.episodes, "cameras": src.cameras, "entities": plan.entities,
+        "config": cfg.identity(), "dataset": src.describe(), "episodes": src.episodes, "cameras": src.cameras, "entities": plan.entities,
     }
     fingerprint = fingerprint_of(identity)
     resume = _resumable(out, fingerprint, overwrite)

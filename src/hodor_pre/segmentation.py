@@ -123,12 +123,14 @@ class FrameEmbeddings:
 class FrameSegmenter:
     """SAM over frames: `embed` a batch once, then `select` a frame and ask box prompts and one automatic pass."""
 
-    def __init__(self, sam, auto: AutoMaskConfig):
+    def __init__(self, sam, auto: AutoMaskConfig, precision: str = "float32"):
+        """precision: `float32` or `bfloat16`, what the image encoder computes in (`PrecomputeConfig.precision`)."""
         from segment_anything import SamPredictor
         from segment_anything.utils.amg import build_point_grid
 
         self.predictor = SamPredictor(sam)
         self.auto = auto
+        self.precision = precision
         self.point_grid = build_point_grid(auto.points_per_side)  # (P, 2) in [0, 1], x then y
         self.frame_size: tuple[int, int] = (0, 0)
 
@@ -138,7 +140,7 @@ class FrameSegmenter:
         p = self.predictor
         resized = np.stack([p.transform.apply_image(f) for f in frames])  # (B, h', w', 3)
         x = torch.as_tensor(resized, device=p.device).permute(0, 3, 1, 2).contiguous()
-        with torch.autocast(p.device.type, dtype=torch.bfloat16, enabled=p.device.type == "cuda"):
+        with torch.autocast(p.device.type, dtype=torch.bfloat16, enabled=self.precision == "bfloat16"):
             features = p.model.image_encoder(p.model.preprocess(x))
         return FrameEmbeddings(features.float(), tuple(x.shape[-2:]), tuple(frames.shape[1:3]))
 
