@@ -1,0 +1,126 @@
+"""`HodorPolicy`, LeRobot's face of hodor_train's `HodorPolicy`: the one model, held as `self.model`.
+
+Training (`forward`) reads the slot trees of the batch's frames from the cache by dataset index, as `hodor
+train` reads them; acting (`select_action`) encodes the raw camera frames online with the cache's encoder
+and hands the trees to the model. The model normalises actions and state itself with the cache's statistics,
+so the processors add none (see processor_hodor).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import torch
+from lerobot.configs import FeatureType, PolicyFeature
+from lerobot.policies.pretrained import PreTrainedPolicy
+from lerobot.utils.constants import ACTION, OBS_STATE
+
+from hodor_schemas import CacheSpec, EncoderRecord, HodorError, spec_from_cache, to_jsonable
+from hodor_train import policy as hodor_policy
+from hodor_train.batch import Batch, batch_to
+from hodor_train.checkpoint import load_weights
+from hodor_train.data import open_training_cache
+from hodor_train.train import param_groups, policy_for_cache
+
+from .cache_frames import CacheFrames
+from .configuration_hodor import HodorConfig
+from .observations import ObservationEncoder
+
+NEEDS_CACHE = ("--policy.cache is required to train: pass --policy.cache=CACHE, the dataset's slot trees made by "
+               "`hodor precompute --dataset DATASET_ROOT --out CACHE`")
+
+
+class HodorPolicy(PreTrainedPolicy):
+    config_class = HodorConfig
+    name = "hodor"
+
+    def __init__(self, config: HodorConfig, dataset_stats: Any = None, dataset_meta: Any = None) -> None:
+        """dataset_meta: the training dataset's metadata (LeRobot's make_policy passes it); with it the policy
+        trains from `config.cache`. Without it (a saved policy loaded to act) no cache is opened. dataset_stats
+        are not used: the model normalises with the cache's statistics."""
+        super().__init__(config)
+        spec = config.stored_spec()
+        root = None
+        if spec is None or dataset_meta is not None:
+            if not config.cache:
+                raise HodorError(NEEDS_CACHE)
+            root = open_training_cache(config.cache)
+        if spec is None:
+            # First build: the inputs, the encoder record and the normalisation come from the cache.
+            spec = spec_from_cache(root)
+            config.cache_spec = to_jsonable(spec)
+            config.encoder = EncoderRecord.from_dict(root.attrs).to_dict()
+            self.model = policy_for_cache(config.policy_config(spec), root)
+        else:
+            # A saved policy: the weights and normalisation buffers are loaded next (from_pretrained).
+            self.model = hodor_policy.HodorPolicy(config.policy_config(spec))
+            if root is not None and config.policy_config(spec_from_cache(root)) != self.model.config:
+                raise HodorError(f"cache {config.cache} does not give the inputs this policy was trained on: pass the cache it was trained on")
+        self.frames = None if dataset_meta is None else CacheFrames(root, spec, self.model.config, config.train_config(), dataset_meta)
+        self.observations: ObservationEncoder | None = None  # built on the first select_action
+        config.input_features = self._input_features(spec)
+        config.output_features = {ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(spec.action_dim,))}
+
+    def _input_features(self, spec: CacheSpec) -> dict[str, PolicyFeature]:
+        """What select_action reads: the cameras the model reads, as LeRobot gives them (3, H, W), and the state."""
+        sizes = {cam.key: cam.image_size for cam in spec.cameras}
+        features = {cam.key: PolicyFeature(type=FeatureType.VISUAL, shape=(3, *sizes[cam.key])) for cam in self.model.config.cameras}
+        if self.model.config.state_dim:
+            features[OBS_STATE] = PolicyFeature(type=FeatureType.STATE, shape=(self.model.config.state_dim,))
+        return features
+
+    @property
+    def device(self) -> torch.device:
+        return self.model.cls_token.device
+
+    @classmethod
+    def _load_as_safetensor(cls, model: "HodorPolicy", model_file: str, map_location: str, strict: bool) -> "HodorPolicy":
+        # Always strict: weights that do not fit the config (settings the checkpoint was not trained with) are a
+        # one-line HodorError instead of a logged list of missing keys and a half-initialised model.
+        load_weights(model, Path(model_file))
+        return model
+
+    def get_optim_params(self) -> list[dict[str, Any]]:
+        return param_groups(self.model, self.config.weight_decay)
+
+    def reset(self) -> None:
+        """Start an episode: forget queued actions; the next observation is encoded as an episode's first frame."""
+        self.model.reset()
+        if self.observations is not None:
+            self.observations.reset()
+
+    def forward(self, batch: dict[str, Any]) -> tuple[torch.Tensor, dict]:
+        """Behaviour-cloning loss of LeRobot's batch, on the cached trees and action targets of its frames."""
+        if self.frames is None:
+            raise HodorError("this policy was loaded to act, without a training dataset: train it with lerobot-train and --policy.cache")
+        trees = batch_to(self.frames.batch(batch["index"], batch["episode_index"]), self.device)
+        loss, _ = self.model(trees)
+        return loss, {}
+
+    def _observation(self, batch: dict[str, Any]) -> tuple[dict | None, Any]:
+        """(trees, state) of one raw observation; each call is the episode's next frame. A policy that reads no
+        camera (the state-only baseline) gets no encoder and no trees."""
+        c = self.model.config
+        if self.observations is None and c.cameras:
+            record = EncoderRecord.from_dict(self.config.encoder)
+            self.observations = ObservationEncoder(record, tuple(cam.key for cam in c.cameras), str(self.device),
+                                                   c.object_slots_read(len(record.entities)))
+        trees = self.observations.encode(batch) if c.cameras else None
+        state = batch[OBS_STATE][0].cpu().numpy() if c.state_dim else None  # (S,)
+        return trees, state
+
+    @torch.no_grad()
+    def predict_action_chunk(self, batch: dict[str, Any], **kwargs: Any) -> torch.Tensor:
+        """The (1, H, A) actions, in the dataset's units, of one raw observation."""
+        trees, state = self._observation(batch)
+        hodor_batch: Batch = self.model.batch_from_trees(trees, state)
+        return self.model.predict_action_chunk(hodor_batch)  # (1, H, A)
+
+    @torch.no_grad()
+    def select_action(self, batch: dict[str, Any], **kwargs: Any) -> torch.Tensor:
+        """The (1, A) action, in the dataset's units, of one raw observation: `observation.images.<camera>`
+        (1, 3, H, W) float in [0, 1] for each camera the model reads, `observation.state` (1, S), `task`."""
+        trees, state = self._observation(batch)
+        action = self.model.select_action(trees, state)  # (A,) numpy, from the model's action queue
+        return torch.from_numpy(action)[None].to(self.device)  # (1, A)
