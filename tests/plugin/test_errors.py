@@ -1,0 +1,54 @@
+"""Bad input to the plugin is a one-line HodorError naming the fix: no cache, a cache of another dataset, settings
+a checkpoint cannot rebuild; and lerobot-train prints it without a traceback."""
+
+import pytest
+import torch
+
+from hodor_schemas import HodorError
+
+torch.set_num_threads(1)
+
+
+def test_training_without_a_cache(toy, plugin_policy):
+    with pytest.raises(HodorError, match="--policy.cache is required"):
+        plugin_policy(toy.dataset, None)
+
+
+def test_a_cache_that_does_not_exist(toy, plugin_policy, tmp_path):
+    with pytest.raises(HodorError, match="does not exist: make one with `hodor precompute"):
+        plugin_policy(toy.dataset, tmp_path / "none.zarr")
+
+
+def test_a_cache_of_another_dataset(toy, plugin_policy, tmp_path):
+    from hodor_pre.toy_dataset import ToyDatasetConfig, write_toy_dataset
+
+    other = write_toy_dataset(tmp_path / "other", ToyDatasetConfig(episode_lengths=(3, 4), image_size=32))
+    with pytest.raises(HodorError, match="is not of this dataset: its episode 0 has 4 frames, 3 in the dataset"):
+        plugin_policy(other, toy.cache)
+
+
+def test_unknown_levels():
+    import lerobot_policy_hodor
+
+    with pytest.raises(HodorError, match="unknown levels"):
+        lerobot_policy_hodor.HodorConfig(levels="objects,hands", device="cpu")
+
+
+def test_settings_the_checkpoint_cannot_rebuild(toy, plugin_policy, tmp_path):
+    from lerobot.configs import PreTrainedConfig
+    from lerobot.policies.factory import get_policy_class
+
+    plugin_policy(toy.dataset, toy.cache).save_pretrained(tmp_path / "policy")
+    for override in ("--width=64", "--levels=scene"):
+        config = PreTrainedConfig.from_pretrained(tmp_path / "policy", cli_overrides=[override])
+        with pytest.raises(HodorError, match="holds the weights of another policy"):
+            get_policy_class("hodor").from_pretrained(tmp_path / "policy", config=config)
+
+
+@pytest.mark.slow
+def test_lerobot_train_prints_one_line(toy, lerobot_train, tmp_path):
+    args = [a for a in toy.train_args(tmp_path / "run") if not a.startswith("--policy.cache")]
+    result = lerobot_train(*args)
+    assert result.returncode == 1
+    assert "Traceback" not in result.stderr
+    assert result.stderr.strip().splitlines()[-1].startswith("error: --policy.cache is required to train")
