@@ -152,5 +152,5 @@ def load_backbone(name: str, device: str, input_size: tuple[int, int], seed: int
     if config.model_type not in DINOV2_TYPES:
         raise HodorError(f"backbone {name!r} is a {config.model_type} model: use a DINOv2 checkpoint (facebook/dinov2-*)")
     model = hf_from_pretrained(AutoModel, name, "DINOv2 backbone", config=config)
-    return Dinov2Backbone(model, hf_provenance(model, name), input_size, device, precision)
+    return Dinov2Backbone(model, hf_provenance(name), input_size, device, precision)
 

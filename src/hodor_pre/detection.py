@@ -169,4 +169,4 @@ def load_detector(name: str, device: str, box_threshold: float, seed: int = 0) -
     family = {"grounding-dino": GroundingDinoDetector, "owlv2": Owlv2Detector}.get(model.config.model_type)
     if family is None:
         raise HodorError(f"detector {name!r} is a {model.config.model_type} model: use a Grounding DINO or OWLv2 checkpoint")
-    return family(model, processor, hf_provenance(model, name), device, box_threshold)
+    return family(model, processor, hf_provenance(name), device, box_threshold)

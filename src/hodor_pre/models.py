@@ -31,9 +31,9 @@ class Provenance:
     id: str
     """Hub id, local path, `tiny-random`, or a named offline checkpoint."""
     revision: str | None = None
-    """Hub commit hash when known."""
+    """Hub commit of the snapshot loaded, or `local` for a local directory (then `sha256` is of its weights)."""
     sha256: str | None = None
-    """Checksum of the weight file for file checkpoints."""
+    """Checksum of the weight file for file checkpoints (of the weight files in name order for a directory)."""
     seed: int | None = None
     """Initialisation seed of a `tiny-random` model."""
 
@@ -42,10 +42,16 @@ class Provenance:
 
 
 def file_sha256(path: str | Path) -> str:
+    return files_sha256([Path(path)])
+
+
+def files_sha256(paths: list[Path]) -> str:
+    """sha256 of the files' bytes read one after the other (of the file itself, for one file)."""
     digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            digest.update(block)
+    for path in paths:
+        with open(path, "rb") as f:
+            for block in iter(lambda: f.read(1 << 20), b""):
+                digest.update(block)
     return digest.hexdigest()
 
 
@@ -65,9 +71,27 @@ def hf_from_pretrained(cls, name: str, what: str, **kwargs):
         ) from None
 
 
-def hf_provenance(model, name: str) -> Provenance:
-    revision = getattr(model.config, "_commit_hash", None)
-    return Provenance(id=name, revision=revision)
+def hf_provenance(name: str) -> Provenance:
+    """Which files `from_pretrained(name)` loaded: for a local directory `local` and the sha256 of its weights, for
+    a hub id the commit of its snapshot in the Hugging Face cache (transformers 5 no longer reports the commit)."""
+    local = Path(name)
+    if local.is_dir():
+        # A directory holds safetensors or, for older checkpoints, .bin weights; from_pretrained prefers safetensors.
+        weights = sorted(local.glob("*.safetensors")) or sorted(local.glob("*.bin"))
+        return Provenance(id=name, revision="local", sha256=files_sha256(weights))
+    return Provenance(id=name, revision=hub_snapshot_commit(name))
+
+
+def hub_snapshot_commit(repo_id: str) -> str:
+    """The commit of the cached snapshot that the hub id resolves to (`.../snapshots/<commit>/config.json`), the one
+    from_pretrained has just loaded or downloaded."""
+    from huggingface_hub import try_to_load_from_cache
+
+    found = try_to_load_from_cache(repo_id, "config.json")
+    snapshot = Path(found).parent if isinstance(found, str) else None
+    if snapshot is None or snapshot.parent.name != "snapshots":
+        raise HodorError(f"{repo_id!r} loaded but its snapshot is not in the Hugging Face cache: pass a local directory instead")
+    return snapshot.name
 
 
 def build_tiny(seed: int, builder):
