@@ -22,7 +22,8 @@ class EncoderRecord:
     """The resolved precompute settings (`hodor_pre.config.PrecomputeConfig.to_dict()`): preset, models by id,
     input size, tracker, part rules, masks and frames sources, seed."""
     models: dict[str, dict[str, Any]]
-    """Role (`backbone`, `sam`, `detector`, `masks`) -> provenance: id plus revision or checksum."""
+    """Role (`backbone`, `sam`, `detector`, `masks`) -> provenance: id plus revision or checksum (the detector's
+    also the box threshold it applied)."""
     entities: tuple[str, ...]
     """Object names in slot order."""
     cameras: tuple[str, ...]

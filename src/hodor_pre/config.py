@@ -57,8 +57,9 @@ class PrecomputeConfig:
     """(h, w) the backbone sees; 224 gives DINOv2-B/14 a 16 x 16 patch grid."""
     detector: str = GROUNDING_DINO_TINY
     """Grounding DINO or OWLv2 hub id or local directory, `tiny-random` or `tiny-random-owlv2`."""
-    box_threshold: float = 0.35
-    """Minimum detector score for an entity to count as found (Grounding DINO's demo default)."""
+    box_threshold: float | None = None
+    """Minimum detector score for an entity to count as found; None: the detector's own, 0.35 for Grounding DINO
+    (its demo's) and 0.1 for OWLv2 (transformers' OWLv2 example), whose scores run much lower."""
     sam: str = "vit_b"
     """`vit_b` / `vit_l` / `vit_h` (official checkpoint, looked up in $HODOR_MODEL_DIR) or a checkpoint path."""
     auto_masks: AutoMaskConfig = field(default_factory=AutoMaskConfig)

@@ -4,7 +4,12 @@ Grounding DINO (default `IDEA-Research/grounding-dino-tiny`) or OWLv2 (`google/o
 its own query, so a detection belongs to an entity by construction rather than by matching the
 detector's decoded label text back to names: Grounding DINO gets one prompt per entity (a batch of the
 same frame), OWLv2 one text query per entity. For each entity the best-scoring box is kept when its
-score reaches `box_threshold`; otherwise the entity is not found on that frame.
+score reaches the box threshold; otherwise the entity is not found on that frame. The threshold is the
+detector's own unless given: OWLv2's scores run much lower than Grounding DINO's.
+
+Since every entity is looked for on its own, two entities can take the same object (a "bowl" query and a
+"blue bowl" query both find the blue bowl). Entities therefore choose in order of their best score, and each
+takes its best box that is not a duplicate of one already taken (`best_boxes`).
 """
 
 from __future__ import annotations
@@ -25,42 +30,64 @@ TINY_OWLV2 = "tiny-random-owlv2"
 @dataclass
 class Detections:
     boxes: np.ndarray  # (K, 4) pixel x0, y0, x1, y1 (zeros where not found)
-    scores: np.ndarray  # (K,) best score per entity
+    scores: np.ndarray  # (K,) score of each entity's box, or its best score where not found
     found: np.ndarray  # (K,) bool
 
 
+DUPLICATE_IOU = 0.7
+"""Two entities' boxes that overlap by more than this IoU are one object claimed twice."""
+
+
 def best_boxes(scores: torch.Tensor, boxes: torch.Tensor, frame_size: tuple[int, int], box_scale: tuple[float, float], threshold: float) -> Detections:
-    """Pick each entity's best query.
+    """Pick each entity's best query, one object per entity.
 
     scores: (K, Q) per-entity query scores in [0, 1]; boxes: (K, Q, 4) normalised cx, cy, w, h;
     box_scale: (sx, sy) pixels per normalised unit (the frame size, or the padded square for OWLv2).
-    Boxes are clipped to the frame.
+    Boxes are clipped to the frame. Entities choose in order of their best score: each takes its best box
+    that reaches the threshold and overlaps no box already taken by IoU > DUPLICATE_IOU, or none. `scores`
+    holds the taken box's score, or the entity's best score where it found none.
     """
-    h, w = frame_size
+    from torchvision.ops import box_iou
+
     k = scores.shape[0]
     if k == 0 or scores.shape[1] == 0:
         return Detections(np.zeros((k, 4), np.float32), np.zeros(k, np.float32), np.zeros(k, bool))
-    best = scores.argmax(1)  # (K,)
-    top = scores.gather(1, best[:, None])[:, 0]
-    cx, cy, bw, bh = boxes[torch.arange(k), best].unbind(-1)
+    xyxy = _pixel_boxes(boxes, frame_size, box_scale)  # (K, Q, 4)
+    usable = (scores >= threshold) & (xyxy[..., 2] > xyxy[..., 0]) & (xyxy[..., 3] > xyxy[..., 1])  # (K, Q)
+    top = scores.amax(1)
+    out = Detections(np.zeros((k, 4), np.float32), top.numpy().astype(np.float32), np.zeros(k, bool))
+    taken = torch.zeros((0, 4), dtype=xyxy.dtype)
+    for i in torch.argsort(top, descending=True, stable=True).tolist():
+        free = usable[i] & (box_iou(xyxy[i], taken) <= DUPLICATE_IOU).all(1)  # (Q,)
+        if free.any():
+            q = torch.where(free, scores[i], -1.0).argmax()
+            out.boxes[i], out.scores[i], out.found[i] = xyxy[i, q].numpy(), float(scores[i, q]), True
+            taken = torch.cat([taken, xyxy[i, q][None]])
+    return out
+
+
+def _pixel_boxes(boxes: torch.Tensor, frame_size: tuple[int, int], box_scale: tuple[float, float]) -> torch.Tensor:
+    """(..., 4) normalised cx, cy, w, h -> pixel x0, y0, x1, y1 clipped to the (h, w) frame."""
+    h, w = frame_size
     sx, sy = box_scale
+    cx, cy, bw, bh = boxes.unbind(-1)
     xyxy = torch.stack([(cx - bw / 2) * sx, (cy - bh / 2) * sy, (cx + bw / 2) * sx, (cy + bh / 2) * sy], -1)
-    xyxy = torch.minimum(xyxy.clamp_min(0), torch.tensor([w, h, w, h], dtype=xyxy.dtype))
-    found = (top >= threshold) & (xyxy[:, 2] > xyxy[:, 0]) & (xyxy[:, 3] > xyxy[:, 1])
-    return Detections(
-        boxes=(xyxy * found[:, None]).numpy().astype(np.float32), scores=top.numpy().astype(np.float32), found=found.numpy()
-    )
+    return torch.minimum(xyxy.clamp_min(0), torch.tensor([w, h, w, h], dtype=xyxy.dtype))
 
 
 class Detector:
     """Common interface: `detector(frame, names) -> Detections`, one row per name."""
 
-    def __init__(self, model, processor, provenance: Provenance, device: str, box_threshold: float):
+    DEFAULT_THRESHOLD: float
+    """The box threshold when none is given."""
+
+    def __init__(self, model, processor, provenance: Provenance, device: str, box_threshold: float | None):
+        """box_threshold: minimum score of a detection (None: the detector's DEFAULT_THRESHOLD)."""
         self.model = model.to(device).eval()
         self.processor = processor
         self.provenance = provenance
         self.device = torch.device(device)
-        self.box_threshold = box_threshold
+        self.box_threshold = self.DEFAULT_THRESHOLD if box_threshold is None else box_threshold
 
     @torch.no_grad()
     def __call__(self, frame: np.ndarray, names: list[str]) -> Detections:
@@ -72,6 +99,8 @@ class Detector:
 
 
 class GroundingDinoDetector(Detector):
+    DEFAULT_THRESHOLD = 0.35  # Grounding DINO's demo default
+
     def _scores(self, frame, names):
         h, w = frame.shape[:2]
         prompts = [f"{name}." for name in names]  # Grounding DINO expects lower-case phrases ending in "."
@@ -89,6 +118,10 @@ class GroundingDinoDetector(Detector):
 
 
 class Owlv2Detector(Detector):
+    # transformers' OWLv2 example and post-processing default; OWLv2's scores of real objects are often
+    # under 0.35, where Grounding DINO's threshold would find nothing.
+    DEFAULT_THRESHOLD = 0.1
+
     def _scores(self, frame, names):
         h, w = frame.shape[:2]
         inputs = self.processor(text=[names], images=[frame], return_tensors="pt", padding=True).to(self.device)
@@ -154,8 +187,9 @@ def _tiny_owlv2(seed: int):
     return build_tiny(seed, lambda: Owlv2ForObjectDetection(config)), processor
 
 
-def load_detector(name: str, device: str, box_threshold: float, seed: int = 0) -> Detector:
-    """A Grounding DINO or OWLv2 detector by hub id or local path, or `tiny-random` / `tiny-random-owlv2`."""
+def load_detector(name: str, device: str, box_threshold: float | None, seed: int = 0) -> Detector:
+    """A Grounding DINO or OWLv2 detector by hub id or local path, or `tiny-random` / `tiny-random-owlv2`, with
+    `box_threshold` (None: the detector's own default)."""
     if name == TINY:
         model, processor = _tiny_grounding_dino(seed)
         return GroundingDinoDetector(model, processor, Provenance(id=TINY, seed=seed), device, box_threshold)

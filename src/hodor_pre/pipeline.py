@@ -70,7 +70,8 @@ class Pipeline:
         propose = plan.mode == "all"  # SAM's first-frame proposals fill the slots
         if not propose and (cfg.boxes_file is None or cfg.redetect_every):
             detector = load_detector(cfg.detector, cfg.device, cfg.box_threshold, seed=cfg.seed + 2)
-            self.models["detector"] = detector.provenance.as_dict()
+            # The threshold applied, which with box_threshold None is the detector's own default.
+            self.models["detector"] = {**detector.provenance.as_dict(), "box_threshold": detector.box_threshold}
         return SamTrackSource(
             FrameSegmenter(sam, cfg.auto_masks, cfg.precision), cfg.tracker, plan.entities, detector,
             propose=propose, redetect_every=cfg.redetect_every, proposal_inside=cfg.parts.inside, timer=self.timer,
