@@ -60,6 +60,11 @@ def model_dir() -> Path:
     return Path(os.environ.get("HODOR_MODEL_DIR", Path.home() / ".cache" / "hodor"))
 
 
+def hub_offline() -> bool:
+    """Whether HF_HUB_OFFLINE forbids downloads (read as the Hugging Face hub client reads it)."""
+    return os.environ.get("HF_HUB_OFFLINE", "").upper() in ("1", "ON", "YES", "TRUE")
+
+
 def hf_from_pretrained(cls, name: str, what: str, **kwargs):
     """`cls.from_pretrained(name)` with a one-line error when the model is neither on disk nor reachable."""
     try:

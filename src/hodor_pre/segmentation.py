@@ -11,6 +11,8 @@ the library's own functions, applied in the same order, and a test checks the ma
 
 from __future__ import annotations
 
+import os
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -20,31 +22,25 @@ import torch
 from hodor_schemas import HodorError
 from hodor_schemas.errors import describe
 
-from .models import TINY, Provenance, build_tiny, file_sha256, model_dir
+from .models import TINY, Provenance, build_tiny, file_sha256, hub_offline, model_dir
 
-# Official segment-anything checkpoints (file name, download address).
+# Official segment-anything checkpoints (file name, download address, size in bytes). Neither the library nor
+# its README publishes checksums, so a download is checked against the file's size, and the provenance records
+# the sha256 of the file loaded.
 SAM_CHECKPOINTS = {
-    "vit_b": ("sam_vit_b_01ec64.pth", "https://dl.fbaipublicfiles.com/segment_anything/sam_vit_b_01ec64.pth"),
-    "vit_l": ("sam_vit_l_0b3195.pth", "https://dl.fbaipublicfiles.com/segment_anything/sam_vit_l_0b3195.pth"),
-    "vit_h": ("sam_vit_h_4b8939.pth", "https://dl.fbaipublicfiles.com/segment_anything/sam_vit_h_4b8939.pth"),
+    "vit_b": ("sam_vit_b_01ec64.pth", "https://dl.fbaipublicfiles.com/segment_anything/sam_vit_b_01ec64.pth", 375_042_383),
+    "vit_l": ("sam_vit_l_0b3195.pth", "https://dl.fbaipublicfiles.com/segment_anything/sam_vit_l_0b3195.pth", 1_249_524_607),
+    "vit_h": ("sam_vit_h_4b8939.pth", "https://dl.fbaipublicfiles.com/segment_anything/sam_vit_h_4b8939.pth", 2_564_550_879),
 }
+
+DOWNLOAD_TIMEOUT_S = 60
+"""Seconds a download waits for the server (to connect, and for each read) before it fails."""
 
 
 def resolve_sam_checkpoint(name: str) -> tuple[str, Path]:
     """Map `vit_b` / `vit_l` / `vit_h` or a checkpoint path to (model type, checkpoint file)."""
     if name in SAM_CHECKPOINTS:
-        filename, url = SAM_CHECKPOINTS[name]
-        path = model_dir() / filename
-        if not path.exists():
-            try:
-                path.parent.mkdir(parents=True, exist_ok=True)
-                torch.hub.download_url_to_file(url, str(path), progress=True)
-            except Exception:
-                raise HodorError(
-                    f"SAM checkpoint {filename} is not in {path.parent} and cannot be downloaded here: "
-                    f"fetch {url} and pass --sam PATH (or put it in $HODOR_MODEL_DIR)"
-                ) from None
-        return name, path
+        return name, official_checkpoint(name)
     path = Path(name)
     if not path.is_file():
         raise HodorError(f"SAM checkpoint {name!r} not found: pass vit_b, vit_l, vit_h or the path of an official checkpoint")
@@ -52,6 +48,64 @@ def resolve_sam_checkpoint(name: str) -> tuple[str, Path]:
         if model_type in path.name:
             return model_type, path
     raise HodorError(f"cannot tell the SAM model type of {path.name}: keep the official file name (sam_vit_b_...)")
+
+
+def official_checkpoint(model_type: str) -> Path:
+    """The official checkpoint in $HODOR_MODEL_DIR, downloaded there first unless HF_HUB_OFFLINE is set."""
+    filename, url, size = SAM_CHECKPOINTS[model_type]
+    path = model_dir() / filename
+    if not path.exists():
+        if hub_offline():
+            raise HodorError(
+                f"SAM checkpoint {filename} is not in $HODOR_MODEL_DIR ({path.parent}) and HF_HUB_OFFLINE forbids "
+                f"downloading it: put {url} there, or pass --sam PATH"
+            )
+        fetch_checkpoint(url, path, size)
+    elif path.stat().st_size != size:
+        raise HodorError(
+            f"SAM checkpoint {path} has {path.stat().st_size} bytes, not the official {size}: delete it to download it again"
+        )
+    return path
+
+
+def fetch_checkpoint(url: str, path: Path, size: int) -> None:
+    """Download `url` to `path` through a temporary file beside it, renamed only once complete and of the official
+    `size`: a download that fails, is cut off or differs leaves nothing behind."""
+    from http.client import HTTPException
+
+    tmp = None
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        # A name of its own, so that two runs downloading at once do not write into one file.
+        handle, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".part")
+        os.close(handle)
+        download(url, Path(tmp))
+        got = os.path.getsize(tmp)
+        if got != size:
+            raise HodorError(f"the download of {url} has {got} bytes, not the official {size}: try again, or fetch it and pass --sam PATH")
+        os.replace(tmp, path)
+    except (OSError, HTTPException) as exc:  # unreachable, timed out, cut off, refused, or not writable
+        raise HodorError(
+            f"SAM checkpoint {path.name} is not in {path.parent} and cannot be downloaded here ({describe(exc)}): "
+            f"fetch {url} and pass --sam PATH (or put it in $HODOR_MODEL_DIR)"
+        ) from None
+    finally:
+        if tmp is not None:
+            Path(tmp).unlink(missing_ok=True)
+
+
+def download(url: str, dest: Path) -> None:
+    """Stream `url` into `dest` with a progress bar; a server silent for DOWNLOAD_TIMEOUT_S seconds fails it."""
+    import urllib.request
+
+    from tqdm import tqdm
+
+    with urllib.request.urlopen(url, timeout=DOWNLOAD_TIMEOUT_S) as response, open(dest, "wb") as out:
+        total = int(response.headers.get("Content-Length") or 0) or None
+        with tqdm(total=total, unit="B", unit_scale=True, desc=url.rsplit("/", 1)[-1]) as bar:
+            for block in iter(lambda: response.read(1 << 20), b""):
+                out.write(block)
+                bar.update(len(block))
 
 
 def load_sam(name: str, device: str, seed: int = 0):
