@@ -31,7 +31,7 @@ def precompute(
     boxes: Optional[Path] = PRECOMPUTE("boxes_file", default=None),
     frames: Optional[str] = PRECOMPUTE("frames", default=None, extra_help="The offline preset's default is render."),
     backbone: Optional[str] = PRECOMPUTE("backbone", default=None),
-    input_size: Optional[int] = PRECOMPUTE("input_size", default=None, extra_help="Given here as one side: a square."),
+    input_size: Optional[int] = PRECOMPUTE("input_size", default=None, extra_help="Given here as one side."),
     detector: Optional[str] = PRECOMPUTE("detector", default=None),
     box_threshold: Optional[float] = PRECOMPUTE("box_threshold", default=None),
     sam: Optional[str] = PRECOMPUTE("sam", default=None),
@@ -59,7 +59,7 @@ def precompute(
         {
             "objects": objects, "max_objects": max_objects, "entity_model": entity_model,
             "trust_remote_code": trust_remote_code or None,
-            "boxes_file": str(boxes) if boxes else None, "frames": frames, "backbone": backbone, "input_size": square(input_size),
+            "boxes_file": str(boxes) if boxes else None, "frames": frames, "backbone": backbone, "input_size": input_size,
             "detector": detector, "box_threshold": box_threshold, "sam": sam, "redetect_every": redetect_every,
             "mask_size": square(mask_size), "store_dense": store_dense or None, "slot_features": slot_features,
             "crop_size": square(crop_size), "batch_size": batch_size,

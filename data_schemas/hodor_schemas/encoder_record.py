@@ -33,7 +33,7 @@ class EncoderRecord:
     mask_size: tuple[int, int]
     """(h, w) of the stored masks."""
     feature_dims: dict[str, dict[str, Any]]
-    """Camera -> {scene, slot, image_size, dense_grid}."""
+    """Camera -> {scene, slot, image_size, input_size, dense_grid}."""
     objects_mode: str = "task"
     """`task` (entities named from each task's text), `named` (--objects a,b) or `all` (no task conditioning)."""
     preset: str | None = None
@@ -49,11 +49,11 @@ class EncoderRecord:
     reuses these instead of naming them again (an LLM need not load, nor answer otherwise than it did)."""
     schema_version: int = SCHEMA_VERSION
 
-    @property
-    def input_size(self) -> tuple[int, int] | None:
-        """(h, w) the backbone saw."""
-        size = self.config.get("input_size")
-        return tuple(size) if size else None
+    def input_size_of(self, camera: str) -> tuple[int, int] | None:
+        """(h, w) the backbone saw the camera's frames at: as recorded per camera, or in older records the config's
+        (h, w); None where neither is known."""
+        size = (self.feature_dims.get(camera) or {}).get("input_size") or self.config.get("input_size")
+        return tuple(size) if isinstance(size, list | tuple) else None
 
     @property
     def tracker(self) -> dict[str, Any] | None:

@@ -2,7 +2,8 @@
 
 ```
 attrs   schema_version, cameras, entities, max_parts, mask_size, dataset{...}, models{...}, config{...},
-        preset, for_results, episode_tasks, feature_dims{camera: {scene, slot, dense_grid}}, layout_complete
+        preset, for_results, episode_tasks, feature_dims{camera: {scene, slot, image_size, input_size, dense_grid}},
+        layout_complete
 episodes/index (E,) int64    dataset episode index of each cached episode, in dataset order
 episodes/start (E,) int64    first row of the episode in frames/*
 episodes/length (E,) int64
@@ -58,6 +59,9 @@ class CameraSpec:
     """D: width of object and part features (pooled patch features)."""
     image_size: tuple[int, int]
     """(H, W) of the camera's frames."""
+    input_size: tuple[int, int] | None = None
+    """(h, w) the backbone saw the camera's frames at; None in caches written before it was recorded, whose
+    config's input_size is that (h, w)."""
     dense_grid: tuple[int, int] | None = None
     """(gh, gw) of the stored patch grid, or None when dense features are not stored."""
 
@@ -122,6 +126,7 @@ class CacheSpec:
             "feature_dims": {
                 c.key: {
                     "scene": c.scene_dim, "slot": c.slot_dim, "image_size": list(c.image_size),
+                    "input_size": list(c.input_size) if c.input_size else None,
                     "dense_grid": list(c.dense_grid) if c.dense_grid else None,
                 }
                 for c in self.cameras
@@ -278,6 +283,7 @@ def spec_from_cache(root: zarr.Group) -> CacheSpec:
     cameras = tuple(
         CameraSpec(
             key=key, scene_dim=d["scene"], slot_dim=d["slot"], image_size=tuple(d["image_size"]),
+            input_size=tuple(d["input_size"]) if d.get("input_size") else None,
             dense_grid=tuple(d["dense_grid"]) if d.get("dense_grid") else None,
         )
         for key, d in dims.items()

@@ -10,7 +10,10 @@
   classifier reads); the grid concatenates a stride-16 map with the upsampled stride-32 map.
 
 Frames are resized to the backbone's input size as a whole (no centre crop, unlike the DINOv2 image
-processor), so the patch grid covers exactly the frame that masks are drawn on.
+processor), so the patch grid covers exactly the frame that masks are drawn on. The input size is given as
+one side, the short side of a camera's frames, with the long side keeping the camera's aspect ratio up to a
+multiple of the backbone's patch (DINOv2) or coarsest stride (MobileNetV2), so that the grid tiles the whole
+resized frame; or as an exact (h, w).
 """
 
 from __future__ import annotations
@@ -36,27 +39,51 @@ class BackboneOutput:
     patches: torch.Tensor  # (B, gh, gw, D) float32
 
 
-class Backbone:
-    """A frozen image encoder with a uniform interface; subclasses implement `_forward`."""
+def resolve_input_size(size: int | tuple[int, int], frame_size: tuple[int, int], multiple: int) -> tuple[int, int]:
+    """The (h, w) frames of `frame_size` (H, W) are seen at: an exact (h, w) as given; one side as the short side,
+    the long side keeping the frame's aspect ratio, rounded to a multiple of `multiple` (at least one of it)."""
+    if not isinstance(size, int):
+        return tuple(size)
+    h, w = frame_size
+    long = max(multiple, round(size * max(h, w) / min(h, w) / multiple) * multiple)
+    return (size, long) if h <= w else (long, size)
 
-    def __init__(self, model: torch.nn.Module, provenance: Provenance, input_size: tuple[int, int], device: str,
+
+class Backbone:
+    """A frozen image encoder with a uniform interface; subclasses implement `_forward` and `size_multiple`."""
+
+    def __init__(self, model: torch.nn.Module, provenance: Provenance, input_size: int | tuple[int, int], device: str,
                  precision: str = "float32"):
+        """input_size: `PrecomputeConfig.input_size`, one side (the short side of each frame) or an exact (h, w)."""
         self.model = model.to(device).eval()
         self.precision = precision  # PrecomputeConfig.precision
         self.provenance = provenance
-        self.input_size = input_size  # (h, w) fed to the network
+        self.input_size = input_size
         self.device = torch.device(device)
         self.mean = torch.tensor(IMAGENET_MEAN, device=self.device).view(1, 3, 1, 1)
         self.std = torch.tensor(IMAGENET_STD, device=self.device).view(1, 3, 1, 1)
         probe = self(np.zeros((1, 32, 32, 3), np.uint8))
         self.scene_dim = probe.scene.shape[-1]
         self.slot_dim = probe.patches.shape[-1]
-        self.grid = tuple(probe.patches.shape[1:3])  # (gh, gw)
+
+    @property
+    def size_multiple(self) -> int:
+        """What the long side of a one-side input size is rounded to, so that the patch grid tiles the input."""
+        raise NotImplementedError
+
+    def input_size_for(self, frame_size: tuple[int, int]) -> tuple[int, int]:
+        """(h, w) the network sees frames of `frame_size` (H, W) at."""
+        return resolve_input_size(self.input_size, frame_size, self.size_multiple)
+
+    def grid_for(self, frame_size: tuple[int, int]) -> tuple[int, int]:
+        """(gh, gw) of the patch grid of frames of `frame_size` (H, W)."""
+        return tuple(self(np.zeros((1, *frame_size, 3), np.uint8)).patches.shape[1:3])
 
     @torch.no_grad()
     def __call__(self, frames: np.ndarray) -> BackboneOutput:
-        """frames: (B, H, W, 3) uint8 -> features of each whole frame."""
-        x = F.interpolate(self.to_unit(frames), size=self.input_size, mode="bilinear", antialias=True, align_corners=False)
+        """frames: (B, H, W, 3) uint8 -> features of each whole frame, seen at `input_size_for((H, W))`."""
+        size = self.input_size_for(frames.shape[1:3])
+        x = F.interpolate(self.to_unit(frames), size=size, mode="bilinear", antialias=True, align_corners=False)
         return self.encode(self.normalise(x))
 
     def to_unit(self, frames: np.ndarray) -> torch.Tensor:
@@ -83,6 +110,10 @@ DINOV2_TYPES = ("dinov2", "dinov2_with_registers")
 
 
 class Dinov2Backbone(Backbone):
+    @property
+    def size_multiple(self) -> int:
+        return self.model.config.patch_size
+
     def _forward(self, x):
         out = self.model(pixel_values=x).last_hidden_state  # (B, 1 + R + gh*gw, D), layer-normed
         patch = self.model.config.patch_size
@@ -102,6 +133,7 @@ class MobileNetV2Backbone(Backbone):
     # stride-16 map keeps small parts (a burner knob is about 11 px of a 224 px frame) on whole cells,
     # the stride-32 map adds the more semantic context, upsampled to the stride-16 grid.
     FINE, COARSE = 14, 18
+    size_multiple = 32  # the coarsest stride: both maps then tile the input exactly
 
     def _forward(self, x):
         features = self.model.features
@@ -129,11 +161,13 @@ def _mobilenet_checkpoint():
     return path, digest
 
 
-def load_backbone(name: str, device: str, input_size: tuple[int, int], seed: int = 0, precision: str = "float32") -> Backbone:
+def load_backbone(name: str, device: str, input_size: int | tuple[int, int], seed: int = 0, precision: str = "float32") -> Backbone:
     """`facebook/dinov2-*` or `facebook/dinov2-with-registers-*` (hub id or local dir), `mobilenet_v2-imagenet`,
-    or `tiny-random` (a small DINOv2), computing in `precision` (`float32` or `bfloat16`)."""
-    if min(input_size) < 1:
-        raise HodorError(f"--input-size {input_size[0]} must be positive (for example 224)")
+    or `tiny-random` (a small DINOv2), computing in `precision` (`float32` or `bfloat16`); `input_size` is one
+    side (the short side of each frame) or an exact (h, w)."""
+    sides = (input_size,) if isinstance(input_size, int) else tuple(input_size)
+    if min(sides) < 1:
+        raise HodorError(f"--input-size {sides[0]} must be positive (for example 224)")
     if name == MOBILENET_V2:
         import torchvision
 
@@ -143,7 +177,8 @@ def load_backbone(name: str, device: str, input_size: tuple[int, int], seed: int
         return MobileNetV2Backbone(model, Provenance(id=MOBILENET_V2, sha256=digest), input_size, device, precision)
     from transformers import AutoConfig, AutoModel, Dinov2Config, Dinov2Model
 
-    if input_size[0] % 14 or input_size[1] % 14:
+    # The long side of a one-side size is rounded to the patch size; what is given must be a multiple of it.
+    if any(side % 14 for side in sides):
         raise HodorError(f"DINOv2 input size {input_size} must be a multiple of its patch size 14 (for example 224)")
     if name == TINY:
         config = Dinov2Config(hidden_size=32, num_hidden_layers=2, num_attention_heads=2, intermediate_size=64, patch_size=14)

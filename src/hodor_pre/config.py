@@ -53,8 +53,11 @@ class PrecomputeConfig:
     encoder renders during evaluation, where decoded video differs from them by the codec's loss."""
     backbone: str = DINOV2_BASE
     """DINOv2 hub id or local directory, `mobilenet_v2-imagenet`, or `tiny-random`."""
-    input_size: tuple[int, int] = (224, 224)
-    """(h, w) the backbone sees; 224 gives DINOv2-B/14 a 16 x 16 patch grid."""
+    input_size: int | tuple[int, int] = 224
+    """What the backbone sees: one side, the short side of each camera's frames, the long side keeping the camera's
+    aspect ratio rounded to the backbone's patch multiple (224 gives DINOv2-B/14 a 16 x 16 patch grid on square
+    frames, 16 x 21 at 224 x 294 on 640 x 480 ones); or an exact (h, w). Each camera's size is recorded with the
+    cache (`feature_dims`), and the online encoder sees frames at it."""
     detector: str = GROUNDING_DINO_TINY
     """Grounding DINO or OWLv2 hub id or local directory, `tiny-random` or `tiny-random-owlv2`."""
     box_threshold: float | None = None
@@ -114,8 +117,9 @@ class PrecomputeConfig:
             raise HodorError(f"--slot-features must be one of {', '.join(SLOT_FEATURES)}, not {self.slot_features!r}")
         if self.batch_size < 1:
             raise HodorError("--batch-size must be at least 1")
-        if min(self.input_size) < 1:
-            raise HodorError(f"--input-size {self.input_size[0]} must be positive (pixels the backbone sees)")
+        sides = (self.input_size,) if isinstance(self.input_size, int) else self.input_size
+        if min(sides) < 1:
+            raise HodorError(f"--input-size {sides[0]} must be positive (pixels the backbone sees)")
         if self.crop_size is not None and min(self.crop_size) < 1:
             raise HodorError(f"--crop-size {self.crop_size[0]} must be positive (pixels the backbone sees of each crop)")
         if min(self.mask_size) < 1:
@@ -155,7 +159,7 @@ class PrecomputeConfig:
             # Written before precision was a setting: the models then ran in bfloat16 exactly when on CUDA.
             values = {**values, "precision": "bfloat16" if str(values.get("device", "cpu")).startswith("cuda") else "float32"}
         return cls(**{
-            k: nested[k](**v) if k in nested else tuple(v) if k in tuples and v is not None else v
+            k: nested[k](**v) if k in nested else tuple(v) if k in tuples and isinstance(v, list) else v
             for k, v in values.items()
         })
 

@@ -43,10 +43,11 @@ def crop_transforms(masks: torch.Tensor, input_size: tuple[int, int]) -> torch.T
 def masked_crop_features(
     backbone: Backbone, frame: np.ndarray, masks: torch.Tensor, size: tuple[int, int] | None = None
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Each mask's feature from its own masked crop, seen by the backbone at `size` (default: its input size):
+    """Each mask's feature from its own masked crop, seen by the backbone at `size` (default: the size the backbone
+    sees the whole frame at):
     frame (H, W, 3) uint8, masks (N, H, W) bool -> features (N, D), nonempty (N,) bool; an empty mask gets a
     zero feature and no backbone pass."""
-    size = tuple(size or backbone.input_size)
+    size = tuple(size or backbone.input_size_for(frame.shape[:2]))
     nonempty = masks.flatten(1).any(1)  # (N,)
     feats = torch.zeros((len(masks), backbone.slot_dim))
     kept = masks[nonempty]  # (n, H, W)

@@ -36,6 +36,8 @@ class OnlineEncoder:
         self.record = record
         self.entities: list[str] = list(record.entities)
         self.camera = record.cameras[0]
+        # The size precompute saw this camera at: frames of another size online still give training's patch grid.
+        cfg.input_size = record.input_size_of(self.camera) or cfg.input_size
         # Online, frames come from the live simulator: the replay only renders masks.
         replay = open_replay(record.simulator) if cfg.masks == "simulator" else None
         self.pipeline = Pipeline(cfg, EntityPlan(self.entities, {}, record.objects_mode), replay, read_objects)

@@ -77,6 +77,14 @@ def _frame_size(src: lerobot_io.LeRobotSource, camera: str) -> tuple[int, int]:
     return int(shape[0]), int(shape[1])
 
 
+def _camera_spec(backbone, camera: str, frame_size: tuple[int, int], store_dense: bool) -> CameraSpec:
+    """A camera's slot shapes and the size its frames are seen at, which depends on their aspect ratio."""
+    return CameraSpec(
+        key=camera, scene_dim=backbone.scene_dim, slot_dim=backbone.slot_dim, image_size=frame_size,
+        input_size=backbone.input_size_for(frame_size), dense_grid=backbone.grid_for(frame_size) if store_dense else None,
+    )
+
+
 def _simulator_record(src: lerobot_io.LeRobotSource, required: bool) -> dict | None:
     """The recording's simulator record (simulator, camera, image size, task) when an installed simulator
     recorded the dataset, else None; simulator masks and rendered frames require one."""
@@ -140,13 +148,7 @@ def run_precompute(
             shutil.rmtree(out) if out.is_dir() else out.unlink()
         spec = CacheSpec(
             episodes=tuple(src.episodes), lengths=tuple(lengths), entities=tuple(plan.entities), max_parts=cfg.parts.max_parts,
-            cameras=tuple(
-                CameraSpec(
-                    key=cam, scene_dim=pipeline.backbone.scene_dim, slot_dim=pipeline.backbone.slot_dim,
-                    image_size=_frame_size(src, cam), dense_grid=pipeline.backbone.grid if cfg.store_dense else None,
-                )
-                for cam in src.cameras
-            ),
+            cameras=tuple(_camera_spec(pipeline.backbone, cam, _frame_size(src, cam), cfg.store_dense) for cam in src.cameras),
             action_dim=frames.action.shape[1], state_dim=frames.state.shape[1], mask_size=tuple(cfg.mask_size),
         )
         # The simulator record tells evaluation how to render exactly the frames and masks training saw.

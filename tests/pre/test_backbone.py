@@ -58,5 +58,5 @@ def test_plain_dinov2_checkpoint_still_loads(tmp_path):
 
     Dinov2Model(Dinov2Config(**TINY_DINOV2)).save_pretrained(tmp_path)
     bb = load_backbone(str(tmp_path), "cpu", (56, 56))
-    assert type(bb.model) is Dinov2Model and bb.grid == (4, 4)
+    assert type(bb.model) is Dinov2Model and bb.grid_for((40, 40)) == (4, 4)
     assert bb(np.zeros((1, 40, 40, 3), np.uint8)).patches.shape == (1, 4, 4, 32)

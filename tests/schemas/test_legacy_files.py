@@ -25,7 +25,7 @@ def test_legacy_cache_opens_and_trains(cli, tmp_path):
     assert spec.entities == ("red block", "blue bowl", "green block") and spec.lengths == (4, 3)
     record = EncoderRecord.from_dict(root.attrs)
     assert record.cameras == (CAMERA,) and record.objects_mode == "task" and record.for_results is False
-    assert record.config["preset"] == "tiny-random" and record.input_size == (224, 224)
+    assert record.config["preset"] == "tiny-random" and record.input_size_of(record.cameras[0]) == (224, 224)
     tree = read_tree(root, CAMERA, slice(0, 7), masks=True)
     assert tree.object_valid.shape == (7, 3) and tree.object_mask.shape == (7, 3, 8, 8)
     code, _, err = cli("train", "--cache", LEGACY / "cache.zarr", "--out", tmp_path / "run", "--steps", "1", "--batch-size", "4",
