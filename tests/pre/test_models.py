@@ -23,19 +23,58 @@ def _scene(size=64, seed=0):
     return np.clip(img + rng.integers(0, 25, img.shape), 0, 255).astype(np.uint8)
 
 
-@pytest.mark.parametrize("thresholds", [(0.0, 0.0), (0.3, 0.4)])
-def test_automatic_masks_equal_library(tiny_sam, thresholds):
+class _PointPrompts(torch.nn.Module):
+    """A prompt encoder that hands the point itself to the decoder (as its sparse embedding)."""
+
+    def forward(self, points, boxes, masks):
+        coords, _ = points  # (B, 1, 2) in the resized frame's pixels
+        return coords.float(), torch.zeros((len(coords), 1, 1, 1))
+
+    def get_dense_pe(self):
+        return torch.zeros(1)
+
+
+class _DiscDecoder(torch.nn.Module):
+    """Three discs around each point, with predicted IoUs that vary over the frame: masks of several sizes and
+    stabilities, some of them below each filter, and overlapping ones for the NMS to remove."""
+
+    def __init__(self, low_res: int, scale: float):
+        super().__init__()
+        self.low_res, self.scale = low_res, scale  # low-res side; resized-frame pixels per low-res pixel
+
+    def forward(self, image_embeddings, image_pe, sparse_prompt_embeddings, dense_prompt_embeddings, multimask_output):
+        xy = sparse_prompt_embeddings[:, 0] / self.scale  # (B, 2) in low-res pixels
+        grid = torch.arange(self.low_res, dtype=torch.float32)
+        dist = torch.hypot(grid[None, None, :] - xy[:, 0, None, None], grid[None, :, None] - xy[:, 1, None, None])  # (B, h, w)
+        radii = torch.tensor([4.0, 12.0, 30.0]) * self.low_res / 64
+        logits = (radii[None, :, None, None] - dist[:, None]) * 0.5  # (B, 3, h, w)
+        iou = 0.9 - 0.25 * torch.arange(3.0)[None] + 0.2 * torch.sin(xy[:, :1] / 7.0)  # (B, 3)
+        return logits, iou
+
+
+@pytest.mark.parametrize("thresholds", [(0.0, 0.0), (0.5, 0.8)])
+def test_automatic_masks_equal_library(thresholds):
     from segment_anything import SamAutomaticMaskGenerator
 
+    sam = load_sam("tiny-random", "cpu", seed=0)[0]
+    # A random SAM proposes next to nothing, so both generators would agree on an empty answer: structured
+    # prompts and masks make the filters, the batches and the NMS all do work.
+    sam.prompt_encoder = _PointPrompts()
+    sam.mask_decoder = _DiscDecoder(sam.image_encoder.img_size // 4, 4.0)
     img = _scene()
-    cfg = AutoMaskConfig(points_per_side=6, pred_iou_thresh=thresholds[0], stability_score_thresh=thresholds[1])
-    seg = FrameSegmenter(tiny_sam, cfg)
+    per_side = 9  # 81 points: two batches of 64
+    cfg = AutoMaskConfig(points_per_side=per_side, pred_iou_thresh=thresholds[0], stability_score_thresh=thresholds[1])
+    assert per_side**2 > cfg.points_per_batch
+    seg = FrameSegmenter(sam, cfg)
     seg.select(seg.embed(img[None]), 0)
     masks, _ = seg.automatic_masks()
     library = SamAutomaticMaskGenerator(
-        tiny_sam, points_per_side=6, pred_iou_thresh=thresholds[0], stability_score_thresh=thresholds[1]
+        sam, points_per_side=per_side, pred_iou_thresh=thresholds[0], stability_score_thresh=thresholds[1]
     ).generate(img)
-    expected = np.stack([r["segmentation"] for r in library]) if library else np.zeros((0, 64, 64), bool)
+    expected = np.stack([r["segmentation"] for r in library])
+    unfiltered = SamAutomaticMaskGenerator(sam, points_per_side=per_side, pred_iou_thresh=0.0, stability_score_thresh=0.0,
+                                           box_nms_thresh=1.0).generate(img)
+    assert 3 <= len(library) < len(unfiltered)  # something is kept, and the filters or the NMS drop something
     assert masks.shape == expected.shape
     assert np.array_equal(masks.numpy(), expected)
 

@@ -10,19 +10,7 @@ from hodor_cli.app import HODOR_ERROR_EXIT
 TASK = "light switch"
 
 
-def _offline_meta(tmp_path, cli, image_size=96, task=TASK):
-    """A recorded dataset's cache attributes, as a checkpoint would carry them."""
-    from hodor_schemas import open_cache
-
-    ds, cache = tmp_path / "ds", tmp_path / "c.zarr"
-    code, _, err = cli("sim", "record", "--task", task, "--episodes", "1", "--seed", "7", "--out", ds, "--image-size", str(image_size))
-    assert code == 0, err
-    code, _, err = cli("precompute", "--dataset", ds, "--out", cache, "--preset", "offline", "--input-size", "224", "--mask-size", "48")
-    assert code == 0, err
-    return ds, cache, dict(open_cache(cache).attrs)
-
-
-def test_online_encoder_gives_precompute_slots_on_fresh_frames(tmp_path, cli):
+def test_online_encoder_gives_precompute_slots_on_fresh_frames(offline_recording):
     from hodor_pre.encoder import EpisodeStart
     from hodor_pre.online import OnlineEncoder
     from hodor_pre.replay import STATE_KEY
@@ -30,7 +18,7 @@ def test_online_encoder_gives_precompute_slots_on_fresh_frames(tmp_path, cli):
     from hodor_sim.experts import make_expert
     from hodor_sim.kitchen import CameraConfig, KitchenEnv
 
-    _, _, attrs = _offline_meta(tmp_path, cli)
+    _, _, attrs = offline_recording(TASK)
     sim = attrs["simulator"]
     camera = CameraConfig.from_dict(sim["camera"])
     env = KitchenEnv(task=TASK, image_size=sim["image_size"], camera=camera)
@@ -77,8 +65,8 @@ def test_eval_needs_one_agent(cli, tmp_path):
 
 
 @pytest.mark.slow
-def test_policy_eval_end_to_end(tmp_path, cli):
-    _, cache, _ = _offline_meta(tmp_path, cli)
+def test_policy_eval_end_to_end(tmp_path, cli, offline_recording):
+    _, cache, _ = offline_recording(TASK)
     run = tmp_path / "run"
     code, _, err = cli("train", "--cache", cache, "--out", run, "--steps", "20", "--val-fraction", "0", "--no-progress")
     assert code == 0, err
@@ -87,18 +75,20 @@ def test_policy_eval_end_to_end(tmp_path, cli):
                        "--max-steps", "6", "--video", tmp_path / "videos")
     assert code == 0, err
     report = json.loads(out.read_text())
-    assert report["episodes"] == 2 and 0 <= report["success_rate"] <= 1 and report["agent"] == "policy"
+    # 6 steps cannot turn the light switch on (its expert needs about 40): every episode runs to the cap.
+    assert report["episodes"] == 2 and report["success_rate"] == 0 and report["agent"] == "policy"
+    assert [e["steps"] for e in report["per_episode"]] == [6, 6] and [e["seed"] for e in report["per_episode"]] == [40, 41]
     assert report["checkpoint"].endswith("last") and report["trained_task"] == TASK
     assert len(list((tmp_path / "videos").glob("*.mp4"))) == 2
 
 
 @pytest.mark.slow
-def test_chain_runs_policies_in_order(tmp_path, cli):
+def test_chain_runs_policies_in_order(tmp_path, cli, offline_recording):
     runs = []
     for task in ("light switch", "slide cabinet"):
         folder = tmp_path / task.replace(" ", "-")
         folder.mkdir()
-        _, cache, _ = _offline_meta(folder, cli, task=task)
+        _, cache, _ = offline_recording(task)
         code, _, err = cli("train", "--cache", cache, "--out", folder / "run", "--steps", "10", "--val-fraction", "0", "--no-progress")
         assert code == 0, err
         runs.append(folder / "run")
@@ -107,7 +97,8 @@ def test_chain_runs_policies_in_order(tmp_path, cli):
     assert code == 0, err
     report = json.loads(out.read_text())
     assert report["tasks"] == ["light switch", "slide cabinet"] and len(report["completed"]) == 1
-    assert 0 <= report["completed"][0] <= 2 and set(report["reached"]) == {"1", "2"}
+    # Ten training steps do not turn the light switch on: the episode ends at the first task's failure.
+    assert report["completed"] == [0] and report["reached"] == {"1": 0.0, "2": 0.0}
 
 
 def test_chain_needs_two_checkpoints(cli, tmp_path):
@@ -207,3 +198,42 @@ def test_online_encoder_computes_only_the_slots_the_policy_reads(tmp_path, cli):
     assert not got.part_valid[part_others].any() and ref.part_valid[part_others].any()
     np.testing.assert_allclose(policy.select_action({cam: got}, obs["state"]), policy.select_action({cam: ref}, obs["state"]), atol=1e-4)
     env.close()
+
+
+def test_the_encoder_rebuilt_from_the_record_gives_the_arrays_stored_in_the_cache(offline_recording):
+    """Replay the recording's stored states through the encoder a checkpoint rebuilds (OnlineEncoder, frame by
+    frame) and compare with what precompute wrote: masks, validity, parents and boxes exactly, features to fp16."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from hodor_pre.online import OnlineEncoder
+    from hodor_pre.replay import STATE_KEY
+    from hodor_schemas import EncoderRecord, field_path, open_cache
+    from hodor_schemas.layout import episode_rows
+    from hodor_schemas.slots import SLOT_FIELDS
+    from hodor_sim.replay import KitchenReplay
+
+    ds, cache, attrs = offline_recording(TASK)
+    table = LeRobotDataset("local/recording", root=ds).hf_dataset.with_format("numpy")
+    episode = np.asarray(table["episode_index"][:])
+    states = np.stack(table[STATE_KEY][:])[episode == 0]  # (T, S), read apart from precompute's reader
+    record = EncoderRecord.from_dict(attrs)
+    frames = KitchenReplay(record.simulator).frames()
+    online = OnlineEncoder(record)
+    cam = record.cameras[0]
+    trees = [online.reset(frames.render(states[0]), attrs["episode_tasks"][0], {STATE_KEY: states[0]})[cam]]
+    trees += [online.step(frames.render(s), {STATE_KEY: s})[cam] for s in states[1:]]
+    root = open_cache(cache)
+    rows = episode_rows(root, 0)
+    assert rows.stop - rows.start == len(states) > 10
+    for name in ("object_mask", "object_valid", "object_box", "part_mask", "part_valid", "part_parent", "part_box"):
+        stored = root[field_path(cam, name)][rows]
+        online_values = np.stack([getattr(t, name) for t in trees]).astype(SLOT_FIELDS[name].dtype)
+        np.testing.assert_array_equal(online_values, stored, err_msg=name)
+    assert root[field_path(cam, "part_valid")][rows].any() and root[field_path(cam, "object_valid")][rows].all()
+    for name in ("scene_feature", "object_feature", "part_feature"):
+        stored = root[field_path(cam, name)][rows].astype(np.float32)
+        online_values = np.stack([getattr(t, name) for t in trees]).astype(SLOT_FIELDS[name].dtype).astype(np.float32)
+        # Precompute batches the backbone over 8 frames, online runs one: the convolutions' batched kernels
+        # round differently, so a few values differ by some fp16 steps; a wrong mask or pooling moves them by O(1).
+        np.testing.assert_allclose(online_values, stored, rtol=0, atol=0.02, err_msg=name)
+        assert np.abs(online_values - stored).mean() < 1e-3 and np.abs(stored).max() > 0.1, name
