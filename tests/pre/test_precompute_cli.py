@@ -123,10 +123,56 @@ def test_sigkill_then_resume_equals_clean_run(clean_cache, small_dataset, tmp_pa
     done = zarr.open_group(str(out), mode="r")["episodes/done"][:]
     assert 1 <= done.sum() < 3, "the kill should land part-way"
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
-    clean, resumed = _arrays(clean_cache), _arrays(out)
-    assert clean.keys() == resumed.keys()
-    for name in clean:
-        np.testing.assert_array_equal(resumed[name], clean[name], err_msg=name)
+    _assert_same_cache(clean_cache, out)
+
+
+def _assert_same_cache(clean: Path, resumed: Path) -> None:
+    a, b = _arrays(clean), _arrays(resumed)
+    assert a.keys() == b.keys()
+    for name in a:
+        np.testing.assert_array_equal(b[name], a[name], err_msg=name)
+
+
+def test_a_failure_mid_episode_resumes_to_the_clean_cache(clean_cache, small_dataset, tmp_path, cli, monkeypatch):
+    from hodor_pre.encoder import SlotTreeEncoder
+
+    encode = SlotTreeEncoder.encode_episode
+    calls = []
+
+    def fail_in_the_second_episode(self, frames, *args, progress=None, **kwargs):
+        calls.append(len(frames))
+        if len(calls) == 3:  # two cameras per episode: the second episode's second camera
+            progress(1)
+            raise RuntimeError("power cut")
+        return encode(self, frames, *args, progress=progress, **kwargs)
+
+    out = tmp_path / "cut.zarr"
+    with monkeypatch.context() as patch:
+        patch.setattr(SlotTreeEncoder, "encode_episode", fail_in_the_second_episode)
+        code, _, _ = cli("precompute", "--dataset", small_dataset, "--out", out, *ARGS)
+    assert code != 0 and zarr.open_group(str(out), mode="r")["episodes/done"][:].tolist() == [True, False, False]
+    code, stdout, err = cli("precompute", "--dataset", small_dataset, "--out", out, *ARGS)
+    assert code == 0 and "1 already done" in stdout, err
+    _assert_same_cache(clean_cache, out)
+
+
+def test_a_failure_while_the_cache_is_created_starts_it_again(clean_cache, small_dataset, tmp_path, cli, monkeypatch):
+    from hodor_pre import precompute
+
+    create = precompute.create_cache
+
+    def create_then_fail(*args, **kwargs):
+        create(*args, **kwargs)
+        raise RuntimeError("disk full")
+
+    out = tmp_path / "new.zarr"
+    with monkeypatch.context() as patch:
+        patch.setattr(precompute, "create_cache", create_then_fail)
+        code, _, _ = cli("precompute", "--dataset", small_dataset, "--out", out, *ARGS)
+    assert code != 0 and out.exists() and not zarr.open_group(str(out), mode="r")["episodes/done"][:].any()
+    code, stdout, err = cli("precompute", "--dataset", small_dataset, "--out", out, *ARGS)
+    assert code == 0 and "0 already done" in stdout, err
+    _assert_same_cache(clean_cache, out)
 
 
 # -- bad input ------------------------------------------------------------------------------------------
@@ -240,3 +286,24 @@ def test_redetection_runs(cli, tmp_path, small_dataset):
                        "--redetect-every", "2", "--episodes", "1", "--cameras", WRIST)
     assert code == 0, err
     assert open_cache(tmp_path / "r.zarr").attrs["config"]["redetect_every"] == 2
+
+
+@pytest.mark.parametrize("episodes", [None, [0, 2]])
+def test_decoded_frames_equal_lerobots_items_in_later_episodes(small_dataset, episodes):
+    """What precompute encodes is what LeRobotDataset[i] gives, in every episode (rows and video offsets of
+    later episodes), for the video and the image camera, with all episodes or a selection."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from hodor_pre import lerobot_io
+
+    src = lerobot_io.open_lerobot("local/ds", small_dataset, episodes, None)
+    ds = LeRobotDataset("local/ds", root=small_dataset, video_backend="pyav")
+    index = np.asarray(ds.hf_dataset.with_format("numpy")["episode_index"][:])
+    for ep in (1, 2) if episodes is None else (2,):
+        rows = np.flatnonzero(index == ep)
+        timestamps = np.asarray([float(ds[int(i)]["timestamp"]) for i in rows])
+        for cam in (TOP, WRIST):
+            ours = lerobot_io.decode_frames(src, ep, cam, timestamps)  # (T, H, W, 3) uint8
+            theirs = np.stack([(ds[int(i)][cam].permute(1, 2, 0).numpy() * 255).round() for i in rows]).astype(np.uint8)
+            assert ours.shape == theirs.shape == (len(rows), 48, 48, 3), cam
+            np.testing.assert_array_equal(ours, theirs, err_msg=f"{cam}, episode {ep}")
