@@ -11,6 +11,7 @@ the library's own functions, applied in the same order, and a test checks the ma
 
 from __future__ import annotations
 
+import hashlib
 import os
 import tempfile
 from dataclasses import dataclass
@@ -24,13 +25,16 @@ from hodor_schemas.errors import describe
 
 from .models import TINY, Provenance, build_tiny, file_sha256, hub_offline, model_dir
 
-# Official segment-anything checkpoints (file name, download address, size in bytes). Neither the library nor
-# its README publishes checksums, so a download is checked against the file's size, and the provenance records
-# the sha256 of the file loaded.
+# Official segment-anything checkpoints (file name, download address, MD5). The digest the project publishes is
+# the MD5 whose first six hex digits end each file's name (sam_vit_b_01ec64: 01ec64...); a download must match
+# it. The provenance records the sha256 of the file loaded.
 SAM_CHECKPOINTS = {
-    "vit_b": ("sam_vit_b_01ec64.pth", "https://dl.fbaipublicfiles.com/segment_anything/sam_vit_b_01ec64.pth", 375_042_383),
-    "vit_l": ("sam_vit_l_0b3195.pth", "https://dl.fbaipublicfiles.com/segment_anything/sam_vit_l_0b3195.pth", 1_249_524_607),
-    "vit_h": ("sam_vit_h_4b8939.pth", "https://dl.fbaipublicfiles.com/segment_anything/sam_vit_h_4b8939.pth", 2_564_550_879),
+    "vit_b": ("sam_vit_b_01ec64.pth", "https://dl.fbaipublicfiles.com/segment_anything/sam_vit_b_01ec64.pth",
+              "01ec64d29a2fca3f0661936605ae66f8"),
+    "vit_l": ("sam_vit_l_0b3195.pth", "https://dl.fbaipublicfiles.com/segment_anything/sam_vit_l_0b3195.pth",
+              "0b3195507c641ddb6910d2bb5adee89c"),
+    "vit_h": ("sam_vit_h_4b8939.pth", "https://dl.fbaipublicfiles.com/segment_anything/sam_vit_h_4b8939.pth",
+              "4b8939a88964f0f4ff5f5b2642c598a6"),
 }
 
 DOWNLOAD_TIMEOUT_S = 60
@@ -52,7 +56,7 @@ def resolve_sam_checkpoint(name: str) -> tuple[str, Path]:
 
 def official_checkpoint(model_type: str) -> Path:
     """The official checkpoint in $HODOR_MODEL_DIR, downloaded there first unless HF_HUB_OFFLINE is set."""
-    filename, url, size = SAM_CHECKPOINTS[model_type]
+    filename, url, md5 = SAM_CHECKPOINTS[model_type]
     path = model_dir() / filename
     if not path.exists():
         if hub_offline():
@@ -60,17 +64,13 @@ def official_checkpoint(model_type: str) -> Path:
                 f"SAM checkpoint {filename} is not in $HODOR_MODEL_DIR ({path.parent}) and HF_HUB_OFFLINE forbids "
                 f"downloading it: put {url} there, or pass --sam PATH"
             )
-        fetch_checkpoint(url, path, size)
-    elif path.stat().st_size != size:
-        raise HodorError(
-            f"SAM checkpoint {path} has {path.stat().st_size} bytes, not the official {size}: delete it to download it again"
-        )
+        fetch_checkpoint(url, path, md5)
     return path
 
 
-def fetch_checkpoint(url: str, path: Path, size: int) -> None:
+def fetch_checkpoint(url: str, path: Path, md5: str) -> None:
     """Download `url` to `path` through a temporary file beside it, renamed only once complete and of the official
-    `size`: a download that fails, is cut off or differs leaves nothing behind."""
+    `md5`: a download that fails, is cut off or differs leaves nothing behind."""
     from http.client import HTTPException
 
     tmp = None
@@ -80,9 +80,10 @@ def fetch_checkpoint(url: str, path: Path, size: int) -> None:
         handle, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".part")
         os.close(handle)
         download(url, Path(tmp))
-        got = os.path.getsize(tmp)
-        if got != size:
-            raise HodorError(f"the download of {url} has {got} bytes, not the official {size}: try again, or fetch it and pass --sam PATH")
+        with open(tmp, "rb") as f:
+            got = hashlib.file_digest(f, "md5").hexdigest()
+        if got != md5:
+            raise HodorError(f"the download of {url} has MD5 {got}, not the official {md5}: try again, or fetch it and pass --sam PATH")
         os.replace(tmp, path)
     except (OSError, HTTPException) as exc:  # unreachable, timed out, cut off, refused, or not writable
         raise HodorError(

@@ -1,6 +1,7 @@
 """The official SAM checkpoints: looked up in $HODOR_MODEL_DIR, downloaded there unless HF_HUB_OFFLINE is set,
-through a temporary file that is renamed only once complete and of the official size (the download is faked)."""
+through a temporary file that is renamed only once complete and of the official MD5 (the download is faked)."""
 
+import hashlib
 import io
 
 import pytest
@@ -39,9 +40,14 @@ def test_offline_nothing_is_downloaded_and_the_error_names_the_model_dir(model_d
     assert fake.calls == [] and list(model_dir.iterdir()) == []
 
 
-def test_a_download_of_the_wrong_size_is_refused_and_leaves_nothing(model_dir, monkeypatch):
+def test_the_official_digests_are_those_the_file_names_carry():
+    for filename, url, md5 in SAM_CHECKPOINTS.values():
+        assert url.endswith("/" + filename) and filename.removesuffix(".pth").rsplit("_", 1)[1] == md5[:6] and len(md5) == 32
+
+
+def test_a_download_with_another_digest_is_refused_and_leaves_nothing(model_dir, monkeypatch):
     monkeypatch.setattr(segmentation, "download", _fake_download(b"not a checkpoint"))
-    with pytest.raises(HodorError, match="has 16 bytes, not the official 375042383") as err:
+    with pytest.raises(HodorError, match=f"has MD5 {hashlib.md5(b'not a checkpoint').hexdigest()}, not the official 01ec64d2") as err:
         resolve_sam_checkpoint("vit_b")
     assert "\n" not in str(err.value)
     assert list(model_dir.iterdir()) == []  # neither the checkpoint nor a partial file
@@ -57,18 +63,12 @@ def test_a_download_cut_off_leaves_nothing(model_dir, monkeypatch):
 def test_a_complete_download_is_renamed_into_place(model_dir, monkeypatch):
     payload = b"official bytes"
     filename, url, _ = SAM_CHECKPOINTS["vit_b"]
-    monkeypatch.setitem(SAM_CHECKPOINTS, "vit_b", (filename, url, len(payload)))
+    monkeypatch.setitem(SAM_CHECKPOINTS, "vit_b", (filename, url, hashlib.md5(payload).hexdigest()))
     fake = _fake_download(payload)
     monkeypatch.setattr(segmentation, "download", fake)
     assert resolve_sam_checkpoint("vit_b") == ("vit_b", model_dir / filename)
     assert (model_dir / filename).read_bytes() == payload and [p.name for p in model_dir.iterdir()] == [filename]
     assert resolve_sam_checkpoint("vit_b")[1] == model_dir / filename and fake.calls == [url]  # found, not fetched again
-
-
-def test_a_checkpoint_of_the_wrong_size_in_the_model_dir_is_refused(model_dir):
-    (model_dir / SAM_CHECKPOINTS["vit_b"][0]).write_bytes(b"truncated")
-    with pytest.raises(HodorError, match="has 9 bytes, not the official 375042383: delete it"):
-        resolve_sam_checkpoint("vit_b")
 
 
 def test_download_uses_a_timeout(tmp_path, monkeypatch):
