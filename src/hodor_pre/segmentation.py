@@ -25,9 +25,10 @@ from hodor_schemas.errors import describe
 
 from .models import TINY, Provenance, build_tiny, file_sha256, hub_offline, model_dir
 
-# Official segment-anything checkpoints (file name, download address, MD5). The digest the project publishes is
-# the MD5 whose first six hex digits end each file's name (sam_vit_b_01ec64: 01ec64...); a download must match
-# it. The provenance records the sha256 of the file loaded.
+# Official segment-anything checkpoints (file name, download address, MD5). Each file's name ends with the first
+# six hex digits of its MD5 (sam_vit_b_01ec64: 01ec64...), the only digest the project gives; the full MD5s,
+# which match those prefixes, are the ones other projects check these downloads against. A download must match
+# its MD5. The provenance records the sha256 of the file loaded.
 SAM_CHECKPOINTS = {
     "vit_b": ("sam_vit_b_01ec64.pth", "https://dl.fbaipublicfiles.com/segment_anything/sam_vit_b_01ec64.pth",
               "01ec64d29a2fca3f0661936605ae66f8"),
