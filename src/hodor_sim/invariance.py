@@ -181,13 +181,18 @@ def run_invariance(cfg: PrecomputeConfig, record: dict, episodes: list[np.ndarra
     return report
 
 
+def _side(size: int | list[int]) -> str:
+    """The input size as the settings give it: one side (the short one), or h x w."""
+    return str(size) if isinstance(size, int) else "x".join(map(str, dict.fromkeys(size)))
+
+
 def format_report(report: InvarianceReport) -> str:
     """The table: one row per slot, one column per scene, mean / max relative change in percent (n frames)."""
     scenes = list(report.changes)
     cell = lambda c: "-" if c.mean is None else f"{100 * c.mean:5.1f} / {100 * c.max:5.1f} ({c.frames})"  # noqa: E731
     width = max(len(s) for s in report.slots + ["slot"])
     lines = [f"{report.task}: relative L2 change of each slot's feature, ood vs ind, % mean / max (frames valid in both), "
-             f"{report.frames} frames, slot features {report.config['slot_features']}, input {report.config['input_size'][0]}"]
+             f"{report.frames} frames, slot features {report.config['slot_features']}, input {_side(report.config['input_size'])}"]
     lines.append("  ".join([f"{'slot':<{width}}", *(f"{s:>22}" for s in scenes)]))
     for slot in report.slots:
         lines.append("  ".join([f"{slot:<{width}}", *(f"{cell(report.changes[s][slot]):>22}" for s in scenes)]))
