@@ -9,15 +9,15 @@ config.json rebuilds the same model, and its online encoder, without the cache.
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
-from lerobot.configs import PreTrainedConfig
+from lerobot.configs import NormalizationMode, PreTrainedConfig
 from lerobot.optim import AdamWConfig, LRSchedulerConfig
 from torch.optim import Optimizer
 from torch.optim.lr_scheduler import LambdaLR
 
-from hodor_schemas import CacheSpec, CameraSpec
+from hodor_schemas import CacheSpec, CameraSpec, HodorError
 from hodor_train.config import PolicyConfig, TrainConfig, parse_levels, policy_config_for_cache
 from hodor_train.train import ADAM_BETAS, lr_at
 
@@ -101,6 +101,10 @@ class HodorConfig(PreTrainedConfig):
     """The cache's EncoderRecord, copied from the cache when the policy is first built: `select_action` rebuilds
     the encoder that made the cache from it."""
 
+    normalization_mapping: dict[str, NormalizationMode] = field(default_factory=dict)
+    """Empty, so that LeRobot's normaliser steps (which lerobot-train sets up again when it resumes a run or starts
+    from --policy.path) leave every feature as it is: the model normalises with the cache's statistics itself."""
+
     # A hodor policy is trained locally from a local cache: nothing goes to the hub unless asked.
     push_to_hub: bool = False
 
@@ -109,6 +113,9 @@ class HodorConfig(PreTrainedConfig):
         # Settings that need no cache are checked now, before lerobot opens the dataset.
         parse_levels(self.levels)
         self.train_config()
+        if self.normalization_mapping:
+            raise HodorError("--policy.normalization_mapping must stay empty: the policy normalises with the cache's "
+                             "statistics; choose how with --policy.normalization=mean_std|min_max")
 
     def policy_config(self, spec: CacheSpec) -> PolicyConfig:
         """The hodor_train PolicyConfig these settings give on a cache of shapes `spec`."""

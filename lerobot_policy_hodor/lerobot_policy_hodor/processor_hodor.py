@@ -1,24 +1,22 @@
-"""The processors of a hodor policy: rename (for lerobot's --rename_map), add the batch dimension and move to the
-policy's device; actions go back to the CPU.
+"""The processors of a hodor policy: LeRobot's default steps (rename for --rename_map, batch dimension, device,
+normaliser; unnormaliser, back to the CPU), the normalisers being identities.
 
-There is no normaliser: the model normalises state and actions with the cache's statistics itself, exactly as
-`hodor train` does, and returns actions in the dataset's units. LeRobot's dataset statistics would be a second,
-different normalisation.
+The model normalises state and actions with the cache's statistics itself, exactly as `hodor train` does, and
+returns actions in the dataset's units: LeRobot's dataset statistics would be a second, different normalisation.
+The normaliser steps are there, empty (HodorConfig.normalization_mapping), because lerobot-train configures them
+by name when it resumes a run or starts from --policy.path.
 """
 
 from __future__ import annotations
 
 from typing import Any
 
-from lerobot.processor import AddBatchDimensionProcessorStep, DeviceProcessorStep, PolicyProcessorPipeline, RenameObservationsProcessorStep
-from lerobot.processor.factory import make_policy_processor_pipelines
+from lerobot.processor import PolicyProcessorPipeline
+from lerobot.processor.factory import make_default_pre_post_processors
 
 from .configuration_hodor import HodorConfig
 
 
 def make_hodor_pre_post_processors(config: HodorConfig, dataset_stats: Any = None) -> tuple[PolicyProcessorPipeline, PolicyProcessorPipeline]:
-    """(pre-processor, post-processor); `dataset_stats`, which LeRobot passes to every policy, is not used."""
-    return make_policy_processor_pipelines(
-        input_steps=[RenameObservationsProcessorStep(rename_map={}), AddBatchDimensionProcessorStep(), DeviceProcessorStep(device=config.device)],
-        output_steps=[DeviceProcessorStep(device="cpu")],
-    )
+    """(pre-processor, post-processor); `dataset_stats` reach only the identity normalisers."""
+    return make_default_pre_post_processors(config, dataset_stats)

@@ -27,11 +27,13 @@ def test_a_cache_of_another_dataset(toy, plugin_policy, tmp_path):
         plugin_policy(other, toy.cache)
 
 
-def test_unknown_levels():
+def test_settings_refused_before_the_dataset_opens():
     import lerobot_policy_hodor
 
     with pytest.raises(HodorError, match="unknown levels"):
         lerobot_policy_hodor.HodorConfig(levels="objects,hands", device="cpu")
+    with pytest.raises(HodorError, match="normalization_mapping must stay empty"):
+        lerobot_policy_hodor.HodorConfig(normalization_mapping={"STATE": "MEAN_STD"}, device="cpu")
 
 
 def test_settings_the_checkpoint_cannot_rebuild(toy, plugin_policy, tmp_path):

@@ -2,6 +2,7 @@
 rates of the plugin are those of `hodor train` on the same cache."""
 
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -79,3 +80,13 @@ def test_lerobot_train_writes_checkpoints(trained):
     config = json.loads((trained / "checkpoints" / "last" / "pretrained_model" / "config.json").read_text())
     assert config["type"] == "hodor" and config["encoder"]["preset"] == "tiny-random"
     assert json.loads((trained / "checkpoints" / "last" / "training_state" / "training_step.json").read_text())["step"] == 20
+
+
+@pytest.mark.slow
+def test_lerobot_train_resumes(trained, lerobot_train, tmp_path):
+    run = tmp_path / "run"
+    shutil.copytree(trained, run, symlinks=True)  # checkpoints/last is a link lerobot-train moves
+    result = lerobot_train(f"--config_path={run}/checkpoints/last/pretrained_model/train_config.json", "--resume=true",
+                           "--steps=30", f"--output_dir={run}")
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert json.loads((run / "checkpoints" / "last" / "training_state" / "training_step.json").read_text())["step"] == 30
