@@ -2,7 +2,6 @@
 and an image camera) and a 7-d action, its tiny-random cache, the plugin's policy built as lerobot-train builds
 it, and `lerobot-train` run as a subprocess."""
 
-import importlib.util
 import os
 import subprocess
 import sys
@@ -15,7 +14,6 @@ TINY = {"width": 32, "heads": 2, "head_hidden": (32,)}
 """A policy small enough for tests that train."""
 PRECOMPUTE = ["--preset", "tiny-random", "--objects", "red block,blue bowl", "--input-size", "56"]
 LEROBOT_TRAIN = str(Path(sys.executable).with_name("lerobot-train"))
-STANDIN = Path(__file__).parent / "accelerate_standin"
 
 
 @dataclass(frozen=True)
@@ -65,15 +63,12 @@ def plugin_policy():
 
 def _lerobot_train(*args: str) -> subprocess.CompletedProcess:
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    if importlib.util.find_spec("accelerate") is None:
-        env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(STANDIN), env.get("PYTHONPATH")]))
     return subprocess.run([LEROBOT_TRAIN, *args], capture_output=True, text=True, env=env, timeout=600)
 
 
 @pytest.fixture(scope="session")
 def lerobot_train():
-    """lerobot_train(*args): run `lerobot-train ARGS`. It needs Accelerate (lerobot's `training` extra); where that
-    is not installed, a single-process stand-in (accelerate_standin/) takes its place, so that lerobot's own loop runs."""
+    """lerobot_train(*args): run `lerobot-train ARGS` (with the project's Accelerate, as a user runs it)."""
     return _lerobot_train
 
 
