@@ -7,6 +7,19 @@ and the point grid of the automatic mask generator.
 crop, batched and kept on tensors: the library encodes every surviving mask to RLE and concatenates
 Python lists, which costs more than the model on small images; the filters, thresholds and NMS here are
 the library's own functions, applied in the same order, and a test checks the masks equal the library's.
+
+Part candidates from a grid over the objects (`AutoMaskConfig.points_per_object`, the default), a departure
+from the paper, which runs the whole-frame generator: only a mask lying more than half inside a task object
+can become a part (parts.py), so the prompts are laid where such masks are, points_per_object x
+points_per_object of segment-anything's grid mapped into each object's box, all objects' points through the
+decoder together in batches, then the same filters and the same NMS over them all. That is K x n^2 prompts
+for K objects instead of points_per_side^2 (1024 by default), whatever the objects' sizes, and a small object
+gets as many points as a large one where the whole-frame grid gives it a few or none
+(`scripts/bench_parts.py` measures both). A mask prompted from a point outside every object's box is not
+proposed, even where most of it lies inside an object; SAM's masks usually contain their prompt point, so
+such a mask is one that reaches well outside its object's box. `points_per_object = 0` is the paper's
+whole-frame grid (and what caches recorded before this setting meant). Proposing objects (`--objects all`)
+searches the whole frame's grid on the first frame: there are no objects yet to sample inside.
 """
 
 from __future__ import annotations
@@ -24,6 +37,7 @@ from hodor_schemas import HodorError
 from hodor_schemas.errors import describe
 
 from .models import TINY, Provenance, build_tiny, file_sha256, hub_offline, model_dir
+from .pooling import masks_to_boxes
 
 # Official segment-anything checkpoints (file name, download address, MD5). Each file's name ends with the first
 # six hex digits of its MD5 (sam_vit_b_01ec64: 01ec64...), the only digest the project gives; the full MD5s,
@@ -153,7 +167,12 @@ class AutoMaskConfig:
     """Settings of the automatic mask generator (segment-anything's defaults unless stated)."""
 
     points_per_side: int = 32
-    """Point grid density; the cost of part discovery grows with its square."""
+    """Point grid density over the whole frame: where `--objects all` proposes objects, and where the part candidates
+    come from with points_per_object 0; the cost grows with its square."""
+    points_per_object: int = 8
+    """Points per side of the grid laid over each object's box for its part candidates (0: the whole frame's grid, the
+    paper's). 8 gives 64 prompts per object, one decoder batch, whatever its size: the whole frame's density of 32
+    for a box a quarter of the frame's side, more for a smaller one, less for a larger one (whose parts are larger)."""
     points_per_batch: int = 64
     pred_iou_thresh: float = 0.88
     stability_score_thresh: float = 0.95
@@ -163,8 +182,21 @@ class AutoMaskConfig:
     def __post_init__(self) -> None:
         if self.points_per_side < 1:
             raise HodorError(f"--points-per-side {self.points_per_side} must be at least 1")
+        if self.points_per_object < 0:
+            raise HodorError(f"--points-per-object {self.points_per_object} must be 0 (the whole frame's grid) or more")
         if self.points_per_batch < 1:
             raise HodorError(f"automatic-mask points_per_batch {self.points_per_batch} must be at least 1")
+
+
+def box_point_grid(boxes: np.ndarray, n_per_side: int) -> np.ndarray:
+    """segment-anything's n x n point grid mapped into each box: boxes (K, 4) pixel x0, y0, x1, y1 -> points
+    (K * n^2, 2) pixel x, y, box by box. A box spanning n x n cells of the whole frame's grid gets exactly those
+    cells' points."""
+    from segment_anything.utils.amg import build_point_grid
+
+    grid = build_point_grid(n_per_side)  # (n^2, 2) in [0, 1], x then y
+    corner, size = boxes[:, None, :2], boxes[:, None, 2:] - boxes[:, None, :2]  # (K, 1, 2) each
+    return (corner + grid[None] * size).reshape(-1, 2)
 
 
 @dataclass
@@ -220,15 +252,29 @@ class FrameSegmenter:
         masks, _, _ = self.predictor.predict_torch(None, None, boxes=b, multimask_output=False)
         return masks[:, 0].cpu()
 
+    def part_masks(self, object_masks: torch.Tensor, object_valid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The automatic masks the parts of these objects are chosen from: object_masks (K, H, W) bool and
+        object_valid (K,) bool -> as `automatic_masks`, its grid over the boxes of the valid, nonempty objects
+        (the whole frame's with points_per_object 0)."""
+        if not self.auto.points_per_object:
+            return self.automatic_masks()
+        h, w = self.frame_size
+        present = object_valid & object_masks.flatten(1).any(1)
+        boxes = masks_to_boxes(object_masks[present]) * torch.tensor([w, h, w, h])  # (k, 4) pixels
+        return self.automatic_masks(boxes.numpy())
+
     @torch.no_grad()
-    def automatic_masks(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """All masks the point grid proposes: (N, H, W) bool and their predicted IoU (N,), in NMS order."""
+    def automatic_masks(self, boxes: np.ndarray | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """All masks the point grid proposes: (N, H, W) bool and their predicted IoU (N,), in NMS order.
+
+        boxes: None for the whole frame's grid (points_per_side), or (K, 4) pixel x0, y0, x1, y1 for
+        points_per_object x points_per_object points in each box, all boxes' points batched together."""
         from segment_anything.utils.amg import batched_mask_to_box, calculate_stability_score
         from torchvision.ops.boxes import batched_nms
 
         h, w = self.frame_size
         cfg, predictor = self.auto, self.predictor
-        points = self.point_grid * np.array([[w, h]])
+        points = self.point_grid * np.array([[w, h]]) if boxes is None else box_point_grid(boxes, cfg.points_per_object)
         kept_masks, kept_iou = [], []
         model = predictor.model
         for start in range(0, len(points), cfg.points_per_batch):
@@ -253,6 +299,8 @@ class FrameSegmenter:
                 logits, iou = logits[keep], iou[keep]
             kept_masks.append((logits > model.mask_threshold).cpu())
             kept_iou.append(iou.cpu())
+        if not kept_masks:  # no box to sample in
+            return torch.zeros((0, h, w), dtype=torch.bool), torch.zeros(0)
         masks, iou = torch.cat(kept_masks), torch.cat(kept_iou)
         if len(masks) == 0:
             return masks, iou

@@ -1,5 +1,6 @@
 """Model adapters: tiny random models built through the same loaders as the real ones; the batched
-automatic-mask path against segment-anything's own generator; detector output parsing with injected outputs."""
+automatic-mask path against segment-anything's own generator, and its grid over the objects' boxes against
+the whole frame's; detector output parsing with injected outputs."""
 
 import numpy as np
 import pytest
@@ -7,7 +8,8 @@ import torch
 
 from hodor_pre.backbone import load_backbone
 from hodor_pre.detection import best_boxes, load_detector
-from hodor_pre.segmentation import AutoMaskConfig, FrameSegmenter, load_sam
+from hodor_pre.parts import PartRules, assign_parts
+from hodor_pre.segmentation import AutoMaskConfig, FrameSegmenter, box_point_grid, load_sam
 
 
 @pytest.fixture(scope="module")
@@ -77,6 +79,116 @@ def test_automatic_masks_equal_library(thresholds):
     assert 3 <= len(library) < len(unfiltered)  # something is kept, and the filters or the NMS drop something
     assert masks.shape == expected.shape
     assert np.array_equal(masks.numpy(), expected)
+
+
+class _RegionDecoder(torch.nn.Module):
+    """A segmenter that knows the scene: a point's three masks are the part under it (else the object or the
+    background under it), the object under it (or the background) and the whole frame, the last with a predicted
+    IoU under the default filter. Any point on a part proposes exactly that part, wherever a grid puts it."""
+
+    def __init__(self, parts: np.ndarray, objects: np.ndarray, scale: float):
+        super().__init__()
+        self.parts, self.objects = torch.as_tensor(parts), torch.as_tensor(objects)  # (h, w) labels at low res, 0: none
+        self.scale = scale  # resized-frame pixels per low-res pixel
+
+    def forward(self, image_embeddings, image_pe, sparse_prompt_embeddings, dense_prompt_embeddings, multimask_output):
+        h, w = self.parts.shape
+        xy = (sparse_prompt_embeddings[:, 0] / self.scale).long()  # (B, 2) low-res column, row
+        col, row = xy[:, 0].clamp(0, w - 1), xy[:, 1].clamp(0, h - 1)
+        part, obj = self.parts[row, col][:, None, None], self.objects[row, col][:, None, None]  # (B, 1, 1)
+        on_object = self.objects[None] == obj  # (B, h, w)
+        first = torch.where(part > 0, self.parts[None] == part, on_object)
+        masks = torch.stack([first, on_object, torch.ones_like(on_object)], 1)  # (B, 3, h, w)
+        return masks.float() * 16 - 8, torch.tensor([[0.96, 0.92, 0.5]]).expand(len(xy), 3)
+
+
+def _labelled_scene(size=64):
+    """Part and object labels of a frame: a cabinet (two doors, a thin handle) and a small knob (a disk, a thin
+    bar), both task objects, and a shelf (two parts) that is not."""
+    parts, objects = np.zeros((size, size), np.int64), np.zeros((size, size), np.int64)
+    objects[4:28, 4:36] = 1  # cabinet: 24 x 32
+    parts[6:26, 6:19], parts[6:26, 21:34], parts[14:20, 22:24] = 1, 2, 3  # left door, right door, handle (6 x 2)
+    objects[40:48, 44:52] = 2  # knob: 8 x 8
+    parts[40:48, 44:52], parts[43:45, 45:51] = 4, 5  # disk, bar (2 x 6)
+    objects[36:60, 4:30] = 3  # shelf, not in the task
+    parts[38:58, 6:16], parts[38:58, 18:28] = 6, 7
+    return parts, objects
+
+
+def _count_decoder_calls(sam) -> list[int]:
+    """Prompts per mask-decoder call, recorded as they happen."""
+    calls: list[int] = []
+    sam.mask_decoder.register_forward_pre_hook(
+        lambda module, args, kwargs: calls.append(len(kwargs["sparse_prompt_embeddings"])), with_kwargs=True
+    )
+    return calls
+
+
+def test_grid_over_the_objects_finds_every_part_the_whole_frame_grid_finds():
+    sam = load_sam("tiny-random", "cpu", seed=0)[0]
+    parts, objects = _labelled_scene()
+    sam.prompt_encoder = _PointPrompts()
+    sam.mask_decoder = _RegionDecoder(parts, objects, 4.0)  # a 64 px frame is resized to 256, low res 64: one to one
+    calls = _count_decoder_calls(sam)
+    seg = FrameSegmenter(sam, AutoMaskConfig(points_per_side=16, points_per_object=8))  # the default filters and NMS
+    seg.select(seg.embed(np.zeros((1, 64, 64, 3), np.uint8)), 0)
+    object_masks = torch.from_numpy(np.stack([objects == 1, objects == 2, objects == 3]))  # (3, 64, 64)
+    object_valid = torch.tensor([True, True, False])  # the shelf is no task object: no points, no parts
+    rules = PartRules(max_parts=8)
+    whole = assign_parts(object_masks, object_valid, seg.automatic_masks()[0], rules)
+    assert calls == [64] * 4
+    inside = assign_parts(object_masks, object_valid, seg.part_masks(object_masks, object_valid)[0], rules)
+    assert calls[4:] == [64, 64]  # 8 x 8 points in each of the two boxes
+    found, kept = whole.masks[whole.valid].flatten(1).float(), inside.masks[inside.valid].flatten(1).float()
+    inter = found @ kept.T
+    iou = inter / (found.sum(1)[:, None] + kept.sum(1)[None] - inter)
+    assert len(found) == 4  # the doors, the handle and the knob's disk; the frame grid steps over the bar
+    assert (iou.max(1).values > 0.9).all()
+    assert torch.equal(inside.parent[inside.valid][iou.argmax(1)], whole.parent[whole.valid])
+    bar = torch.from_numpy(parts == 5).flatten().float()
+    assert len(kept) == 5 and (kept == bar).all(1).any()  # the knob's own grid lands on the bar
+
+
+def test_grid_over_aligned_boxes_is_the_whole_frame_grid_inside_them(tiny_sam):
+    frame_grid = box_point_grid(np.array([[0, 0, 64, 64]], np.float32), 16)  # cells of 4 px
+    boxes = np.array([[8, 12, 24, 28], [40, 0, 56, 16]], np.float32)  # 4 x 4 cells each
+    points = box_point_grid(boxes, 4)
+    assert points.shape == (32, 2)
+    inside = ((frame_grid[:, None] >= boxes[None, :, :2]) & (frame_grid[:, None] < boxes[None, :, 2:])).all(2).any(1)
+    assert sorted(map(tuple, points)) == sorted(map(tuple, frame_grid[inside]))
+    # The same prompts through the real (random) decoder give the same masks: no filter and no NMS, so that every
+    # mask of the boxes' points is kept by both.
+    cfg = AutoMaskConfig(points_per_side=16, points_per_object=4, pred_iou_thresh=0, stability_score_thresh=0, box_nms_thresh=1.0)
+    seg = FrameSegmenter(tiny_sam, cfg)
+    seg.select(seg.embed(_scene()[None]), 0)
+    whole, _ = seg.automatic_masks()
+    restricted, _ = seg.automatic_masks(boxes)
+    assert whole.shape[0] == 3 * 256 and restricted.shape[0] == 3 * 32
+    assert len(torch.unique(restricted.flatten(1), dim=0)) > 10  # masks that differ, so that matching means something
+    a, b = restricted.flatten(1).float(), whole.flatten(1).float()
+    inter = a @ b.T
+    iou = inter / (a.sum(1)[:, None] + b.sum(1)[None] - inter).clamp_min(1)
+    assert (iou.max(1).values > 0.99).all()
+
+
+def test_part_masks_prompt_only_valid_nonempty_objects(tiny_sam):
+    calls = _count_decoder_calls(tiny_sam)
+    embeddings = FrameSegmenter(tiny_sam, AutoMaskConfig()).embed(_scene()[None])
+    masks = torch.zeros((4, 64, 64), dtype=torch.bool)
+    masks[0, 8:30, 6:28] = masks[1, 36:60, 30:62] = masks[3, 0:10, 0:10] = True
+    valid = torch.tensor([True, True, True, False])  # slot 2 valid but empty (lost by the tracker), slot 3 not valid
+    seg = FrameSegmenter(tiny_sam, AutoMaskConfig(points_per_side=16, points_per_object=8, pred_iou_thresh=0, stability_score_thresh=0))
+    seg.select(embeddings, 0)
+    seg.automatic_masks()
+    assert calls == [64] * 4  # 256 points
+    candidates, _ = seg.part_masks(masks, valid)
+    assert calls[4:] == [64, 64] and candidates.shape[1:] == (64, 64)
+    empty, iou = seg.part_masks(masks, torch.zeros(4, dtype=torch.bool))
+    assert len(calls) == 6 and empty.shape == (0, 64, 64) and iou.shape == (0,)
+    whole_frame = FrameSegmenter(tiny_sam, AutoMaskConfig(points_per_side=4, points_per_object=0))  # the paper's grid
+    whole_frame.select(embeddings, 0)
+    whole_frame.part_masks(masks, valid)
+    assert calls[6:] == [16]
 
 
 def test_batched_embedding_equals_set_image(tiny_sam):
