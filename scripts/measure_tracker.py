@@ -37,6 +37,7 @@ import torch
 from tqdm import tqdm
 
 from hodor_pre.backbone import load_backbone
+from hodor_pre.encoder import FrameInput
 from hodor_pre.lerobot_io import decode_frames, open_lerobot, read_column, read_frame_table
 from hodor_pre.models import MOBILENET_V2
 from hodor_pre.tracking import LabelPropagationTracker, TrackerConfig, mask_iou
@@ -114,20 +115,20 @@ class Tally:
         }
 
 
-def measure_episode(truth, features, configs, objects, tallies, key) -> None:
-    """Track one episode, truth (T, K, H, W) bool with features (T, gh, gw, D), with every tracker config,
+def measure_episode(truth, frames, configs, objects, tallies, key) -> None:
+    """Track one episode, truth (T, K, H, W) bool with its T frames (FrameInput), with every tracker config,
     and add its results to `tallies[(*key, config name, object)]`."""
     start = truth[0].flatten(1).any(1)  # (K,)
     probe = LabelPropagationTracker()
-    probe.reset(features[0], truth[0], start)
+    probe.reset(frames[0], truth[0], start)
     later = truth[1:]
     visible = later.flatten(2).any(2)  # (T - 1, K)
     copy = frame_iou(truth[:1].expand_as(later), later)
     grid = frame_iou(grid_round_trip(probe, later), later)
     for name, config in configs:
         tracker = LabelPropagationTracker(config)
-        tracker.reset(features[0], truth[0], start)
-        masks, valid = (torch.stack(x) for x in zip(*(tracker.step(f) for f in features[1:])))
+        tracker.reset(frames[0], truth[0], start)
+        masks, valid = (torch.stack(x) for x in zip(*(tracker.step(f) for f in frames[1:])))
         iou = frame_iou(masks, later)
         for k in start.nonzero().flatten().tolist():
             tallies[(*key, name, objects[k])].add(iou[:, k], valid[:, k], copy[:, k], grid[:, k], visible[:, k])
@@ -169,7 +170,8 @@ def measure(args, datasets: list[Path], configs: list[tuple[str, TrackerConfig]]
             for size, backbone in backbones.items():
                 batches = range(0, len(frames), args.batch_size)
                 features = torch.cat([backbone(frames[i : i + args.batch_size]).patches for i in batches])
-                measure_episode(truth, features, configs, objects, tallies, (size, task))
+                inputs = [FrameInput(image=image, patches=patches) for image, patches in zip(frames, features)]
+                measure_episode(truth, inputs, configs, objects, tallies, (size, task))
             bar.set_postfix(task=task, frames=len(frames))
             bar.update()
         renderer.close()

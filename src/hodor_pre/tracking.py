@@ -25,6 +25,8 @@ import torch.nn.functional as F
 
 from hodor_schemas import HodorError
 
+from .encoder import FrameInput
+
 
 @dataclass
 class TrackerConfig:
@@ -69,16 +71,17 @@ def _window(gh: int, gw: int, radius: int) -> torch.Tensor:
 class LabelPropagationTracker:
     """Carries K object masks through an episode, one frame at a time.
 
-    `reset(features, masks, valid)` on the first frame, then `step(features)` per frame. Features are one
-    frame's patch features (gh, gw, D); masks are at image resolution (K, H, W), which need not be a
-    multiple of the patch grid. Inputs are torch tensors; outputs live on the features' device.
+    `reset(frame, masks, valid)` on the first frame, then `step(frame)` per frame. Of a frame only its patch
+    features `frame.patches` (gh, gw, D) are read; masks are at image resolution (K, H, W), which need not be
+    a multiple of the patch grid. Masks are torch tensors; outputs live on the features' device.
     """
 
     def __init__(self, config: TrackerConfig | None = None):
         self.config = config or TrackerConfig()
 
-    def reset(self, features: torch.Tensor, masks: torch.Tensor, valid: torch.Tensor) -> None:
-        """Start an episode: first-frame features (gh, gw, D), masks (K, H, W) bool, valid (K,) bool."""
+    def reset(self, frame: FrameInput, masks: torch.Tensor, valid: torch.Tensor) -> None:
+        """Start an episode: the first frame, its masks (K, H, W) bool and valid (K,) bool."""
+        features = frame.patches  # (gh, gw, D)
         if masks.ndim != 3 or valid.shape != masks.shape[:1]:
             shapes = f"{tuple(masks.shape)}, {tuple(valid.shape)}"
             raise ValueError(f"expected masks (K, H, W) and valid (K,), got {shapes}")
@@ -109,8 +112,9 @@ class LabelPropagationTracker:
         self.recent.clear()
         self._set_reference(labels, valid)
 
-    def step(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Propagate the labels to a new frame (gh, gw, D): masks (K, H, W) bool and valid (K,) bool."""
+    def step(self, frame: FrameInput) -> tuple[torch.Tensor, torch.Tensor]:
+        """Propagate the labels to a new frame: masks (K, H, W) bool and valid (K,) bool."""
+        features = frame.patches  # (gh, gw, D)
         if tuple(features.shape[:2]) != self.grid:
             raise ValueError(f"expected a {self.grid} patch grid, got {tuple(features.shape[:2])}")
         cfg = self.config

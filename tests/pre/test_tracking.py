@@ -11,6 +11,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
+from hodor_pre.encoder import FrameInput
 from hodor_pre.tracking import LabelPropagationTracker, TrackerConfig, mask_iou
 from hodor_schemas import HodorError
 
@@ -49,7 +50,8 @@ def _texture(gen: torch.Generator, size: tuple[int, int], cells: int) -> torch.T
 
 
 def make_video(shapes: list[Shape], n_frames: int = 30, size=(112, 112), seed: int = 0):
-    """Patch features per frame (GRID, GRID, DIM) and true visible masks (K, H, W); later shapes on top."""
+    """Frames (image (H, W, 3), patch features (GRID, GRID, DIM)) and true visible masks (K, H, W); later
+    shapes on top. The image shows the first three feature channels."""
     gen = torch.Generator().manual_seed(seed)
     identity = torch.randn(len(shapes) + 1, DIM, generator=gen)  # (K + 1, DIM), background first
     background = _texture(gen, size, cells=8)
@@ -64,7 +66,8 @@ def make_video(shapes: list[Shape], n_frames: int = 30, size=(112, 112), seed: i
             pixel = torch.where(mask, torch.roll(textures[k - 1], (dy, dx), dims=(1, 2)), pixel)
         pixel = pixel + identity[ids].permute(2, 0, 1)
         patches = F.adaptive_avg_pool2d(pixel[None], (GRID, GRID))[0].permute(1, 2, 0)  # (GRID, GRID, DIM)
-        features.append(patches + NOISE * torch.randn(patches.shape, generator=gen))
+        image = (pixel[:3].permute(1, 2, 0).sigmoid() * 255).to(torch.uint8).numpy()  # (H, W, 3)
+        features.append(FrameInput(image=image, patches=patches + NOISE * torch.randn(patches.shape, generator=gen)))
         truth.append(ids[None] == torch.arange(1, len(shapes) + 1)[:, None, None])  # (K, H, W)
     return features, truth
 
@@ -163,7 +166,7 @@ def test_outputs_shapes_dtype_determinism_and_initially_invalid_objects():
     assert len(tracker.recent) == 2
 
     with pytest.raises(ValueError):
-        tracker.step(features[0][:8])  # another patch grid
+        tracker.step(FrameInput(image=features[0].image, patches=features[0].patches[:8]))  # another patch grid
     with pytest.raises(ValueError):
         tracker.correct(truth[0][:, :50], valid0)  # another image size
 
