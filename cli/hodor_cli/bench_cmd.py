@@ -20,6 +20,7 @@ def kitchen(
 ) -> None:
     """Record, precompute, train and evaluate HODOR and its ablations; write results.json, results.md, success_vs_demos.png."""
     from hodor_sim.bench import get_profile, run_bench
+    from hodor_sim.report import summary_lines
 
     from hodor_sim.layout import check_layout
 
@@ -28,6 +29,6 @@ def kitchen(
         chosen = replace(chosen, layout=check_layout(layout))
     results = run_bench(chosen, out, echo=typer.echo)
     typer.echo(f"wrote {out}/results.json, results.md and success_vs_demos.png")
-    for row in results["pooled"]:
-        typer.echo(f"{row['task']} {row['scene']:>22}  {row['representation']:<22} {row['rate']:.2f} "
-                   f"[{row['ci95'][0]:.2f}, {row['ci95'][1]:.2f}] ({row['successes']}/{row['trials']})")
+    typer.echo("final checkpoints, mean over demonstration counts [95 % bootstrap interval]:")
+    for line in summary_lines(results):
+        typer.echo(line)

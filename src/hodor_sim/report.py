@@ -253,6 +253,13 @@ def plot(results: dict, profile, path: Path) -> None:
     plt.close(fig)
 
 
+def summary_lines(results: dict) -> list[str]:
+    """One line per task, scene and representation: the final checkpoints' rate, the mean over demonstration
+    counts, with its bootstrap interval (what `hodor bench kitchen` prints when it is done)."""
+    return [f"{row['task']} {row['scene']:>22}  {row['representation']:<22} {row['rate']:.2f} "
+            f"[{row['ci95'][0]:.2f}, {row['ci95'][1]:.2f}]" for row in results["pooled"]]
+
+
 def write_report(profile, evals: list[dict], out: Path, timings: dict) -> dict:
     command = f"hodor bench kitchen --profile {profile.name} --out {out}"
     results = {**aggregate(profile, evals), "timings_s": timings, "command": command, "profile_settings": _profile_dict(profile)}

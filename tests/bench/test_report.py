@@ -11,7 +11,7 @@ from hodor_schemas import HodorError
 
 from hodor_sim.bench import Run
 from hodor_sim.evaluate import EpisodeResult, EvalResult
-from hodor_sim.report import aggregate, markdown, plot
+from hodor_sim.report import aggregate, markdown, plot, summary_lines
 
 STARTS = list(range(100_000, 100_010))
 HALF = [1] * 5 + [0] * 5
@@ -206,3 +206,13 @@ def test_markdown_and_plot_show_the_final_checkpoint_and_the_comparisons(tmp_pat
     assert "## hodor against its baselines" in text and "| slide cabinet | recolored | no-task-conditioning |" in text
     plot(results, prof, tmp_path / "plot.png")
     assert (tmp_path / "plot.png").stat().st_size > 0
+
+
+def test_summary_lines_print_each_pooled_rate_with_its_interval():
+    evals = [evaluation(rep, HALF, seed=s) for rep in ("hodor", "scene-only") for s in (0, 1)]
+    results = aggregate(profile(), evals)
+    lines = summary_lines(results)
+    assert len(lines) == len(results["pooled"]) == 2
+    hodor = next(line for line in lines if " hodor " in line)
+    pooled = next(p for p in results["pooled"] if p["representation"] == "hodor")
+    assert hodor.startswith("slide cabinet") and f"{pooled['rate']:.2f} [{pooled['ci95'][0]:.2f}, {pooled['ci95'][1]:.2f}]" in hodor
