@@ -1,4 +1,4 @@
-"""`hodor diagnose ...`: diagnostics of the encoder (how far distractors reach the slots)."""
+"""`hodor diagnose ...`: diagnostics of the encoder (how far distractors reach the slots, how well objects are tracked)."""
 
 import json
 from pathlib import Path
@@ -59,6 +59,50 @@ def invariance_cmd(
         if record["task"] != task:
             raise HodorError(f"{dataset} records task {record['task']!r}, not {task!r}")
     report = run_invariance(cfg, record, states, chosen, source=dataset or "expert")
+    typer.echo(format_report(report))
+    if out is not None:
+        out.write_text(json.dumps(asdict(report), indent=2))
+        typer.echo(f"report written to {out}")
+
+
+@diagnose_app.command("tracker")
+def tracker_cmd(
+    dataset: str = typer.Option(..., help="A hodor sim record recording (its stored states give the true masks)."),
+    tracker: str = typer.Option("propagate", help="Tracker by name: propagate (label propagation over the backbone's patch features)."),
+    objects: Optional[str] = typer.Option(None, help="Comma-separated kitchen objects, or all (default: the recording's task object)."),
+    setting: list[str] = typer.Option([], "--setting", help="A tracker setting NAME=VALUE, for example radius=6 (repeatable)."),
+    episodes: Optional[str] = typer.Option(None, help="Episodes like 0,2,5-7 (default: all)."),
+    frames: str = typer.Option("dataset", help="dataset (the recording's decoded video) or render (frames rendered from its states)."),
+    backbone: Optional[str] = PRECOMPUTE("backbone", default=None, extra_help="Default: the offline preset's (MobileNetV2)."),
+    input_size: Optional[int] = PRECOMPUTE("input_size", default=None, extra_help="Given here as one side: a square. Default: the offline preset's."),
+    device: str = typer.Option("auto", help="cpu, cuda, cuda:N, or auto."),
+    out: Optional[Path] = typer.Option(None, help="Also write the report as JSON here."),
+) -> None:
+    """Track each episode's objects from their true first-frame masks and score every tracked mask against the
+    simulator's: mean IoU, lost-frame rate, and the copied first mask as the reference."""
+    from dataclasses import asdict
+
+    from tqdm import tqdm
+
+    from hodor_sim.tracker_diagnosis import diagnose_tracker, format_report, parse_settings
+
+    names = [o.strip() for o in objects.split(",") if o.strip()] if objects else None
+    bars = []  # opened with the first tracked episode, so that an error before it is one line
+
+    def progress(n: int) -> None:
+        if not bars:
+            bars.append(tqdm(unit="episode", desc="track", dynamic_ncols=True))
+        bars[0].update(n)
+
+    try:
+        report = diagnose_tracker(
+            dataset, tracker, parse_settings(setting), names, backbone,
+            None if input_size is None else (input_size, input_size), frames, parse_episodes(episodes),
+            str(resolve_device(device)), progress=progress,
+        )
+    finally:
+        for bar in bars:
+            bar.close()
     typer.echo(format_report(report))
     if out is not None:
         out.write_text(json.dumps(asdict(report), indent=2))
