@@ -7,4 +7,5 @@
 - `policy`: HodorPolicy, the slot-token transformer, with `from_pretrained`, `reset` and `select_action`.
 - `train`: the training loop; `ema`: the moving average of its weights that checkpoints hold; `checkpoint`: the
   run folder and checkpoint files.
+- `distributed`: data-parallel training under torchrun (ranks, devices, DDP, the loop's collectives).
 """

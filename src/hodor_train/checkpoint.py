@@ -1,7 +1,8 @@
 """Checkpoint and run-folder files: where they live, how they are written, what resume reads back.
 
 ```
-RUN/config.json                 resolved run config: train, policy, cache provenance, episode split, command line
+RUN/config.json                 resolved run config: train, policy, cache provenance, episode split, command line,
+                                processes (torchrun's world size; 1 without it)
 RUN/metrics.jsonl               one JSON object per logged step; val_loss scores the checkpointed weights (the EMA
                                 when on), val_raw_loss the raw ones (EMA runs only), ema_decay the EMA's decay
 RUN/tb/                         TensorBoard event files

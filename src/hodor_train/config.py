@@ -198,6 +198,7 @@ class TrainConfig:
     steps: int = 10_000
     """Total optimisation steps. With --resume, a larger value extends the run."""
     batch_size: int = 64
+    """Frames per step; under torchrun the global batch, of which every process takes an equal slice."""
     lr: float = 3e-4
     """Peak learning rate of AdamW."""
     min_lr_ratio: float = 0.1
@@ -224,7 +225,7 @@ class TrainConfig:
     save_every: int = 1000
     """Steps between `checkpoints/step-N/`; the last step is always saved."""
     device: str = "auto"
-    """`auto` (CUDA when available), `cpu`, `cuda` or `cuda:N`."""
+    """`auto` (CUDA when available), `cpu`, `cuda` or `cuda:N`; under torchrun CUDA is cuda:LOCAL_RANK."""
     amp: bool = True
     """Mixed precision (bfloat16 autocast) on CUDA; ignored on the CPU."""
     load: str = "auto"

@@ -8,7 +8,9 @@ blocks, by a background thread one shuffle window ahead of training; both reads 
 another background thread, so neither reading nor gathering runs on the training step's critical path.
 
 Which frames make up the batch of step s is a pure function of (seed, s) (see BatchOrder), the same in both
-modes: a resumed run sees exactly the batches an uninterrupted one would.
+modes: a resumed run sees exactly the batches an uninterrupted one would. Under torchrun every process takes
+its slice of each of these batches (rank_rows), so the global batch of a step does not depend on the number
+of processes.
 
 The background threads use NumPy only: a torch op there would start a second OpenMP pool whose spinning
 threads take the cores from the training step (measured: 2.5x slower steps on two cores).
@@ -33,6 +35,7 @@ from hodor_schemas.slots import LEVEL_FIELDS, field_path
 from .batch import Batch
 from .cache_io import RowReader, contiguous_runs, default_workers
 from .config import PolicyConfig, TrainConfig
+from .distributed import Ranks
 
 
 def open_training_cache(path: str | Path) -> zarr.Group:
@@ -131,6 +134,25 @@ class BatchOrder:
             epoch += 1
 
 
+def rank_rows(windows: Iterable[np.ndarray], batch_size: int, ranks: Ranks) -> Iterator[np.ndarray]:
+    """The frames of this rank in each of `windows` (a frame stream starting at a batch boundary): its slice
+    [rank x b, (rank + 1) x b) of every global batch of `batch_size` frames, b = batch_size / world_size.
+
+    Cut into runs of b frames, the result is this rank's part of step s's global batch, for s = 0, 1, ...:
+    the ranks' parts of a step put side by side are the single-process batch of that step, frame for frame,
+    so a run on N processes trains on the same global batches as one process with the same seed (and the
+    loss curves agree up to the order of floating-point sums). A window yields only the rows of this rank,
+    so a streaming rank reads its share of the frames only.
+    """
+    share, offset = batch_size // ranks.world_size, 0
+    for window in windows:
+        slot = (offset + np.arange(len(window))) % batch_size // share  # (n,) the rank each frame goes to
+        offset = (offset + len(window)) % batch_size
+        mine = window[slot == ranks.rank]
+        if len(mine):
+            yield mine
+
+
 class Prefetcher:
     """Runs an iterable in a daemon thread, up to `depth` items ahead; `close()` stops it."""
 
@@ -185,10 +207,14 @@ class Prefetcher:
 
 
 class CacheData:
-    """The frames of a cache as the policy reads them, split by episode into training and validation."""
+    """The frames of a cache as the policy reads them, split by episode into training and validation.
 
-    def __init__(self, root: zarr.Group, policy: PolicyConfig, cfg: TrainConfig) -> None:
-        self.cfg = cfg
+    With `ranks` of a data-parallel run, the training and validation batches are this process's share
+    (rank_rows; every world_size-th validation batch).
+    """
+
+    def __init__(self, root: zarr.Group, policy: PolicyConfig, cfg: TrainConfig, ranks: Ranks = Ranks()) -> None:
+        self.cfg, self.ranks = cfg, ranks
         # (camera, SlotTree field) -> zarr path of every per-camera array the policy reads.
         self.paths = {
             (cam.key, name): field_path(cam.key, name)
@@ -206,13 +232,19 @@ class CacheData:
         self.train_rows, val_rows = rows_of(train_eps), rows_of(val_eps)
         self.val_rows = val_rows[np.unique(np.linspace(0, len(val_rows) - 1, cfg.val_frames).round().astype(int))] if len(val_rows) > cfg.val_frames else val_rows
         self.order = BatchOrder(self.train_rows, cfg.seed, cfg.block_frames, cfg.shuffle_blocks)
+        B = cfg.batch_size
+        # (rows of each validation batch of this rank): batches of B frames, dealt out to the ranks in turn.
+        self.own_val_batches = [self.val_rows[i:i + B] for i in range(0, len(self.val_rows), B)][ranks.rank::ranks.world_size]
 
+        # The processes of one machine each hold a copy in memory and share its cores.
         self.bytes = sum(root[p].nbytes for p in self.paths.values())
-        self.in_memory = cfg.load == "memory" or (cfg.load == "auto" and self.bytes < available_memory() // 2)
-        self.reader = RowReader(cfg.cache, default_workers() if cfg.read_workers < 0 else cfg.read_workers)
-        # In memory: every frame's slots. Streamed: only the validation frames' slots (val_slots).
+        self.in_memory = cfg.load == "memory" or (cfg.load == "auto" and self.bytes * ranks.local_world_size < available_memory() // 2)
+        workers = default_workers() // ranks.local_world_size if cfg.read_workers < 0 else cfg.read_workers
+        self.reader = RowReader(cfg.cache, workers)
+        # In memory: every frame's slots. Streamed: only the slots of this rank's validation frames (val_slots).
         self.memory = self.reader.read(self.paths, np.arange(len(self.action))) if self.in_memory else None
-        self.val_slots = None if self.in_memory else self.reader.read(self.paths, self.val_rows)
+        own_val = np.concatenate(self.own_val_batches) if self.own_val_batches else np.zeros(0, np.int64)
+        self.val_slots = None if self.in_memory else self.reader.read(self.paths, own_val)
         if self.in_memory:
             self.close()
 
@@ -263,8 +295,9 @@ class CacheData:
         return rows, lambda sl: {key: value[pos[sl]] for key, value in loaded.items()}
 
     def _batches(self, start_step: int) -> Iterator[Batch]:
-        B = self.cfg.batch_size
-        windows = Prefetcher(map(self._window, self.order.windows(start_step * B)), depth=1)
+        B = self.cfg.batch_size // self.ranks.world_size  # this rank's part of the global batch
+        own = rank_rows(self.order.windows(start_step * self.cfg.batch_size), self.cfg.batch_size, self.ranks)
+        windows = Prefetcher(map(self._window, own), depth=1)
         try:
             rows_parts, slot_parts, have = [], [], 0
             for rows, take in windows:
@@ -282,14 +315,15 @@ class CacheData:
             windows.close()
 
     def train_batches(self, start_step: int = 0, depth: int = 4) -> Prefetcher:
-        """Endless training batches from step `start_step` on, assembled `depth` ahead in a background thread."""
+        """Endless training batches (this rank's parts of the global ones) from step `start_step` on, assembled
+        `depth` ahead in a background thread."""
         return Prefetcher(self._batches(start_step), depth)
 
     def val_batches(self) -> Iterator[Batch]:
-        """The validation frames in order, in batches of batch_size."""
-        B = self.cfg.batch_size
-        for i in range(0, len(self.val_rows), B):
-            rows = self.val_rows[i:i + B]
-            slots = self._gather(rows) if self.in_memory else {k: v[i:i + B] for k, v in self.val_slots.items()}
+        """This rank's validation batches (of batch_size frames; all of them in one process), in order."""
+        start = 0
+        for rows in self.own_val_batches:
+            slots = self._gather(rows) if self.in_memory else {k: v[start:start + len(rows)] for k, v in self.val_slots.items()}
+            start += len(rows)
             yield self.make_batch(rows, slots)
 

@@ -1,6 +1,6 @@
 """The training loop of `hodor train`: run folder, seeding, AdamW with warm-up and cosine decay, the moving
 average of the weights (hodor_train.ema), logging, validation against the mean-action baseline, checkpoints, and
-exact resume.
+exact resume; data-parallel under torchrun (hodor_train.distributed).
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ import numpy as np
 import torch
 import zarr
 
-from hodor_schemas import EncoderRecord, HodorError, resolve_device, spec_from_cache, to_jsonable
+from hodor_schemas import EncoderRecord, HodorError, spec_from_cache, to_jsonable
 from hodor_schemas.files import replace_dir, write_json_atomic
 
 from .batch import batch_to
@@ -28,6 +28,8 @@ from .checkpoint import (CONFIG_NAME, MODEL_NAME, TRAINING_STATE, load_training_
                          training_weights)
 from .config import PolicyConfig, TrainConfig
 from .data import CacheData, normalization_stats, open_training_cache
+from .distributed import (Ranks, all_sum, barrier, check_batch_size, data_parallel, device_for, dropout_seed, process_group,
+                          ranks_from_env, run_on_main, share_of_targets)
 from .ema import EMA
 from .policy import HodorPolicy, masked_mse
 
@@ -124,11 +126,11 @@ def _prepare_run_folder(out: Path, resume: bool, overwrite: bool) -> None:
 
 
 @contextlib.contextmanager
-def _deferred_interrupt() -> Iterator[threading.Event]:
+def _deferred_interrupt(enabled: bool = True) -> Iterator[threading.Event]:
     """Turn the first Ctrl-C into a flag the loop checks between steps (so it can save a consistent
-    checkpoint); a second Ctrl-C interrupts at once."""
+    checkpoint); a second Ctrl-C interrupts at once. Not `enabled`: the flag is never set."""
     flag = threading.Event()
-    if threading.current_thread() is not threading.main_thread():
+    if not enabled or threading.current_thread() is not threading.main_thread():
         yield flag
         return
 
@@ -173,9 +175,10 @@ class _Progress:
 
 @torch.no_grad()
 def validate(models: dict[str, HodorPolicy], data: CacheData, device: torch.device,
-             amp: contextlib.AbstractContextManager) -> dict[str, float]:
+             amp: contextlib.AbstractContextManager, ranks: Ranks = Ranks()) -> dict[str, float]:
     """The validation loss of each of `models` (metric name -> policy, all with the same normalisation), in one
-    pass over the validation frames, and next to them the loss of always predicting the training mean action."""
+    pass over the validation frames, and next to them the loss of always predicting the training mean action.
+    Under torchrun each rank scores its validation batches and the sums are added up over the ranks."""
     if not len(data.val_rows):
         return {}
     modes = {name: policy.training for name, policy in models.items()}
@@ -197,6 +200,8 @@ def validate(models: dict[str, HodorPolicy], data: CacheData, device: torch.devi
         weight += n
     for name, policy in models.items():
         policy.train(modes[name])
+    *sums, baseline, weight = all_sum(ranks, [*totals.values(), baseline, weight], device)
+    totals = dict(zip(totals, sums))
     return {**{name: total / weight for name, total in totals.items()}, "val_mean_action_loss": baseline / weight}
 
 
@@ -235,26 +240,49 @@ def _truncate_metrics(out: Path, step: int) -> None:
         path.write_text("".join(r + "\n" for r in rows))
 
 
+def _check_resume(out: Path, cfg: TrainConfig, meta: dict[str, Any]) -> dict[str, Any]:
+    """The run config of the run in `out`, which --resume continues: refused for another cache or a run that
+    already reached cfg.steps."""
+    saved = json.loads((out / CONFIG_NAME).read_text())
+    if saved["cache"]["spec"] != meta["cache"]["spec"] or saved["encoder"]["config"] != meta["encoder"]["config"]:
+        raise HodorError(f"cache {cfg.cache} is not the cache run {out} was trained on: pass --cache {saved['cache']['path']}")
+    done = json.loads((out / "checkpoints" / "last" / CONFIG_NAME).read_text())["step"]
+    if done >= cfg.steps:
+        raise HodorError(f"run {out} already reached step {done}: pass a larger --steps to extend it")
+    return saved
+
+
 def train(cfg: TrainConfig, policy_cfg: PolicyConfig, *, resume: bool = False, overwrite: bool = False,
           progress: bool = True, command: list[str] | None = None, log: Any = print) -> Path:
     """Train (or, with resume, continue training) a policy; returns the run folder.
 
     On the CPU the same config gives the same weights, and a run resumed with the same total steps gives the
     weights of an uninterrupted one. `log` receives one-line status messages.
+
+    Launched by torchrun with several processes, this is data-parallel training (hodor_train.distributed): the
+    same global batches (cfg.batch_size frames, split over the processes), the same checkpoint files, written
+    by rank 0 alone, which also alone logs and shows progress.
     """
+    ranks = ranks_from_env()
+    check_batch_size(cfg.batch_size, ranks)
+    device = device_for(cfg.device, ranks)
+    with process_group(ranks, device):
+        return _train(cfg, policy_cfg, ranks, device, resume=resume, overwrite=overwrite, progress=progress and ranks.is_main,
+                      command=command, log=log if ranks.is_main else lambda message: None)
+
+
+def _train(cfg: TrainConfig, policy_cfg: PolicyConfig, ranks: Ranks, device: torch.device, *, resume: bool, overwrite: bool,
+           progress: bool, command: list[str] | None, log: Any) -> Path:
     out = Path(cfg.out)
     root = open_training_cache(cfg.cache)
-    _prepare_run_folder(out, resume, overwrite)
     meta = provenance(root, cfg.cache)
     last = out / "checkpoints" / "last"
-    if resume:
-        saved = json.loads((out / CONFIG_NAME).read_text())
-        if saved["cache"]["spec"] != meta["cache"]["spec"] or saved["encoder"]["config"] != meta["encoder"]["config"]:
-            raise HodorError(f"cache {cfg.cache} is not the cache run {out} was trained on: pass --cache {saved['cache']['path']}")
-        done = json.loads((last / CONFIG_NAME).read_text())["step"]
-        if done >= cfg.steps:
-            raise HodorError(f"run {out} already reached step {done}: pass a larger --steps to extend it")
-    device = resolve_device(cfg.device)
+
+    def prepare() -> dict[str, Any] | None:
+        _prepare_run_folder(out, resume, overwrite)
+        return _check_resume(out, cfg, meta) if resume else None
+
+    saved = run_on_main(ranks, prepare)  # the other ranks wait, and stop with rank 0's error
     amp = torch.autocast(device.type, dtype=torch.bfloat16, enabled=cfg.amp and device.type == "cuda")
 
     seed_everything(cfg.seed)
@@ -263,85 +291,109 @@ def train(cfg: TrainConfig, policy_cfg: PolicyConfig, *, resume: bool = False, o
     optimizer = make_optimizer(policy, cfg)
     if resume:
         load_weights(policy, training_weights(last))
+    model = data_parallel(policy, ranks, device)  # trains `policy`'s weights, synchronised over the ranks
     ema = EMA(policy, cfg.ema_power, cfg.ema_max_decay) if cfg.ema else None
     if ema and resume:
         load_weights(ema.model, last / MODEL_NAME)  # equal to the raw weights in a checkpoint older than the EMA
     evaluated = ema.model if ema else policy  # what checkpoints hold and val_loss scores
-    data = CacheData(root, policy_cfg, cfg)  # closed in the `finally` below
+    data = CacheData(root, policy_cfg, cfg, ranks)  # closed in the `finally` below
     log(f"cache {cfg.cache}: {len(data.train_episodes)} training and {len(data.val_episodes)} validation episodes, "
-        f"{data.bytes / 2**20:.0f} MiB of slots {'in memory' if data.in_memory else 'streamed'}; device {device}")
+        f"{data.bytes / 2**20:.0f} MiB of slots {'in memory' if data.in_memory else 'streamed'}; device {device}"
+        + (f", {ranks.world_size} processes of {cfg.batch_size // ranks.world_size} frames per batch" if ranks.parallel else ""))
 
     step, loss_sum, loss_count = 0, 0.0, 0
     episodes = root["episodes/index"][:]
     split = {"train": episodes[data.train_episodes].tolist(), "val": episodes[data.val_episodes].tolist()}
-    run_config = {"train": cfg.to_dict(), "policy": policy_cfg.to_dict(), **meta, "episodes": split, "command": command}
+    run_config = {"train": cfg.to_dict(), "policy": policy_cfg.to_dict(), **meta, "episodes": split, "command": command,
+                  "processes": ranks.world_size}
     if resume:
         step, loop = load_training_state(last / TRAINING_STATE, optimizer)
-        loss_sum, loss_count = loop["loss_sum"], loop["loss_count"]
-        _truncate_metrics(out, step)
-        run_config["resumed"] = [*saved.get("resumed", []), {"from_step": step, "steps": cfg.steps, "command": command}]
-        run_config["command"] = saved.get("command")
+        # The saved loss sum is the global one: rank 0 carries it on, the others start from nothing.
+        loss_sum, loss_count = loop["loss_sum"] if ranks.is_main else 0.0, loop["loss_count"]
         log(f"resuming {out} at step {step} of {cfg.steps}")
-    write_json_atomic(out / CONFIG_NAME, run_config)
+    writer = None
+    if ranks.is_main:
+        if resume:
+            _truncate_metrics(out, step)
+            run_config["resumed"] = [*saved.get("resumed", []), {"from_step": step, "steps": cfg.steps, "command": command,
+                                                                  "processes": ranks.world_size}]
+            run_config["command"], run_config["processes"] = saved.get("command"), saved.get("processes", 1)
+        write_json_atomic(out / CONFIG_NAME, run_config)
+        if not meta["for_results"]:
+            (out / "NOT_A_RESULT.txt").write_text(meta["not_a_result"] + "\n")
+        from torch.utils.tensorboard import SummaryWriter
+
+        writer = SummaryWriter(str(out / "tb"), purge_step=step + 1 if resume else None)
     if not meta["for_results"]:
-        (out / "NOT_A_RESULT.txt").write_text(meta["not_a_result"] + "\n")
         log(f"warning: this run is not a result: {meta['not_a_result']}")
     metadata = {**meta, "train": cfg.to_dict()}
 
-    from torch.utils.tensorboard import SummaryWriter
-
-    writer = SummaryWriter(str(out / "tb"), purge_step=step + 1 if resume else None)
     previous_determinism = (torch.are_deterministic_algorithms_enabled(), torch.is_deterministic_algorithms_warn_only_enabled())
     if device.type == "cpu":  # cheap on the CPU; on CUDA it would need a cuBLAS workspace setting and cost speed
         torch.use_deterministic_algorithms(True, warn_only=True)
     # The loss since the last metrics row is summed on the device (no sync per step) and saved with checkpoints.
+    # Under torchrun each rank sums its share of every step's global loss; rows and checkpoints take the total.
     loss_sum = torch.tensor(loss_sum, device=device, dtype=torch.float64)
     window_start, window_steps = time.perf_counter(), 0
+    # Ctrl-C is deferred to the end of the step in one process only: torchrun stops its processes itself (with
+    # SIGTERM), and ranks that stopped at different steps would wait for each other's gradients forever.
     try:
-        with data.train_batches(step) as batches, _Progress(progress, cfg.steps, step) as bar, _deferred_interrupt() as interrupted:
+        with (data.train_batches(step) as batches, _Progress(progress, cfg.steps, step) as bar,
+              _deferred_interrupt(enabled=not ranks.parallel) as interrupted):
             while step < cfg.steps:
                 batch = batch_to(next(batches), device)
                 lr = lr_at(step + 1, cfg)
                 for group in optimizer.param_groups:
                     group["lr"] = lr
+                if ranks.parallel:
+                    torch.manual_seed(dropout_seed(cfg.seed, ranks, step + 1))
                 with amp:
-                    loss, info = policy(batch)
+                    loss, info = model(batch)
+                share = share_of_targets(ranks, batch["action_is_pad"])
                 optimizer.zero_grad(set_to_none=True)
-                loss.backward()
+                (loss * share * ranks.world_size if ranks.parallel else loss).backward()
                 grad_norm = torch.nn.utils.clip_grad_norm_(policy.parameters(), cfg.grad_clip if cfg.grad_clip else math.inf)
                 optimizer.step()
                 step += 1
                 if ema:
                     ema.update(policy, step)
-                loss_sum += info["loss"]
+                loss_sum += info["loss"] * share
                 loss_count += 1
                 window_steps += 1
 
                 is_val = step % cfg.val_every == 0 or step == cfg.steps
+                is_save = step % cfg.save_every == 0 or step == cfg.steps or interrupted.is_set()
                 row = None
                 if step == 1 or step % cfg.log_every == 0 or is_val:
                     elapsed = time.perf_counter() - window_start
-                    row = {"step": step, "loss": float(loss_sum) / loss_count, "lr": lr, "grad_norm": float(grad_norm),
-                           "steps_per_s": window_steps / max(elapsed, 1e-9)}
+                    row = {"step": step, "loss": all_sum(ranks, [float(loss_sum)], device)[0] / loss_count, "lr": lr,
+                           "grad_norm": float(grad_norm), "steps_per_s": window_steps / max(elapsed, 1e-9)}
                     if ema:
                         row["ema_decay"] = ema.decay(step)
                     if is_val:
-                        row.update(validate({"val_loss": evaluated, **({"val_raw_loss": policy} if ema else {})}, data, device, amp))
-                    _write_row(out, writer, row)
+                        row.update(validate({"val_loss": evaluated, **({"val_raw_loss": policy} if ema else {})}, data, device, amp, ranks))
+                    if writer:
+                        _write_row(out, writer, row)
                     loss_sum.zero_()
                     loss_count, window_start, window_steps = 0, time.perf_counter(), 0
+                elif is_save and ranks.parallel:  # the checkpoint carries the total over ranks of the unlogged loss
+                    total = all_sum(ranks, [float(loss_sum)], device)[0]
+                    loss_sum.fill_(total if ranks.is_main else 0.0)
                 bar.update(step, row)
-                if step % cfg.save_every == 0 or step == cfg.steps or interrupted.is_set():
+                if is_save and ranks.is_main:
                     _save(out, step, evaluated, policy if ema else None, optimizer, metadata,
                           {"loss_sum": float(loss_sum), "loss_count": loss_count}, keep_step=step % cfg.save_every == 0 or step == cfg.steps)
                 if interrupted.is_set():
                     log(f"interrupted at step {step}: continue with `hodor train --out {out} --resume`")
                     raise KeyboardInterrupt
     finally:
-        writer.close()
+        if writer:
+            writer.close()
         data.close()
         torch.use_deterministic_algorithms(previous_determinism[0], warn_only=previous_determinism[1])
-    final = json.loads((out / "metrics.jsonl").read_text().splitlines()[-1])
-    summary = ", ".join(f"{k} {final[k]:.4f}" for k in ("loss", "val_loss", "val_raw_loss", "val_mean_action_loss") if k in final)
-    log(f"step {step}: {summary}; checkpoint {last}")
+    barrier(ranks)  # so that on every rank, the run's files are complete when train returns
+    if ranks.is_main:
+        final = json.loads((out / "metrics.jsonl").read_text().splitlines()[-1])
+        summary = ", ".join(f"{k} {final[k]:.4f}" for k in ("loss", "val_loss", "val_raw_loss", "val_mean_action_loss") if k in final)
+        log(f"step {step}: {summary}; checkpoint {last}")
     return out
