@@ -9,7 +9,8 @@ makes the tracker a name and settings describe (`PrecomputeConfig.tracker`):
 - `propagate`: label propagation over the backbone's patch features (tracking.py), no weights of its own; a
   lost object stays lost until a correction hands it back.
 - `sam2`: SAM 2's video predictor (transformers' `Sam2VideoModel`, streamed one frame at a time, as
-  Grounded-SAM-2 tracks detections). The paper tracks with XMem; SAM 2 is its memory-attention successor.
+  Grounded-SAM-2 tracks detections). The paper tracks with XMem, like SAM 2 a memory-based video object
+  segmenter.
 
 How SAM 2 is used here, and why:
 - Its prompts are the first frame's masks (SAM's, from the detector's boxes), not boxes: a mask prompt is SAM 2's
