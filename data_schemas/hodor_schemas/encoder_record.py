@@ -56,8 +56,11 @@ class EncoderRecord:
         return tuple(size) if isinstance(size, list | tuple) else None
 
     @property
-    def tracker(self) -> dict[str, Any] | None:
-        return self.config.get("tracker")
+    def tracker(self) -> str:
+        """The tracker that carried the object masks: `propagate` or `sam2`. Records written before the tracker was a
+        choice hold label propagation's settings under `tracker`."""
+        tracker = self.config.get("tracker")
+        return tracker if isinstance(tracker, str) else "propagate"
 
     def to_dict(self) -> dict[str, Any]:
         return to_jsonable(self)
