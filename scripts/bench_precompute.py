@@ -29,7 +29,7 @@ def build_pipeline(device: str, points_per_side: int, batch_size: int):
     from hodor_pre.parts import PartRules
     from hodor_pre.segmentation import AutoMaskConfig, FrameSegmenter
     from hodor_pre.sources import SamTrackSource
-    from hodor_pre.tracking import TrackerConfig
+    from hodor_pre.tracking import LabelPropagationTracker
 
     torch.manual_seed(0)
     random = Provenance(id="random-init")
@@ -45,7 +45,7 @@ def build_pipeline(device: str, points_per_side: int, batch_size: int):
     timer = StageTimer()
     entities = ["red block", "blue bowl"]
     auto = AutoMaskConfig(points_per_side=points_per_side, pred_iou_thresh=0.0, stability_score_thresh=0.0)
-    source = SamTrackSource(FrameSegmenter(sam, auto), TrackerConfig(), entities, detector, timer=timer)
+    source = SamTrackSource(FrameSegmenter(sam, auto), LabelPropagationTracker(), entities, detector, timer=timer)
     encoder = SlotTreeEncoder(backbone, source, len(entities), PartRules(), (112, 112), timer=timer)
     return encoder, timer, entities
 

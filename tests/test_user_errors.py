@@ -32,8 +32,10 @@ def user_error(result, *needles) -> str:
         ("--max-parts", "-1", "--max-parts -1"),
         ("--part-inside", "1.5", "--part-inside 1.5"),
         ("--points-per-side", "0", "--points-per-side 0"),
+        ("--points-per-object", "-1", "--points-per-object -1"),
         ("--input-size", "0", "--input-size 0"),
         ("--mask-size", "0", "--mask-size 0"),
+        ("--tracker", "xmem", "--tracker must be one of propagate, sam2, not 'xmem'"),
     ],
 )
 def test_bad_precompute_option_is_a_one_line_user_error(cli, toy_dataset, tmp_path, option, value, needle):
@@ -48,6 +50,7 @@ def test_unreadable_model_files_are_user_errors(cli, toy_dataset, tmp_path):
     run = ("precompute", "--dataset", toy_dataset, "--out", tmp_path / "c.zarr")
     user_error(cli(*run, *PRECOMPUTE, "--sam", sam), "SAM checkpoint", "official segment-anything checkpoint")
     user_error(cli(*run, "--preset", "tiny-random", "--entity-model", tmp_path / "no-model"), "cannot load entity model")
+    user_error(cli(*run, *PRECOMPUTE, "--tracker", "sam2", "--sam2-model", tmp_path / "no-model"), "cannot load SAM 2 video model")
     user_error(cli(*run, *PRECOMPUTE, "--boxes", tmp_path), "cannot be read", "--boxes")
     (tmp_path / "boxes.json").write_text("[1, 2]")
     user_error(cli(*run, *PRECOMPUTE, "--boxes", tmp_path / "boxes.json"), "must map episode -> camera -> entity")

@@ -2,9 +2,12 @@
 
 Presets:
 - `paper` (default): the paper's models, DINOv2 ViT-B/14, Grounding DINO tiny, SAM ViT-B, by hub id or
-  official checkpoint, with segment-anything's automatic-mask defaults.
+  official checkpoint, with segment-anything's automatic-mask defaults, its grid laid over each object's box
+  rather than the whole frame (segmentation.py says why). Masks are tracked by SAM 2 (base+) where the paper
+  used XMem, like SAM 2 a memory-based video object segmenter.
 - `tiny-random`: small randomly initialised models of the same classes, built from configs; for smoke
-  tests and plumbing only. Caches made with it are stamped `for_results: false`.
+  tests and plumbing only. Caches made with it are stamped `for_results: false`. It tracks by label
+  propagation, which keeps the smoke runs and tests built on it fast; `--tracker sam2` tracks with a tiny SAM 2.
 - `offline`: for datasets recorded by `hodor sim record`: exact object and part masks from the simulator's
   segmentation rendering, features from MobileNetV2 with ImageNet weights (the one real pretrained backbone
   that installs offline), at 448 px input so that its stride-16 grid puts 8 x 8-pixel cells on a 224 px
@@ -29,6 +32,7 @@ from .detection import TINY_OWLV2
 from .models import DINOV2_BASE, GROUNDING_DINO_TINY, MOBILENET_V2, TINY
 from .parts import PartRules
 from .segmentation import AutoMaskConfig
+from .trackers import SAM2_BASE_PLUS, TRACKERS
 from .tracking import TrackerConfig
 
 
@@ -67,9 +71,18 @@ class PrecomputeConfig:
     """`vit_b` / `vit_l` / `vit_h` (official checkpoint, looked up in $HODOR_MODEL_DIR) or a checkpoint path."""
     auto_masks: AutoMaskConfig = field(default_factory=AutoMaskConfig)
     parts: PartRules = field(default_factory=PartRules)
-    tracker: TrackerConfig = field(default_factory=TrackerConfig)
+    tracker: str = "propagate"
+    """How object masks are carried from the first frame through the episode: `propagate` (label propagation over the
+    backbone's patch features, no weights of its own) or `sam2` (SAM 2's video predictor; the paper preset's)."""
+    propagation: TrackerConfig = field(default_factory=TrackerConfig)
+    """Label propagation's settings (`tracker = propagate`). Records written before the tracker was a choice hold
+    them under `tracker`."""
+    sam2_model: str = SAM2_BASE_PLUS
+    """SAM 2 video checkpoint (`tracker = sam2`): hub id (facebook/sam2.1-hiera-tiny, -small, -base-plus, -large) or
+    local directory, or `tiny-random`."""
     redetect_every: int = 0
-    """Re-run the detector every k frames and replace tracked masks with its detections (0: never)."""
+    """Re-run the detector every k frames and replace tracked masks with its detections (0: never); SAM 2 takes
+    them as new prompts on their frame."""
     objects: str | None = None
     """None: entities from each episode's task text; `all`: every object SAM proposes on the first frame
     (no task conditioning); otherwise a comma-separated list of entity names."""
@@ -113,6 +126,8 @@ class PrecomputeConfig:
             raise HodorError(f"frames must be 'dataset' or 'render', not {self.frames!r}")
         if self.precision not in PRECISIONS:
             raise HodorError(f"--precision must be one of {', '.join(PRECISIONS)}, not {self.precision!r}")
+        if self.tracker not in TRACKERS:
+            raise HodorError(f"--tracker must be one of {', '.join(TRACKERS)}, not {self.tracker!r}")
         if self.slot_features not in SLOT_FEATURES:
             raise HodorError(f"--slot-features must be one of {', '.join(SLOT_FEATURES)}, not {self.slot_features!r}")
         if self.batch_size < 1:
@@ -135,6 +150,8 @@ class PrecomputeConfig:
     def for_results(self) -> bool:
         """False when any model that shapes the cache is randomly initialised."""
         used = {self.backbone} | ({self.detector, self.sam} if self.masks == "sam" else set())
+        if self.masks == "sam" and self.tracker == "sam2":
+            used.add(self.sam2_model)
         return not used & {TINY, TINY_OWLV2}
 
     @property
@@ -153,11 +170,17 @@ class PrecomputeConfig:
     @classmethod
     def from_dict(cls, values: dict) -> "PrecomputeConfig":
         """Rebuild the config a cache or checkpoint recorded (`to_dict`'s inverse)."""
-        nested = {"auto_masks": AutoMaskConfig, "parts": PartRules, "tracker": TrackerConfig}
+        nested = {"auto_masks": AutoMaskConfig, "parts": PartRules, "propagation": TrackerConfig}
         tuples = ("input_size", "mask_size", "crop_size")
         if "precision" not in values:
             # Written before precision was a setting: the models then ran in bfloat16 exactly when on CUDA.
             values = {**values, "precision": "bfloat16" if str(values.get("device", "cpu")).startswith("cuda") else "float32"}
+        if "auto_masks" in values and "points_per_object" not in values["auto_masks"]:
+            # Written before part candidates could be prompted inside the objects: from the whole frame's grid.
+            values = {**values, "auto_masks": {**values["auto_masks"], "points_per_object": 0}}
+        if isinstance(values.get("tracker"), dict):
+            # Written before the tracker was a choice: `tracker` held the settings of label propagation, then the only one.
+            values = {**values, "tracker": "propagate", "propagation": values["tracker"]}
         return cls(**{
             k: nested[k](**v) if k in nested else tuple(v) if k in tuples and isinstance(v, list) else v
             for k, v in values.items()
@@ -170,15 +193,16 @@ def fingerprint_of(identity: dict) -> str:
 
 
 PRESETS: dict[str, dict] = {
-    "paper": {},
+    "paper": {"tracker": "sam2"},
     "tiny-random": {
         "backbone": TINY,
         "detector": TINY,
         "sam": TINY,
         # Random SAM weights predict low IoU everywhere; without these filters they still propose masks,
-        # so the part machinery runs end to end. Four points per side keep a smoke run fast.
-        "auto_masks": AutoMaskConfig(points_per_side=4, pred_iou_thresh=0.0, stability_score_thresh=0.0),
+        # so the part machinery runs end to end. Four points per side (of the frame, of each object) keep a smoke run fast.
+        "auto_masks": AutoMaskConfig(points_per_side=4, points_per_object=4, pred_iou_thresh=0.0, stability_score_thresh=0.0),
         "box_threshold": 0.0,
+        "sam2_model": TINY,
     },
     "offline": {
         "masks": "simulator", "frames": "render", "backbone": MOBILENET_V2, "input_size": (448, 448),

@@ -1,10 +1,10 @@
 """`SlotTreeEncoder`: frames in, HODOR slot trees out, the same way offline (precompute) and online (eval).
 
 Per frame: the backbone gives a scene feature and a patch grid; an object source gives one mask per
-entity (detected and segmented on the first frame, then tracked); part candidates (SAM's automatic masks)
-are assigned to objects by the part rules; every mask is turned into a slot by pooling the patch grid
-over it (or, with `slot_features = "masked-crop"`, not in the paper, by encoding its own masked crop: crops.py)
-and taking its tightest box.
+entity (detected and segmented on the first frame, then tracked); part candidates (SAM's automatic masks,
+prompted inside the objects' boxes) are assigned to objects by the part rules; every mask is turned into a
+slot by pooling the patch grid over it (or, with `slot_features = "masked-crop"`, not in the paper, by
+encoding its own masked crop: crops.py) and taking its tightest box.
 
 Online use is `reset(first_frame, task)` then `step(frame)` per frame; `encode_episode` does the same for
 a whole episode with the backbone and the SAM image encoder batched over frames, so the slots agree with
@@ -62,8 +62,9 @@ class ObjectSource(Protocol):
     def follow(self, frame: FrameInput) -> tuple[torch.Tensor, torch.Tensor]:
         """Every later frame, in order."""
 
-    def part_candidates(self, frame: FrameInput) -> torch.Tensor:
-        """(N, H, W) bool masks from which the parts of this frame's objects are chosen."""
+    def part_candidates(self, frame: FrameInput, object_masks: torch.Tensor, object_valid: torch.Tensor) -> torch.Tensor:
+        """(N, H, W) bool masks from which the parts of this frame's objects are chosen; called after `start` or
+        `follow` with what it returned, the objects' (K, H, W) bool masks and (K,) bool validity."""
 
 
 class StageTimer:
@@ -155,7 +156,7 @@ class SlotTreeEncoder:
                 self._started = True
             else:
                 obj_masks, obj_valid = self.source.follow(inp)
-            candidates = self.source.part_candidates(inp)
+            candidates = self.source.part_candidates(inp, obj_masks, obj_valid)
             with self.timer("assign_parts"):
                 part = assign_parts(obj_masks, obj_valid, candidates, self.parts)
             with self.timer("pool"):

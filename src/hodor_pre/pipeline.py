@@ -18,6 +18,7 @@ from .replay import Replay
 from .segmentation import FrameSegmenter, load_sam
 from .sim_source import SimulatorSource
 from .sources import SamTrackSource
+from .trackers import build_tracker
 
 
 @dataclass
@@ -72,7 +73,13 @@ class Pipeline:
             detector = load_detector(cfg.detector, cfg.device, cfg.box_threshold, seed=cfg.seed + 2)
             # The threshold applied, which with box_threshold None is the detector's own default.
             self.models["detector"] = {**detector.provenance.as_dict(), "box_threshold": detector.box_threshold}
+        tracker, provenance = build_tracker(
+            cfg.tracker, cfg.device, propagation=cfg.propagation, sam2_model=cfg.sam2_model, precision=cfg.precision,
+            seed=cfg.seed + 3,
+        )
+        if provenance is not None:
+            self.models["tracker"] = provenance.as_dict()
         return SamTrackSource(
-            FrameSegmenter(sam, cfg.auto_masks, cfg.precision), cfg.tracker, plan.entities, detector,
+            FrameSegmenter(sam, cfg.auto_masks, cfg.precision), tracker, plan.entities, detector,
             propose=propose, redetect_every=cfg.redetect_every, proposal_inside=cfg.parts.inside, timer=self.timer,
         )

@@ -42,5 +42,5 @@ class SimulatorSource:
         self._parts = torch.from_numpy(parts)
         return objects, objects.flatten(1).any(1)
 
-    def part_candidates(self, frame: FrameInput) -> torch.Tensor:
-        return self._parts
+    def part_candidates(self, frame: FrameInput, object_masks: torch.Tensor, object_valid: torch.Tensor) -> torch.Tensor:
+        return self._parts  # the simulator's parts of this frame's objects, whatever their masks

@@ -6,9 +6,10 @@ First frame, one of three ways:
 - proposed (`--objects all`, no task conditioning): SAM's automatic masks, largest first, each kept only
   if at most `inside` of it lies within objects already kept (so a part does not become an object), up
   to K.
-Later frames: label propagation over the backbone's patch features; with `redetect_every = k`, the
-detector runs again every k frames and a detection replaces the entity's tracked mask (the paper's
-suggested robustification against drift). A lost object is an invalid slot.
+Later frames: the tracker (trackers.py: label propagation over the backbone's patch features, or SAM 2); with
+`redetect_every = k`, the detector runs again every k frames and a detection replaces the entity's tracked mask
+(the paper's suggested robustification against drift), handed to the tracker as a correction. A lost object is
+an invalid slot.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ import torch
 from .detection import Detector
 from .encoder import EpisodeStart, FrameInput, StageTimer
 from .segmentation import FrameEmbeddings, FrameSegmenter
-from .tracking import LabelPropagationTracker, TrackerConfig
+from .trackers import Tracker
 
 
 def largest_disjoint(candidates: torch.Tensor, k: int, inside: float) -> torch.Tensor:
@@ -45,7 +46,7 @@ class SamTrackSource:
     def __init__(
         self,
         segmenter: FrameSegmenter,
-        tracker: TrackerConfig,
+        tracker: Tracker,
         entities: list[str],
         detector: Detector | None,
         propose: bool = False,
@@ -56,7 +57,7 @@ class SamTrackSource:
         if not propose and detector is None and redetect_every:
             raise ValueError("re-detection needs a detector")
         self.segmenter = segmenter
-        self.tracker_config = tracker
+        self.tracker = tracker
         self.entities = entities
         self.detector = detector
         self.propose = propose
@@ -81,7 +82,10 @@ class SamTrackSource:
         self._t = 0
         k = len(self.entities)
         if self.propose:
-            candidates = self.part_candidates(frame)
+            with self.timer("sam_auto"):
+                candidates, _ = self.segmenter.automatic_masks()  # the whole frame's grid: no objects to sample in yet
+            if not self.segmenter.auto.points_per_object:
+                self._auto = candidates  # the whole frame's masks are this frame's part candidates too
             chosen = largest_disjoint(candidates, k, self.proposal_inside)
             masks = torch.zeros((k, *candidates.shape[1:]), dtype=torch.bool)
             masks[: len(chosen)] = candidates[chosen]
@@ -93,15 +97,14 @@ class SamTrackSource:
         self.missing = [name for name, a, v in zip(self.entities, episode.active, valid.tolist()) if a and not v]
         self._active = torch.as_tensor(episode.active, dtype=torch.bool)
         with self.timer("track"):
-            self.tracker = LabelPropagationTracker(self.tracker_config)
-            self.tracker.reset(frame.patches, masks, valid)
+            self.tracker.reset(frame, masks, valid)
         return masks, valid
 
     def follow(self, frame: FrameInput):
         self._next_frame()
         self._t += 1
         with self.timer("track"):
-            masks, valid = self.tracker.step(frame.patches)
+            masks, valid = self.tracker.step(frame)
         if self.redetect_every and self._t % self.redetect_every == 0:
             det_masks, det_valid = self._segment_boxes(self._detect(frame.image, self._active.numpy()), self._active.numpy())
             masks = torch.where(det_valid[:, None, None], det_masks, masks)
@@ -110,10 +113,10 @@ class SamTrackSource:
                 self.tracker.correct(masks, valid)
         return masks, valid
 
-    def part_candidates(self, frame: FrameInput) -> torch.Tensor:
+    def part_candidates(self, frame: FrameInput, object_masks: torch.Tensor, object_valid: torch.Tensor) -> torch.Tensor:
         if self._auto is None:
             with self.timer("sam_auto"):
-                self._auto, _ = self.segmenter.automatic_masks()
+                self._auto, _ = self.segmenter.part_masks(object_masks, object_valid)
         return self._auto
 
     # -- helpers --------------------------------------------------------------------------------------

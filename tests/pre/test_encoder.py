@@ -10,7 +10,7 @@ from hodor_pre.parts import PartRules
 from hodor_pre.segmentation import AutoMaskConfig, FrameSegmenter, load_sam
 from hodor_pre.sources import SamTrackSource
 from hodor_pre.toy_dataset import draw_scene
-from hodor_pre.tracking import TrackerConfig
+from hodor_pre.tracking import LabelPropagationTracker
 
 ENTITIES = ["red block", "blue bowl"]
 
@@ -21,7 +21,7 @@ def _encoder(store_dense=False, slot_features="pooled"):
     detector = load_detector("tiny-random", "cpu", box_threshold=0.0, seed=2)
     source = SamTrackSource(
         FrameSegmenter(sam, AutoMaskConfig(points_per_side=4, pred_iou_thresh=0, stability_score_thresh=0)),
-        TrackerConfig(), ENTITIES, detector,
+        LabelPropagationTracker(), ENTITIES, detector,
     )
     return SlotTreeEncoder(
         backbone, source, len(ENTITIES), PartRules(max_parts=3), (32, 32), store_dense=store_dense, slot_features=slot_features

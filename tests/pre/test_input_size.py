@@ -17,7 +17,7 @@ from hodor_pre.precompute import _camera_spec
 from hodor_pre.segmentation import AutoMaskConfig, FrameSegmenter, load_sam
 from hodor_pre.sources import SamTrackSource
 from hodor_pre.toy_dataset import draw_scene
-from hodor_pre.tracking import TrackerConfig
+from hodor_pre.tracking import LabelPropagationTracker
 from hodor_schemas import CacheSpec, EncoderRecord
 
 CAM = "observation.images.top"
@@ -85,7 +85,7 @@ def test_encoder_on_non_square_frames():
     backbone = load_backbone("tiny-random", "cpu", 28, seed=0)
     source = SamTrackSource(
         FrameSegmenter(load_sam("tiny-random", "cpu", seed=1)[0], AutoMaskConfig(points_per_side=4, pred_iou_thresh=0, stability_score_thresh=0)),
-        TrackerConfig(), ["red block"], load_detector("tiny-random", "cpu", box_threshold=0.0, seed=2),
+        LabelPropagationTracker(), ["red block"], load_detector("tiny-random", "cpu", box_threshold=0.0, seed=2),
     )
     encoder = SlotTreeEncoder(backbone, source, 1, PartRules(max_parts=2), (16, 32), store_dense=True)
     frames = np.stack([draw_scene(96, np.array([0.3 + 0.1 * t, 0.5]), np.array([0.7, 0.5]), (220, 40, 40), 1.0)[24:72] for t in range(3)])
