@@ -29,7 +29,7 @@ def train(
     steps: int = TRAIN("steps", extra_help=(
         "The cosine decay is stretched to the new total (the rate goes up to the longer schedule's value at the current "
         "step) and warm-up is not repeated.")),
-    batch_size: int = TRAIN("batch_size", help="Frames per batch; under torchrun the global batch, split evenly over the processes."),
+    batch_size: int = TRAIN("batch_size"),
     lr: float = TRAIN("lr"),
     min_lr_ratio: float = TRAIN("min_lr_ratio"),
     warmup_steps: int = TRAIN("warmup_steps"),
