@@ -17,7 +17,7 @@ import numpy as np
 import torch
 
 
-def build_pipeline(device: str, points_per_side: int, batch_size: int):
+def build_pipeline(device: str, points_per_side: int, points_per_object: int, batch_size: int):
     from segment_anything import sam_model_registry
     from transformers import Dinov2Config, Dinov2Model, GroundingDinoConfig, GroundingDinoForObjectDetection
     from transformers import GroundingDinoImageProcessor, GroundingDinoProcessor
@@ -44,7 +44,8 @@ def build_pipeline(device: str, points_per_side: int, batch_size: int):
     )
     timer = StageTimer()
     entities = ["red block", "blue bowl"]
-    auto = AutoMaskConfig(points_per_side=points_per_side, pred_iou_thresh=0.0, stability_score_thresh=0.0)
+    auto = AutoMaskConfig(points_per_side=points_per_side, points_per_object=points_per_object, pred_iou_thresh=0.0,
+                          stability_score_thresh=0.0)
     source = SamTrackSource(FrameSegmenter(sam, auto), LabelPropagationTracker(), entities, detector, timer=timer)
     encoder = SlotTreeEncoder(backbone, source, len(entities), PartRules(), (112, 112), timer=timer)
     return encoder, timer, entities
@@ -55,7 +56,8 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=4)
     parser.add_argument("--size", type=int, default=224, help="square frame size")
     parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
-    parser.add_argument("--points-per-side", type=int, default=32)
+    parser.add_argument("--points-per-side", type=int, default=32, help="the whole frame's grid, which gives the part prompts with --points-per-object 0")
+    parser.add_argument("--points-per-object", type=int, default=8, help="part prompts per side of each object's box (0: the whole frame's grid)")
     parser.add_argument("--batch-size", type=int, default=4)
     parser.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
     parser.add_argument("--json", action="store_true")
@@ -66,7 +68,7 @@ def main() -> None:
     from hodor_pre.encoder import EpisodeStart
     from hodor_pre.toy_dataset import draw_scene
 
-    encoder, timer, entities = build_pipeline(args.device, args.points_per_side, args.batch_size)
+    encoder, timer, entities = build_pipeline(args.device, args.points_per_side, args.points_per_object, args.batch_size)
     frames = np.stack([
         draw_scene(args.size, np.array([0.3 + 0.4 * t / max(1, args.frames - 1), 0.4]), np.array([0.7, 0.7]), (220, 40, 40), 1.0)
         for t in range(args.frames)
@@ -80,6 +82,7 @@ def main() -> None:
     per_frame = {k: 1000 * v / args.frames for k, v in sorted(stages.items(), key=lambda kv: -kv[1])}
     report = {
         "device": args.device, "frames": args.frames, "frame_size": args.size, "points_per_side": args.points_per_side,
+        "points_per_object": args.points_per_object,
         "threads": torch.get_num_threads(), "ms_per_frame": per_frame, "wall_ms_per_frame": 1000 * wall / args.frames,
         "overhead": wall / model,
     }
@@ -87,7 +90,8 @@ def main() -> None:
         print(json.dumps(report, indent=2))
         return
     print(f"{args.frames} frames of {args.size}x{args.size} on {args.device} ({report['threads']} threads), "
-          f"{args.points_per_side}x{args.points_per_side} SAM points")
+          + (f"SAM part prompts {args.points_per_object}x{args.points_per_object} per object box" if args.points_per_object
+             else f"SAM part prompts {args.points_per_side}x{args.points_per_side} over the frame"))
     for stage, ms in per_frame.items():
         print(f"  {stage:<12} {ms:9.1f} ms/frame")
     print(f"  {'total':<12} {report['wall_ms_per_frame']:9.1f} ms/frame; overhead (wall / timed stages) {report['overhead']:.3f}")
