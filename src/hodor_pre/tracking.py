@@ -1,18 +1,38 @@
-"""Mask tracking by label propagation over backbone patch features (no extra weights).
+"""Mask tracking by label propagation over backbone patch features, carried to pixels by colour (no extra weights).
 
-The paper tracks the first-frame masks with XMem. The default here is the video-segmentation method of DINO
-(Caron et al. 2021, `eval_video_segmentation.py`): each patch of a new frame takes the labels of its top-k
+The paper tracks the first-frame masks with XMem. The default here starts from the video-segmentation method of
+DINO (Caron et al. 2021, `eval_video_segmentation.py`): each patch of a new frame takes the labels of its top-k
 most similar patches, searched within a local window, in a context of the first frame (the anchor) and the
-last few frames. It needs nothing but the patch features the slot pooling computes anyway.
+last few frames. It needs nothing but the patch features the slot pooling computes anyway, and the frame.
+
+Labels are kept per pixel, not per patch: each context frame holds its soft labels and its colours as a tile
+of pixels per patch. A pixel of the new frame takes, from each of its patch's top-k context patches, the label
+of the pixel at the same place within that patch, weighted by the patches' similarity (DINO's softmax) times
+how well the two pixels' colours agree (a Gaussian of their RGB distance), and keeps its `pixel_topk` best
+sources. Colour decides what the patch
+grid cannot: which pixels of a cell an object covers, so an object a few pixels wide keeps its shape, and
+whether the pixel still shows what it showed, so that an occluder's pixels leave the object. A pixel whose
+colour matches none of its sources becomes background (`unmatched_weight`). Where nothing moves, a patch's
+best match is itself in the anchor or a recent frame, and its pixels copy their labels exactly.
 
 Departures from DINO, and why:
-- first-frame labels are area fractions on the patch grid, not nearest-neighbour one-hots, so small objects
-  and mask borders are not lost to the downsampling;
+- pixel labels carried within the matched patches and gated by colour, as above; DINO propagates one label
+  per patch and upsamples it, which loses objects smaller than a few patches (the argmax of an object
+  covering 30 % of its cells is background everywhere) and lets a patch's label survive an occluder;
+- the anchor gets a top-k of its own beside the recent frames' and its votes count `anchor_weight` times:
+  after an occluder has passed, the recent frames agree on its wrong labels with pixels that look as before,
+  and one top-k over all frames would let them outvote the anchor for good;
+- pixels are also read at sub-cell offsets (`shift`, at a lower weight), since matched patches move in whole
+  cells;
+- first-frame labels are the masks' area fractions at pixel resolution (bilinear), not nearest-neighbour
+  one-hots on the patch grid;
 - DINO's per-channel min-max renormalisation before the argmax is dropped: it inflates any faint label and
-  would keep a vanished object alive;
-- an object whose propagated label mass shrinks below `min_area_ratio` of its reference, or whose labels
-  become diffuse (`min_confidence`), is *lost*: an invalid slot from then on, never a made-up mask, until
-  `correct` (re-detection, the paper's suggested robustification) hands it back.
+  would make up a vanished object;
+- an object whose label mass falls below `min_area_ratio` of its reference, or whose labels become diffuse
+  (`min_confidence`), is reported invalid on that frame: a slot with no mask, never a made-up one. Its
+  labels stay in the anchor, so it comes back when its pixels show again (after an occluder has passed);
+  only `correct` (re-detection, the paper's suggested robustification) can drop it for good, or hand back
+  one that re-detection found.
 """
 
 from __future__ import annotations
@@ -41,18 +61,39 @@ class TrackerConfig:
     """Recent frames in the context, besides the anchor (the first frame, or the last corrected one)."""
     temperature: float = 0.1
     """Softmax temperature on cosine similarities (DINO weights neighbours by exp(similarity / 0.1))."""
+    pixel_topk: int = 5
+    """Sources (matched patch x offset) a pixel takes its label from: the best by patch weight x colour
+    agreement."""
+    anchor_weight: float = 3.0
+    """Factor on the votes of the anchor's patches (the first frame's, or the last correction's), whose
+    labels are given rather than propagated."""
+    shift: float = 0.5
+    """Sub-cell offsets at which source pixels are also read, as a fraction of a cell: -shift, 0 and +shift
+    cells on each axis (9 offsets; 0: the same place in the matched patch only). Matched patches move in
+    whole cells; an object smaller than a cell that moves needs these to keep its leading edge."""
+    shift_weight: float = 0.5
+    """Weight of a source pixel read at a shifted offset, against 1 at its own place: where colours cannot
+    tell (a border between two similar colours), the unshifted source decides, so that still pixels keep
+    their labels exactly."""
+    colour_sigma: float = 0.05
+    """Scale of the colour agreement between a pixel and a source pixel: exp(-d^2 / (2 sigma^2)), d their
+    RGB distance with channels in [0, 1] (0.05: about 13 grey levels per channel)."""
+    unmatched_weight: float = 0.01
+    """Weight of the background in every pixel's vote, against source weights that sum to at most 1: a
+    pixel whose colour agrees with none of its sources (best agreement below this, a distance beyond about
+    3 sigma) becomes background, which is how an occluder's pixels leave an object."""
     min_area_ratio: float = 0.2
-    """An object whose soft area (its label mass on the patch grid) falls below this fraction of its
-    reference area (the first frame's, or the last correction's) is lost. Soft areas compare like with like:
-    the argmax mask of a small object shrinks at patch resolution even when it is fully tracked."""
+    """An object whose soft area (its label mass, in pixels) falls below this fraction of its reference
+    area (the first frame's, or the last correction's) is invalid on that frame."""
     min_confidence: float = 0.3
-    """An object whose mean label probability over its own mask falls below this is lost: its label has
-    spread thin over the frame instead of staying on one region."""
+    """An object whose mean label probability over its own mask falls below this is invalid on that frame:
+    its label has spread thin instead of staying on one region."""
 
     def __post_init__(self):
         checks = (
-            ("topk", self.topk >= 1, ">= 1"), ("radius", self.radius >= 0, ">= 0"),
+            ("topk", self.topk >= 1, ">= 1"), ("pixel_topk", self.pixel_topk >= 1, ">= 1"), ("radius", self.radius >= 0, ">= 0"),
             ("n_last_frames", self.n_last_frames >= 0, ">= 0"), ("temperature", self.temperature > 0, "> 0"),
+            ("anchor_weight", self.anchor_weight > 0, "> 0"), ("shift", 0 <= self.shift < 1, "in [0, 1)"), ("shift_weight", 0 < self.shift_weight <= 1, "in (0, 1]"), ("colour_sigma", self.colour_sigma > 0, "> 0"), ("unmatched_weight", self.unmatched_weight >= 0, ">= 0"),
             ("min_area_ratio", 0 <= self.min_area_ratio <= 1, "in [0, 1]"),
             ("min_confidence", 0 <= self.min_confidence <= 1, "in [0, 1]"),
         )
@@ -71,9 +112,11 @@ def _window(gh: int, gw: int, radius: int) -> torch.Tensor:
 class LabelPropagationTracker:
     """Carries K object masks through an episode, one frame at a time.
 
-    `reset(frame, masks, valid)` on the first frame, then `step(frame)` per frame. Of a frame only its patch
-    features `frame.patches` (gh, gw, D) are read; masks are at image resolution (K, H, W), which need not be
-    a multiple of the patch grid. Masks are torch tensors; outputs live on the features' device.
+    `reset(frame, masks, valid)` on the first frame, then `step(frame)` per frame (the `Tracker` interface).
+    A frame gives its patch features `frame.patches` (gh, gw, D) and its pixels `frame.image` (H, W, 3)
+    uint8; masks are at image resolution (K, H, W), which need not be a multiple of the patch grid: labels
+    live on a fine grid of whole cells per patch, (gh * ch, gw * cw) with ch = ceil(H / gh), resampled to and
+    from the image. Masks are torch tensors; outputs live on the features' device.
     """
 
     def __init__(self, config: TrackerConfig | None = None):
@@ -81,23 +124,30 @@ class LabelPropagationTracker:
 
     def reset(self, frame: FrameInput, masks: torch.Tensor, valid: torch.Tensor) -> None:
         """Start an episode: the first frame, its masks (K, H, W) bool and valid (K,) bool."""
-        features = frame.patches  # (gh, gw, D)
         if masks.ndim != 3 or valid.shape != masks.shape[:1]:
             shapes = f"{tuple(masks.shape)}, {tuple(valid.shape)}"
             raise ValueError(f"expected masks (K, H, W) and valid (K,), got {shapes}")
+        features = frame.patches  # (gh, gw, D)
+        self.device = features.device
         self.grid = tuple(features.shape[:2])  # (gh, gw)
         self.image_size = tuple(masks.shape[1:])  # (H, W)
-        self.window = _window(*self.grid, self.config.radius).to(features.device)  # (N, N)
-        labels = self._grid_labels(masks, valid)  # (N, K + 1)
-        self.first = (self._flatten(features), labels)
-        self.recent: deque[tuple[torch.Tensor, torch.Tensor]] = deque(maxlen=self.config.n_last_frames)
+        self.cell = tuple(-(-size // cells) for size, cells in zip(self.image_size, self.grid))  # (ch, cw)
+        self.fine = (self.grid[0] * self.cell[0], self.grid[1] * self.cell[1])
+        self.window = _window(*self.grid, self.config.radius).to(self.device)  # (N, N)
+        steps = [round(self.config.shift * c) for c in self.cell]  # (sy, sx) fine pixels
+        self.offsets = [(dy, dx) for dy in sorted({-steps[0], 0, steps[0]}) for dx in sorted({-steps[1], 0, steps[1]})]
+        offset_weight = [1.0 if offset == (0, 0) else self.config.shift_weight for offset in self.offsets]
+        self.offset_weight = torch.tensor(offset_weight, device=self.device)  # (O,)
+        labels = self._fine_labels(masks, valid)  # (K + 1, Fh, Fw)
+        self.first = self._memory(frame, labels)
+        self.recent: deque[tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = deque(maxlen=self.config.n_last_frames)
         self._set_reference(labels, valid)
 
     def correct(self, masks: torch.Tensor, valid: torch.Tensor) -> None:
         """Replace the latest frame's labels with masks from re-detection: (K, H, W) bool, (K,) bool.
 
         An object valid here is tracked (again) from this mask, with its area as the new reference; an
-        object invalid here is lost. To keep a track the detector missed, pass its current mask.
+        object invalid here is dropped for good. To keep a track the detector missed, pass its current mask.
 
         The corrected frame becomes the context's anchor in place of the first frame, and older frames are
         forgotten: their labels contradict the correction wherever it differs from the track (a revived
@@ -106,81 +156,115 @@ class LabelPropagationTracker:
         if tuple(masks.shape) != (len(self.valid), *self.image_size) or valid.shape != self.valid.shape:
             expected = (len(self.valid), *self.image_size)
             raise ValueError(f"expected masks {expected} and valid {expected[:1]}, got {tuple(masks.shape)}")
-        labels = self._grid_labels(masks, valid)  # (N, K + 1)
-        features = self.recent[-1][0] if self.recent else self.first[0]
-        self.first = (features, labels)
+        labels = self._fine_labels(masks, valid)  # (K + 1, Fh, Fw)
+        keys, colours, _ = self.recent[-1] if self.recent else self.first
+        self.first = (keys, colours, self._shifted_tiles(labels))
         self.recent.clear()
         self._set_reference(labels, valid)
 
     def step(self, frame: FrameInput) -> tuple[torch.Tensor, torch.Tensor]:
         """Propagate the labels to a new frame: masks (K, H, W) bool and valid (K,) bool."""
-        features = frame.patches  # (gh, gw, D)
-        if tuple(features.shape[:2]) != self.grid:
-            raise ValueError(f"expected a {self.grid} patch grid, got {tuple(features.shape[:2])}")
+        if tuple(frame.patches.shape[:2]) != self.grid:
+            raise ValueError(f"expected a {self.grid} patch grid, got {tuple(frame.patches.shape[:2])}")
         cfg = self.config
-        query = self._flatten(features)  # (N, D)
         context = [self.first, *self.recent]
-        keys = torch.cat([f for f, _ in context])  # (C * N, D)
-        labels = torch.cat([lab for _, lab in context])  # (C * N, K + 1)
-
+        query = self._flatten(frame.patches)  # (N, D)
+        keys = torch.cat([k for k, _, _ in context])  # (C * N, D)
         similarity = query @ keys.T  # (N, C * N)
         similarity = similarity.masked_fill(~self.window.repeat(1, len(context)), float("-inf"))
-        top, index = similarity.topk(min(cfg.topk, similarity.shape[1]), dim=1)  # (N, k)
+        # The anchor is always consulted: a top-k of its own beside the recent frames' (DINO takes one top-k
+        # over all frames, where recent frames that agree on a wrong label crowd the anchor out and keep it).
+        n = len(query)
+        top, index = similarity[:, :n].topk(min(cfg.topk, n), dim=1)  # (N, k)
+        anchor = top.shape[1]
+        if self.recent:
+            top_recent, index_recent = similarity[:, n:].topk(min(cfg.topk, similarity.shape[1] - n), dim=1)
+            top, index = torch.cat([top, top_recent], 1), torch.cat([index, index_recent + n], 1)  # (N, k')
         # Cells outside the window weigh exp(-inf) = 0; a patch's own cell is always inside.
-        weights = torch.softmax(top / cfg.temperature, dim=1)  # (N, k)
-        probs = torch.einsum("nk,nkc->nc", weights, labels[index])  # (N, K + 1)
+        weights = torch.softmax(top / cfg.temperature, dim=1)  # (N, k')
+        weights[:, :anchor] *= cfg.anchor_weight
 
-        probs = self._drop(probs, ~self.valid)
-        masks, confidence = self._masks(probs)  # (K, H, W), (K,)
-        shrunk = probs[:, 1:].sum(0) < cfg.min_area_ratio * self.reference_area  # (K,)
-        lost = self.valid & (shrunk | (confidence < cfg.min_confidence))
-        self.valid = self.valid & ~lost
+        image = self._fine_image(frame.image)  # (3, Fh, Fw)
+        colours = self._tiles(image)  # (N, P, 3), P = ch * cw pixels per patch
+        # Each source pixel is read at every offset (O of them) within the matched patch and its surroundings.
+        source_colours = torch.cat([c for _, c, _ in context], dim=1)[:, index]  # (O, N, k, P, 3)
+        source_labels = torch.cat([lab for _, _, lab in context], dim=1)[:, index]  # (O, N, k, P, K + 1)
+        distance2 = (source_colours - colours[None, :, None]).square().sum(-1)  # (O, N, k, P)
+        agreement = torch.exp(-distance2 / (2 * cfg.colour_sigma**2))
+        votes = self.offset_weight[:, None, None, None] * weights[None, ..., None] * agreement  # (O, N, k, P)
+        # Each pixel keeps its `pixel_topk` best sources: a handful that agree must outvote the many that
+        # merely resemble it (an object's few pixels against a background of a similar colour).
+        votes = votes.permute(1, 3, 0, 2).flatten(2)  # (N, P, O * k)
+        votes, best = votes.topk(min(cfg.pixel_topk, votes.shape[2]), dim=2)  # (N, P, m)
+        source_labels = source_labels.permute(1, 3, 0, 2, 4).flatten(2, 3)  # (N, P, O * k, K + 1)
+        source_labels = source_labels.gather(2, best[..., None].expand(-1, -1, -1, source_labels.shape[3]))  # (N, P, m, K + 1)
+        probs = torch.einsum("npm,npmc->npc", votes, source_labels)  # (N, P, K + 1)
+        probs[..., 0] += cfg.unmatched_weight
+        probs = probs / (votes.sum(2) + cfg.unmatched_weight).clamp(min=1e-12)[..., None]
+        probs = self._untile(probs)  # (K + 1, Fh, Fw); an untracked object has no labels to carry
+
+        winner = probs.argmax(0)  # (Fh, Fw)
+        fine_masks = winner[None] == torch.arange(1, probs.shape[0], device=self.device)[:, None, None]  # (K, Fh, Fw)
+        area = fine_masks.flatten(1).sum(1)  # (K,)
+        confidence = (probs[1:] * fine_masks).flatten(1).sum(1) / area.clamp(min=1)  # (K,)
+        shown = probs[1:].flatten(1).sum(1) >= cfg.min_area_ratio * self.reference_area  # (K,)
+        self.valid = self.tracked & shown & (confidence >= cfg.min_confidence)
+        masks = F.interpolate(fine_masks[None].float(), size=self.image_size, mode="nearest")[0] > 0.5  # (K, H, W)
         masks &= self.valid[:, None, None]
-        self.recent.append((query, self._drop(probs, lost)))
+        self.recent.append((query, self._shifted_tiles(image), self._shifted_tiles(probs)))
         return masks, self.valid.clone()
 
     # -- helpers -----------------------------------------------------------------------------------------
+
+    def _memory(self, frame: FrameInput, labels: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """A context entry: keys (N, D), colour tiles (O, N, P, 3) and label tiles (O, N, P, K + 1)."""
+        return self._flatten(frame.patches), self._shifted_tiles(self._fine_image(frame.image)), self._shifted_tiles(labels)
 
     @staticmethod
     def _flatten(features: torch.Tensor) -> torch.Tensor:
         """(gh, gw, D) -> (N, D), L2-normalised so that dot products are cosine similarities."""
         return F.normalize(features.float().flatten(0, 1), dim=1)
 
-    def _grid_labels(self, masks: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
-        """Soft labels on the patch grid, (N, K + 1): background, then each object's area fraction."""
-        device = self.window.device
-        objects = masks.to(device).float() * valid.to(device)[:, None, None].float()  # (K, H, W)
-        objects = F.adaptive_avg_pool2d(objects[None], self.grid)[0]  # (K, gh, gw)
-        covered = objects.sum(0, keepdim=True)  # (1, gh, gw)
-        objects = objects / covered.clamp(min=1.0)  # overlapping masks share a patch
-        labels = torch.cat([1.0 - objects.sum(0, keepdim=True), objects])  # (K + 1, gh, gw)
-        return labels.flatten(1).T  # (N, K + 1)
+    def _tiles(self, x: torch.Tensor) -> torch.Tensor:
+        """(C, Fh, Fw) -> (N, P, C): each patch's cell of pixels, row by row."""
+        (gh, gw), (ch, cw) = self.grid, self.cell
+        return x.reshape(-1, gh, ch, gw, cw).permute(1, 3, 2, 4, 0).reshape(gh * gw, ch * cw, -1)
 
-    @staticmethod
-    def _drop(probs: torch.Tensor, objects: torch.Tensor) -> torch.Tensor:
-        """Hand the label mass of `objects` (K,) bool to the background: (N, K + 1) -> (N, K + 1)."""
-        drop = torch.cat([torch.zeros(1, dtype=torch.bool, device=probs.device), objects])  # (K + 1,)
-        probs = probs.clone()
-        probs[:, 0] += probs[:, drop].sum(1)
-        probs[:, drop] = 0.0
-        return probs
+    def _shifted_tiles(self, x: torch.Tensor) -> torch.Tensor:
+        """(C, Fh, Fw) -> (O, N, P, C): the tiles of x read at each offset (dy, dx), tile pixel (y, x) holding
+        x[y + dy, x + dx]; beyond the border, the nearest border pixel."""
+        pad = max(max(abs(dy), abs(dx)) for dy, dx in self.offsets)
+        padded = F.pad(x[None], (pad, pad, pad, pad), mode="replicate")[0] if pad else x
+        fh, fw = self.fine
+        return torch.stack([self._tiles(padded[:, pad + dy : pad + dy + fh, pad + dx : pad + dx + fw]) for dy, dx in self.offsets])
 
-    def _masks(self, probs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Image-resolution masks (K, H, W) bool and their mean label probabilities (K,) from (N, K + 1)."""
-        grid = probs.T.reshape(1, -1, *self.grid)  # (1, K + 1, gh, gw)
-        up = F.interpolate(grid, size=self.image_size, mode="bilinear", align_corners=False)
-        up = up[0]  # (K + 1, H, W)
-        winner = up.argmax(0)  # (H, W)
-        objects = torch.arange(1, up.shape[0], device=up.device)[:, None, None]  # (K, 1, 1)
-        masks = winner[None] == objects  # (K, H, W)
-        area = masks.flatten(1).sum(1)  # (K,)
-        confidence = (up[1:] * masks).flatten(1).sum(1) / area.clamp(min=1)  # (K,)
-        return masks, confidence
+    def _untile(self, tiles: torch.Tensor) -> torch.Tensor:
+        """(N, P, C) -> (C, Fh, Fw), the inverse of `_tiles`."""
+        (gh, gw), (ch, cw) = self.grid, self.cell
+        return tiles.reshape(gh, gw, ch, cw, -1).permute(4, 0, 2, 1, 3).reshape(-1, *self.fine)
+
+    def _fine_image(self, image) -> torch.Tensor:
+        """(H, W, 3) uint8 -> (3, Fh, Fw) float in [0, 1] on the fine grid."""
+        pixels = torch.as_tensor(image, device=self.device).permute(2, 0, 1)[None].float() / 255.0  # (1, 3, H, W)
+        if tuple(pixels.shape[2:]) != self.image_size:
+            raise ValueError(f"expected a {self.image_size} image, got {tuple(pixels.shape[2:])}")
+        if self.fine == self.image_size:
+            return pixels[0]
+        return F.interpolate(pixels, size=self.fine, mode="bilinear", align_corners=False, antialias=True)[0]
+
+    def _fine_labels(self, masks: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        """Soft labels on the fine grid, (K + 1, Fh, Fw): background, then each object's area fraction."""
+        objects = masks.to(self.device).float() * valid.to(self.device)[:, None, None].float()  # (K, H, W)
+        if self.fine != self.image_size:
+            objects = F.interpolate(objects[None], size=self.fine, mode="bilinear", align_corners=False)[0]
+        objects = objects / objects.sum(0, keepdim=True).clamp(min=1.0)  # overlapping masks share a pixel
+        return torch.cat([1.0 - objects.sum(0, keepdim=True), objects])  # (K + 1, Fh, Fw)
 
     def _set_reference(self, labels: torch.Tensor, valid: torch.Tensor) -> None:
-        """Validity and reference soft areas (in patches) from grid labels (N, K + 1)."""
-        self.valid = valid.to(labels.device, torch.bool).clone()  # (K,)
-        self.reference_area = labels[:, 1:].sum(0)  # (K,)
+        """Tracked objects and reference soft areas (in fine pixels) from fine labels (K + 1, Fh, Fw)."""
+        self.tracked = valid.to(self.device, torch.bool).clone()  # (K,): may be valid on a frame
+        self.valid = self.tracked.clone()  # (K,): valid on the latest frame
+        self.reference_area = labels[1:].flatten(1).sum(1)  # (K,)
 
 
 def mask_iou(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:

@@ -2,7 +2,8 @@
 
 Each pixel's feature is its object's identity embedding plus a texture (the background's fixed in the image,
 an object's moving with it); patch features are their average over each patch plus noise, so boundary
-patches mix identities as real backbone features do.
+patches mix identities as real backbone features do. The frame's pixels show the first three feature
+channels, with pixel noise.
 """
 
 from dataclasses import dataclass
@@ -66,7 +67,8 @@ def make_video(shapes: list[Shape], n_frames: int = 30, size=(112, 112), seed: i
             pixel = torch.where(mask, torch.roll(textures[k - 1], (dy, dx), dims=(1, 2)), pixel)
         pixel = pixel + identity[ids].permute(2, 0, 1)
         patches = F.adaptive_avg_pool2d(pixel[None], (GRID, GRID))[0].permute(1, 2, 0)  # (GRID, GRID, DIM)
-        image = (pixel[:3].permute(1, 2, 0).sigmoid() * 255).to(torch.uint8).numpy()  # (H, W, 3)
+        colour = (2 * pixel[:3].permute(1, 2, 0)).sigmoid() * 255 + 2 * torch.randn((*size, 3), generator=gen)
+        image = colour.clamp(0, 255).to(torch.uint8).numpy()  # (H, W, 3)
         features.append(FrameInput(image=image, patches=patches + NOISE * torch.randn(patches.shape, generator=gen)))
         truth.append(ids[None] == torch.arange(1, len(shapes) + 1)[:, None, None])  # (K, H, W)
     return features, truth
@@ -112,41 +114,64 @@ def _occlusion_video(occluder: str):
     return make_video([disc, Shape("square", 20, start=(8, 80), end=(80, 80))], seed=1)
 
 
+def test_small_moving_object_is_kept():
+    # A 5-pixel square, smaller than a 7-pixel patch, moves a pixel a frame across four cells, next to a larger
+    # disc: on the patch grid it never fills a cell.
+    small = [Shape("square", 5, start=(10, 60), end=(39, 50)), Shape("disc", 24, start=(70, 70), end=(70, 70))]
+    features, truth = make_video(small, seed=3)
+    _, outputs = run_tracker(features, truth)
+    iou = torch.stack([mask_iou(m, gt).diag() for (m, _), gt in zip(outputs, truth[1:])])  # (T - 1, K)
+    print(f"\nsmall square: mean IoU {iou[:, 0].mean():.3f}, min {iou[:, 0].min():.3f}")
+    assert all(bool(v[0]) for _, v in outputs)
+    assert iou[:, 0].mean() > 0.8 and iou[:, 0].min() > 0.6
+    assert iou[:, 1].min() > 0.8
+
+
 @pytest.mark.parametrize("occluder", ["object", "background"])
-def test_occluded_object_becomes_invalid_and_stays_invalid(occluder):
+def test_occluded_object_becomes_invalid_and_comes_back(occluder):
     features, truth = _occlusion_video(occluder)
     _, outputs = run_tracker(features, truth)
     full_area = truth[0][0].sum()
-    visible = [gt[0].sum() / full_area for gt in truth[1:]]  # the disc's visible fraction per frame
+    visible = [float(gt[0].sum() / full_area) for gt in truth[1:]]  # the disc's visible fraction per frame
     valid = [bool(v[0]) for _, v in outputs]
-    first_covered = next(t for t, f in enumerate(visible) if f == 0)
+    disc_iou = [float(mask_iou(m[:1], gt[:1])) for (m, _), gt in zip(outputs, truth[1:])]
+    covered = [t for t, f in enumerate(visible) if f == 0]
+    shown = [t for t, f in enumerate(visible) if f == 1]
 
-    assert all(valid[t] for t in range(len(visible)) if t < first_covered and visible[t] > 0.9)
-    assert not any(valid[first_covered:])  # lost while covered, and not made up when it shows again
-    assert any(f == 1 for f in visible[first_covered:])  # (it does show again)
+    assert covered and shown[-1] > covered[-1]  # (it is covered for a while, then shows again)
+    assert not any(valid[t] for t in covered)  # no made-up mask while covered
     for masks, v in outputs:
         assert not masks[~v].any()  # an invalid slot has no mask
+    assert all(valid[t] and disc_iou[t] > 0.7 for t in shown)  # tracked before, and again after
+    partly = [t for t, f in enumerate(visible) if 0.2 < f < 0.8]
+    assert partly or occluder == "background"  # (an object slides over it; the background hides it at once)
+    assert all(disc_iou[t] > 0.5 for t in partly if valid[t])  # shrinks to what still shows
     square_iou = [float(mask_iou(m[1:], gt[1:])) for (m, _), gt in zip(outputs, truth[1:])]
     assert min(square_iou) > 0.45  # the other object is tracked throughout
     assert all(v[1] for _, v in outputs)
 
 
-def test_correct_revives_a_lost_object():
-    features, truth = _occlusion_video("background")
+def test_correct_hands_back_and_drops_objects():
+    features, truth = _occlusion_video("background")  # the disc is hidden on frames 10-17
     torch.set_num_threads(1)
     tracker = LabelPropagationTracker()
-    tracker.reset(features[0], truth[0], torch.ones(2, dtype=torch.bool))
-    for t in range(1, 22):
+    tracker.reset(features[0], truth[0], torch.tensor([False, True]))  # the disc was not detected at first
+    for t in range(1, 5):
         masks, valid = tracker.step(features[t])
-    assert not valid[0]
-    tracker.correct(truth[21], torch.ones(2, dtype=torch.bool))  # re-detection found it again on frame 21
-    for t in range(22, 30):
+        assert valid.tolist() == [False, True] and not masks[0].any()
+    tracker.correct(truth[4], torch.ones(2, dtype=torch.bool))  # re-detection found it on frame 4
+    for t in range(5, 30):
         masks, valid = tracker.step(features[t])
-        assert valid.all()
-        assert mask_iou(masks, truth[t]).diag().min() > 0.5
+        if t in range(10, 18):
+            assert valid.tolist() == [False, True]
+        else:  # tracked from the correction, and back from its anchor after the occlusion
+            assert valid.all(), t
+            assert mask_iou(masks, truth[t]).diag().min() > 0.5, t
 
-    tracker.correct(masks, torch.tensor([True, False]))  # re-detection lost the square
-    assert tracker.step(features[29])[1].tolist() == [True, False]
+    tracker.correct(masks, torch.tensor([True, False]))  # re-detection lost the square: dropped for good
+    for t in (28, 29):
+        masks, valid = tracker.step(features[t])
+        assert valid.tolist() == [True, False] and not masks[1].any()
 
 
 def test_outputs_shapes_dtype_determinism_and_initially_invalid_objects():

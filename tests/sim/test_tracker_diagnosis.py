@@ -26,6 +26,7 @@ def test_report_scores_the_tracker_and_the_copied_first_mask(cli, offline_record
     # The slide cabinet neither moves nor is passed by the arm in this task: its first mask is every frame's.
     static = report["objects"]["slide cabinet"]
     assert static["copy_iou"][0] == [1.0] * len(static["copy_iou"][0]) and static["copy_mean_iou"] == 1.0
+    assert static["mean_iou"] > 0.95 and static["lost_fraction"] == 0.0  # label propagation keeps it, pixel for pixel
     # The switch's lever turns: its first mask is not every frame's.
     assert report["objects"]["light switch"]["copy_mean_iou"] < 1.0
     assert "light switch" in stdout and "copy" in stdout
