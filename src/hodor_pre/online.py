@@ -19,6 +19,14 @@ from .pipeline import EntityPlan, Pipeline, make_extractor
 from .replay import open_replay
 
 
+def _earlier_propagation(config: dict) -> bool:
+    """Whether a recorded config tracked with label propagation as it was before labels were carried per pixel: its
+    settings (under `propagation`, or under `tracker` in records older than the choice of tracker) lack `pixel_topk`.
+    Online, such a record would get masks its cache never held, so it is refused rather than silently re-tracked."""
+    settings = config.get("propagation", config.get("tracker"))
+    return isinstance(settings, dict) and "pixel_topk" not in settings
+
+
 class OnlineEncoder:
     def __init__(self, record: EncoderRecord, device: str = "cpu", read_objects: tuple[bool, ...] | None = None):
         """record: the encoder record of a checkpoint (`EncoderRecord.from_dict(policy.metadata["encoder"])`);
@@ -32,6 +40,9 @@ class OnlineEncoder:
             raise HodorError("online encoding renders one camera; this checkpoint was trained on several")
         if cfg.masks == "simulator" and record.simulator is None:
             raise HodorError("this checkpoint's cache took its masks from a simulator but records none: rebuild the cache with hodor precompute")
+        if cfg.masks != "simulator" and cfg.tracker == "propagate" and _earlier_propagation(record.config):
+            raise HodorError("this checkpoint's cache was tracked by the earlier, patch-level label propagation, which online "
+                             "encoding no longer reproduces: precompute the cache again (hodor precompute ... --overwrite) and retrain")
         self.cfg = cfg
         self.record = record
         self.entities: list[str] = list(record.entities)
