@@ -8,7 +8,8 @@ RUN/metrics.jsonl               one JSON object per logged step; val_loss scores
 RUN/tb/                         TensorBoard event files
 RUN/NOT_A_RESULT.txt            only for runs trained from a cache that is not for results (tiny-random)
 RUN/checkpoints/step-N/         model.safetensors + config.json (see HodorPolicy.save_pretrained); the weights
-                                are the moving average of hodor_train.ema unless the run was trained with --no-ema
+                                are the moving average of hodor_train.ema unless the run was trained with --no-ema;
+                                policy_{pre,post}processor.json, with which LeRobot loads it too (lerobot_files)
 RUN/checkpoints/last/           the latest checkpoint, plus training_state/ for --resume:
     training_state/weights.safetensors the raw weights training continues from, when model.safetensors holds
                                        their moving average (absent with --no-ema and in runs older than the EMA)

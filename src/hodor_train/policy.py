@@ -29,7 +29,11 @@ from hodor_schemas.slots import LEVEL_FIELDS, SLOT_FIELDS
 from .batch import Batch
 from .checkpoint import CONFIG_NAME, DAMAGED, MODEL_NAME, load_weights, resolve_checkpoint
 from .config import PolicyConfig
+from .lerobot_files import LEROBOT_TYPE, write_processors
 from .normalize import Normalizer
+
+FORMAT, FORMAT_VERSION = "hodor-policy", 1
+"""config.json's `format` and `format_version`."""
 
 
 class SelfAttention(nn.Module):
@@ -309,13 +313,16 @@ class HodorPolicy(nn.Module):
 
     def save_pretrained(self, folder: str | Path, metadata: dict[str, Any] | None = None) -> None:
         """Write `model.safetensors` (weights and normalisation buffers) and `config.json` (policy config plus
-        `metadata`, e.g. the encoder settings and provenance of the cache it was trained on)."""
+        `metadata`, e.g. the encoder settings and provenance of the cache it was trained on), and LeRobot's
+        processor files, which with config.json's `type` make the folder one that LeRobot loads (lerobot_files)."""
         folder = Path(folder)
         folder.mkdir(parents=True, exist_ok=True)
         metadata = metadata or {}
         tensors = {k: v.detach().contiguous().cpu() for k, v in self.state_dict().items()}
         save_file(tensors, str(folder / MODEL_NAME), metadata={"format": "pt", "for_results": str(metadata.get("for_results", True)).lower()})
-        write_json_atomic(folder / CONFIG_NAME, {"format": "hodor-policy", "format_version": 1, "policy": self.config.to_dict(), **metadata})
+        write_json_atomic(folder / CONFIG_NAME, {"type": LEROBOT_TYPE, "format": FORMAT, "format_version": FORMAT_VERSION,
+                                                 "policy": self.config.to_dict(), **metadata})
+        write_processors(folder)
 
     @classmethod
     def from_pretrained(cls, path: str | Path, device: str | torch.device = "cpu") -> "HodorPolicy":
@@ -325,9 +332,10 @@ class HodorPolicy(nn.Module):
         """
         folder = resolve_checkpoint(path)
         meta = read_json(folder / CONFIG_NAME, DAMAGED)
-        if not isinstance(meta, dict) or meta.get("format") != "hodor-policy" or meta.get("format_version") != 1:
-            raise HodorError(f"{folder / CONFIG_NAME} is not a version-1 hodor policy config: pass a checkpoint written by hodor train")
+        if not isinstance(meta, dict) or meta.get("format") != FORMAT or meta.get("format_version") != FORMAT_VERSION:
+            raise HodorError(f"{folder / CONFIG_NAME} is not a version-1 hodor policy config: pass a checkpoint written by "
+                             "hodor train or lerobot-train (its checkpoints/N/pretrained_model)")
         policy = cls(PolicyConfig.from_dict(meta.pop("policy")))
         load_weights(policy, folder / MODEL_NAME)
-        policy.metadata = {k: v for k, v in meta.items() if k not in ("format", "format_version")}
+        policy.metadata = {k: v for k, v in meta.items() if k not in ("format", "format_version", "type")}
         return policy.to(device).eval()
