@@ -4,6 +4,11 @@ PolicyConfig (inputs and architecture) and TrainConfig (optimiser, schedule, cac
 The policy's inputs are fixed by the cache (its cameras, feature widths, entities, action and state widths).
 When the policy is first built they are copied from the cache into `cache_spec` and `encoder`, so that a saved
 config.json rebuilds the same model, and its online encoder, without the cache.
+
+A saved config.json is also a `hodor train` checkpoint's, and the other way round: `cache`, `encoder` and the
+fields after it are the keys of a `hodor train` config.json (hodor_train.policy.save_pretrained, which also writes
+LeRobot's `type`), so that `hodor eval` loads a LeRobot checkpoint and LeRobot a `hodor train` one
+(--policy.path=RUN/checkpoints/last), whose settings are then read from its PolicyConfig (`settings_of`).
 """
 
 from __future__ import annotations
@@ -18,7 +23,8 @@ from torch.optim import Optimizer
 from torch.optim.lr_scheduler import LambdaLR
 
 from hodor_schemas import CacheSpec, CameraSpec, HodorError
-from hodor_train.config import PolicyConfig, TrainConfig, parse_levels, policy_config_for_cache
+from hodor_train.config import NO_LEVELS, PolicyConfig, TrainConfig, parse_levels, policy_config_for_cache
+from hodor_train.policy import FORMAT, FORMAT_VERSION
 from hodor_train.train import ADAM_BETAS, lr_at
 
 _POLICY = {f.name: f.default for f in dataclasses.fields(PolicyConfig)}
@@ -48,9 +54,11 @@ class HodorSchedulerConfig(LRSchedulerConfig):
 @PreTrainedConfig.register_subclass("hodor")
 @dataclass
 class HodorConfig(PreTrainedConfig):
-    cache: str | None = None
+    cache: dict[str, Any] | str | None = None
     """The slot-tree cache of the training dataset, made by `hodor precompute`: training reads its trees and
-    statistics; a trained policy acts without it."""
+    statistics; a trained policy acts without it. (A `hodor train` checkpoint records {"path", "spec"} here: read
+    as the path and `cache_spec`. The dict comes first in the type: draccus takes the first type a value decodes
+    to, and any value decodes to a str.)"""
     levels: str = "scene,objects,parts"
     """Levels fed to the policy, as `hodor train --levels`: scene, scene,objects, scene,objects,parts, dense or none."""
     cameras: str = ""
@@ -100,6 +108,23 @@ class HodorConfig(PreTrainedConfig):
     encoder: dict[str, Any] | None = None
     """The cache's EncoderRecord, copied from the cache when the policy is first built: `select_action` rebuilds
     the encoder that made the cache from it."""
+    for_results: bool | None = None
+    """Whether the policy may be reported (False when the cache is not for results: tiny-random); set with
+    `not_a_result`, its reason, from the cache when the policy is first built, as `hodor train` records them."""
+    not_a_result: str | None = None
+    """Why the policy is not a result (None when it is one)."""
+    policy: dict[str, Any] | None = None
+    """The model's hodor_train PolicyConfig, set when the policy is built; what `hodor eval` rebuilds the model from.
+    In a `hodor train` checkpoint, the inputs and architecture settings above are read from it."""
+    format: str = FORMAT
+    """config.json's hodor checkpoint format, which `hodor eval` checks."""
+    format_version: int = FORMAT_VERSION
+    """Its version."""
+    train: dict[str, Any] | None = None
+    """In a `hodor train` checkpoint only: its training settings (hodor_train.TrainConfig); a LeRobot run's
+    optimiser settings are its own (--policy.lr, ...)."""
+    step: int | None = None
+    """In a `hodor train` checkpoint only: the training step of its weights."""
 
     normalization_mapping: dict[str, NormalizationMode] = field(default_factory=dict)
     """Empty, so that LeRobot's normaliser steps (which lerobot-train sets up again when it resumes a run or starts
@@ -110,6 +135,15 @@ class HodorConfig(PreTrainedConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        if (self.format, self.format_version) != (FORMAT, FORMAT_VERSION):
+            raise HodorError(f"config.json is of format {self.format} {self.format_version}, not {FORMAT} {FORMAT_VERSION}: "
+                             "pass a checkpoint written by hodor train or lerobot-train")
+        if isinstance(self.cache, dict):
+            # A `hodor train` checkpoint: its cache record, and the settings that rebuild its policy on that cache.
+            record, self.cache = self.cache, self.cache["path"]
+            self.cache_spec = record["spec"]
+            for name, value in settings_of(PolicyConfig.from_dict(self.policy), spec_from_dict(self.cache_spec)).items():
+                setattr(self, name, value)
         # Settings that need no cache are checked now, before lerobot opens the dataset.
         parse_levels(self.levels)
         self.train_config()
@@ -134,15 +168,7 @@ class HodorConfig(PreTrainedConfig):
 
     def stored_spec(self) -> CacheSpec | None:
         """`cache_spec` as a CacheSpec; None before the policy was first built."""
-        if self.cache_spec is None:
-            return None
-        s = self.cache_spec
-        cameras = tuple(
-            CameraSpec(**{**c, "image_size": tuple(c["image_size"]), "dense_grid": tuple(c["dense_grid"]) if c.get("dense_grid") else None})
-            for c in s["cameras"]
-        )
-        return CacheSpec(**{**s, "episodes": tuple(s["episodes"]), "lengths": tuple(s["lengths"]), "entities": tuple(s["entities"]),
-                            "cameras": cameras, "mask_size": tuple(s["mask_size"])})
+        return None if self.cache_spec is None else spec_from_dict(self.cache_spec)
 
     def get_optimizer_preset(self) -> AdamWConfig:
         return AdamWConfig(lr=self.lr, betas=ADAM_BETAS, weight_decay=self.weight_decay, grad_clip_norm=self.grad_clip)
@@ -169,3 +195,30 @@ class HodorConfig(PreTrainedConfig):
 
 def _names(text: str) -> tuple[str, ...]:
     return tuple(name.strip() for name in text.split(",") if name.strip())
+
+
+def spec_from_dict(s: dict[str, Any]) -> CacheSpec:
+    """A CacheSpec from its JSON form (hodor_schemas.to_jsonable)."""
+    cameras = tuple(
+        CameraSpec(**{**c, "image_size": tuple(c["image_size"]), "dense_grid": tuple(c["dense_grid"]) if c.get("dense_grid") else None})
+        for c in s["cameras"]
+    )
+    return CacheSpec(**{**s, "episodes": tuple(s["episodes"]), "lengths": tuple(s["lengths"]), "entities": tuple(s["entities"]),
+                        "cameras": cameras, "mask_size": tuple(s["mask_size"])})
+
+
+def settings_of(policy: PolicyConfig, spec: CacheSpec) -> dict[str, Any]:
+    """The HodorConfig settings that resolve to `policy` on a cache of shapes `spec` (the inverse of
+    HodorConfig.policy_config). A HodorError for a policy whose cameras read different levels (`hodor train
+    --camera-levels`), which one --policy.levels cannot say."""
+    levels = {cam.levels for cam in policy.cameras}
+    if len(levels) > 1:
+        raise HodorError("this checkpoint's cameras read different levels (hodor train --camera-levels), which LeRobot's "
+                         "--policy.levels cannot express: evaluate it with `hodor eval`")
+    return {
+        "levels": ",".join(levels.pop()) if levels else NO_LEVELS,
+        "cameras": ",".join(cam.key for cam in policy.cameras),
+        "objects": ",".join(spec.entities[k] for k in policy.object_slots),
+        "use_state": policy.state_dim > 0,
+        **{name: getattr(policy, name) for name in ARCHITECTURE},
+    }

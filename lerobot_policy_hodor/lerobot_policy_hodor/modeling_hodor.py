@@ -4,6 +4,10 @@ Training (`forward`) reads the slot trees of the batch's frames from the cache b
 train` reads them; acting (`select_action`) encodes the raw camera frames online with the cache's encoder
 and hands the trees to the model. The model normalises actions and state itself with the cache's statistics,
 so the processors add none (see processor_hodor).
+
+Its files are a `hodor train` checkpoint's: model.safetensors holds the model's tensors as hodor_train names them
+(no `model.` prefix), and config.json the keys of a hodor one beside LeRobot's (configuration_hodor), so that
+`hodor eval` loads a LeRobot checkpoint and LeRobot a `hodor train` one.
 """
 
 from __future__ import annotations
@@ -15,13 +19,14 @@ import torch
 from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.utils.constants import ACTION, OBS_STATE
+from safetensors.torch import save_file
 
-from hodor_schemas import CacheSpec, EncoderRecord, HodorError, spec_from_cache, to_jsonable
+from hodor_schemas import CacheSpec, EncoderRecord, HodorError, spec_from_cache
 from hodor_train import policy as hodor_policy
 from hodor_train.batch import Batch, batch_to
-from hodor_train.checkpoint import load_weights
+from hodor_train.checkpoint import MODEL_NAME, load_weights
 from hodor_train.data import open_training_cache
-from hodor_train.train import param_groups, policy_for_cache
+from hodor_train.train import param_groups, policy_for_cache, provenance
 
 from .cache_frames import CacheFrames
 from .configuration_hodor import HodorConfig
@@ -47,16 +52,19 @@ class HodorPolicy(PreTrainedPolicy):
                 raise HodorError(NEEDS_CACHE)
             root = open_training_cache(config.cache)
         if spec is None:
-            # First build: the inputs, the encoder record and the normalisation come from the cache.
+            # First build: the inputs, the encoder record, the provenance and the normalisation come from the
+            # cache, recorded as `hodor train` records them.
             spec = spec_from_cache(root)
-            config.cache_spec = to_jsonable(spec)
-            config.encoder = EncoderRecord.from_dict(root.attrs).to_dict()
+            meta = provenance(root, config.cache)
+            config.cache_spec, config.encoder = meta["cache"]["spec"], meta["encoder"]
+            config.for_results, config.not_a_result = meta["for_results"], meta["not_a_result"]
             self.model = policy_for_cache(config.policy_config(spec), root)
         else:
             # A saved policy: the weights and normalisation buffers are loaded next (from_pretrained).
             self.model = hodor_policy.HodorPolicy(config.policy_config(spec))
             if root is not None and config.policy_config(spec_from_cache(root)) != self.model.config:
                 raise HodorError(f"cache {config.cache} does not give the inputs this policy was trained on: pass the cache it was trained on")
+        config.policy = self.model.config.to_dict()  # what `hodor eval` rebuilds the model from
         self.frames = None if dataset_meta is None else CacheFrames(root, spec, self.model.config, config.train_config(), dataset_meta)
         self.observations: ObservationEncoder | None = None  # built on the first select_action
         config.input_features = self._input_features(spec)
@@ -74,11 +82,18 @@ class HodorPolicy(PreTrainedPolicy):
     def device(self) -> torch.device:
         return self.model.cls_token.device
 
+    def _save_pretrained(self, save_directory: Path, state_dict: dict[str, torch.Tensor] | None = None) -> None:
+        """config.json and the model's tensors; `state_dict`, LeRobot's gathered one under FSDP, is the wrapper's."""
+        self.config._save_pretrained(save_directory)
+        tensors = state_dict if state_dict is not None else self.state_dict()
+        save_file({k.removeprefix("model."): v.detach().contiguous().cpu() for k, v in tensors.items()},
+                  str(Path(save_directory) / MODEL_NAME), metadata={"format": "pt"})
+
     @classmethod
     def _load_as_safetensor(cls, model: "HodorPolicy", model_file: str, map_location: str, strict: bool) -> "HodorPolicy":
         # Always strict: weights that do not fit the config (settings the checkpoint was not trained with) are a
         # one-line HodorError instead of a logged list of missing keys and a half-initialised model.
-        load_weights(model, Path(model_file))
+        load_weights(model.model, Path(model_file))
         return model
 
     def get_optim_params(self) -> list[dict[str, Any]]:
