@@ -1,0 +1,109 @@
+"""The kitchen in lerobot-eval (`--env.type=hodor_kitchen`): for the same checkpoint and seed, lerobot-eval runs
+the episodes of `hodor eval` (starts, layout, step cap, success) and reports the same outcomes.
+
+The policy is a state-only one (`hodor train --levels none`) trained a few steps on a synthetic cache that carries
+a kitchen recording's `simulator` record (random layout): plumbing only, it turns no knob."""
+
+import json
+import sys
+
+import numpy as np
+import pytest
+import torch
+import zarr
+
+from hodor_schemas.synthetic import make_synthetic_cache
+from hodor_sim.kitchen import ACTION_DIM, STATE_DIM, KitchenConfig
+
+torch.set_num_threads(1)
+
+TASK, SEED, STEPS = "microwave", 3, 6
+RECORDING = {**KitchenConfig(task=TASK, image_size=32, layout="random", layout_range=0.1).as_dict(),
+             "camera_key": "observation.images.scene", "fps": 12}
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory, cli):
+    """The last checkpoint of a 4-step state-only `hodor train` run on a cache of RECORDING."""
+    folder = tmp_path_factory.mktemp("kitchen")
+    cache = make_synthetic_cache(folder / "c.zarr", lengths=(8, 6), cameras=("observation.images.scene",),
+                                 action_dim=ACTION_DIM, state_dim=STATE_DIM)
+    zarr.open_group(cache, mode="r+").attrs["simulator"] = RECORDING
+    code, _, err = cli("train", "--cache", cache, "--out", folder / "run", "--levels", "none", "--steps", "4", "--batch-size", "4",
+                       "--width", "32", "--heads", "2", "--hidden", "32", "--val-fraction", "0", "--device", "cpu",
+                       "--read-workers", "0", "--no-progress")
+    assert code == 0, err
+    return folder / "run" / "checkpoints" / "last"
+
+
+def test_the_env_follows_the_checkpoints_recording(checkpoint):
+    from lerobot_env_hodor_kitchen import HodorKitchenEnv
+
+    from hodor_sim.evaluate import step_cap
+
+    env = HodorKitchenEnv(checkpoint=str(checkpoint))
+    assert env.task == TASK and env.max_steps == step_cap(TASK) and env.camera == "scene" and env.fps == 12
+    assert (env.kitchen.layout, env.kitchen.layout_range, env.kitchen.image_size) == ("random", 0.1, 32)
+    assert HodorKitchenEnv(checkpoint=str(checkpoint), layout="fixed", task="light switch").kitchen.layout == "fixed"
+
+
+def test_rollouts_are_hodor_evals(checkpoint):
+    """lerobot-eval's rollouts of episodes SEED and SEED + 1 take hodor eval's actions, step by step, from the same
+    starts in the same layouts, up to the same step cap."""
+    from lerobot.configs import PreTrainedConfig
+    from lerobot.envs.factory import make_env
+    from lerobot.policies.factory import get_policy_class, make_pre_post_processors
+    from lerobot.scripts.lerobot_eval import rollout
+    from lerobot_env_hodor_kitchen import HodorKitchenEnv
+
+    from hodor_sim.agents import load_policy
+    from hodor_sim.kitchen import KitchenEnv
+
+    config = HodorKitchenEnv(checkpoint=str(checkpoint), max_steps=STEPS)
+    envs = make_env(config, n_envs=1)["hodor_kitchen"][0]
+    policy_config = PreTrainedConfig.from_pretrained(checkpoint, cli_overrides=["--device=cpu"])
+    policy = get_policy_class("hodor").from_pretrained(checkpoint, config=policy_config)
+    pre, post = make_pre_post_processors(policy_config, pretrained_path=str(checkpoint))
+    env_pre, env_post = config.get_env_processors()
+    loaded = load_policy(checkpoint)  # as hodor eval loads it
+    env = KitchenEnv(loaded.env_config(TASK))
+    agent = loaded.agent()
+    for seed in (SEED, SEED + 1):
+        got = rollout(envs, policy, env_pre, env_post, pre, post, seeds=[seed])["action"][0].numpy()  # (T, A)
+        obs = env.reset(seed=seed)
+        agent.reset(obs, env)
+        expected = []
+        while len(expected) < STEPS:
+            expected.append(agent.act(obs, env))
+            obs, *_ = env.step(expected[-1])
+        assert got.shape == (STEPS, ACTION_DIM)
+        np.testing.assert_allclose(got, np.stack(expected), rtol=1e-5, atol=1e-6, err_msg=f"seed {seed}")
+        # The arm's start alone sets a state-only policy's actions: the whole start (furniture offset included).
+        kitchen = envs.envs[0].kitchen
+        kitchen.reset(seed=seed)
+        env.reset(seed=seed)
+        assert kitchen.offset.any() and np.array_equal(kitchen.sim_state(), env.sim_state())
+    envs.close()
+    env.close()
+
+
+@pytest.mark.slow
+def test_lerobot_eval_reports_hodor_evals_outcomes(checkpoint, cli, tmp_path, monkeypatch):
+    from lerobot.scripts import lerobot_eval
+
+    ours = tmp_path / "hodor.json"
+    code, _, err = cli("eval", "--checkpoint", checkpoint, "--task", TASK, "--episodes", "2", "--seed", SEED,
+                       "--max-steps", STEPS, "--out", ours, "--device", "cpu")
+    assert code == 0, err
+    report = json.loads(ours.read_text())
+    monkeypatch.setattr(sys, "argv", [
+        "lerobot-eval", f"--policy.path={checkpoint}", "--env.type=hodor_kitchen", f"--env.task={TASK}", "--eval.n_episodes=2",
+        "--eval.batch_size=1", f"--seed={SEED}", f"--env.max_steps={STEPS}", "--policy.device=cpu", f"--output_dir={tmp_path / 'lerobot'}",
+    ])
+    lerobot_eval.main()  # lerobot-eval's entry point: it discovers the installed plugins, as on the command line
+    info = json.loads((tmp_path / "lerobot" / "eval_info.json").read_text())
+    episodes = info["per_task"][0]["metrics"]
+    assert [e["seed"] for e in report["per_episode"]] == [SEED, SEED + 1]
+    assert episodes["successes"] == [e["success"] for e in report["per_episode"]]
+    assert info["overall"]["pc_success"] == pytest.approx(100 * report["success_rate"])
+    assert info["overall"]["n_episodes"] == 2
