@@ -47,6 +47,7 @@ def test_the_env_follows_the_checkpoints_recording(checkpoint):
     assert HodorKitchenEnv(checkpoint=str(checkpoint), layout="fixed", task="light switch").kitchen.layout == "fixed"
 
 
+@pytest.mark.slow
 def test_rollouts_are_hodor_evals(checkpoint):
     """lerobot-eval's rollouts of episodes SEED and SEED + 1 take hodor eval's actions, step by step, from the same
     starts in the same layouts, up to the same step cap."""
