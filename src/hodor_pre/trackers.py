@@ -6,8 +6,9 @@ back corrected masks for the frame just stepped. Masks are (K, H, W) bool at ima
 bool; an object the tracker does not find on a frame is invalid there, never a made-up mask. `build_tracker`
 makes the tracker a name and settings describe (`PrecomputeConfig.tracker`):
 
-- `propagate`: label propagation over the backbone's patch features (tracking.py), no weights of its own; a
-  lost object stays lost until a correction hands it back.
+- `propagate`: label propagation over the backbone's patch features (tracking.py), no weights of its own; an
+  object is invalid on the frames where it is not found and comes back when it is found again (only a correction
+  drops one for good).
 - `sam2`: SAM 2's video predictor (transformers' `Sam2VideoModel`, streamed one frame at a time, as
   Grounded-SAM-2 tracks detections). The paper tracks with XMem, like SAM 2 a memory-based video object
   segmenter.
