@@ -55,7 +55,7 @@ pip_install() {
 }
 echo "[hodor] installing Python dependencies into $VENV (first time: a few minutes, about 6 GB)"
 pip_install --upgrade pip
-pip_install -c constraints.txt -e '.[sim,test]'
+pip_install -c constraints.txt -e '.[sim,test,scale]'
 # The LeRobot plugins over the hodor package installed above: the policy (--policy.type=hodor) and the kitchen
 # environment (--env.type=hodor_kitchen).
 pip_install --no-deps -e lerobot_policy_hodor
