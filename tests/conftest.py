@@ -1,10 +1,16 @@
 """Shared test setup: one thread for torch (tiny models stall when two threads fight over two busy cores),
-a generated LeRobot dataset, and a way to run the `hodor` CLI in-process."""
+a generated LeRobot dataset, a way to run the `hodor` CLI in-process, and an S3 bucket on a local server."""
 
 import contextlib
 import io
 import os
+import socket
+import subprocess
 import sys
+import time
+import urllib.error
+import urllib.request
+import uuid
 from pathlib import Path
 
 # Headless rendering; MuJoCo reads this when first imported, which a test module may do before hodor_sim.
@@ -45,3 +51,52 @@ def run_cli(*args: str) -> tuple[int, str, str]:
 @pytest.fixture(scope="session")
 def cli():
     return run_cli
+
+
+@pytest.fixture(scope="session")
+def moto_endpoint():
+    """The URL of an S3-compatible server (moto's, `moto_server`) on a free port of 127.0.0.1, run for the session."""
+    pytest.importorskip("s3fs")
+    server = Path(sys.executable).with_name("moto_server")
+    if not server.exists():
+        pytest.skip("moto_server is not installed (the scale extra)")
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    proc = subprocess.Popen([str(server), "-H", "127.0.0.1", "-p", str(port)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    url = f"http://127.0.0.1:{port}"
+    deadline = time.monotonic() + 120  # moto starts in seconds, more on a loaded machine
+    try:
+        while True:
+            try:
+                urllib.request.urlopen(url, timeout=2).close()
+                break
+            except urllib.error.HTTPError:
+                break  # it answers (an unsigned request may be refused)
+            except OSError:
+                if proc.poll() is not None or time.monotonic() > deadline:
+                    raise RuntimeError(f"moto_server did not answer on {url}") from None
+                time.sleep(0.2)
+        yield url
+    finally:
+        proc.terminate()
+        proc.wait(timeout=30)
+
+
+@pytest.fixture
+def s3_bucket(moto_endpoint, monkeypatch) -> str:
+    """A new, empty bucket on the moto server, with the environment's endpoint and (dummy) credentials set as a
+    user would set them for a real store; its URL, s3://NAME."""
+    import s3fs
+
+    monkeypatch.setenv("AWS_ENDPOINT_URL", moto_endpoint)
+    monkeypatch.setenv("AWS_ACCESS_KEY_ID", "testing")
+    monkeypatch.setenv("AWS_SECRET_ACCESS_KEY", "testing")
+    monkeypatch.setenv("AWS_DEFAULT_REGION", "us-east-1")
+    monkeypatch.delenv("AWS_PROFILE", raising=False)
+    # fsspec keeps filesystems by their arguments, not by the environment: start from new ones, as a new process would.
+    s3fs.S3FileSystem.clear_instance_cache()
+    name = f"hodor-{uuid.uuid4().hex[:12]}"
+    s3fs.S3FileSystem().mkdir(name)
+    yield f"s3://{name}"
+    s3fs.S3FileSystem.clear_instance_cache()

@@ -1,5 +1,6 @@
 """The HODOR slot-tree cache schema, shared by precompute and training: the slot-layout table (slots), the
-cache layout, versions and validation (layout), packing, SlotTree; plus atomic output files and --device."""
+cache layout, versions and validation (layout), packing, SlotTree, where a cache lives (storage: a local path or an
+fsspec URL); plus atomic output files and --device."""
 
 from .devices import resolve_device
 from .encoder_record import EncoderRecord
@@ -19,12 +20,13 @@ from .layout import (
 )
 from .packing import pack_cache
 from .slots import SLOT_ARRAYS, SlotArray, array_path, field_path
+from .storage import Location, locate
 from .tree import SlotTree, read_tree, write_tree
 
 __all__ = [
     "SCHEMA_VERSION", "SLOT_ARRAYS", "CacheError", "HodorError", "InterruptedCacheError", "CacheSpec", "CameraSpec", "EncoderRecord",
-    "FrameData", "SlotArray", "SlotTree",
-    "array_path", "atomic_path", "camera_array_shapes", "create_cache", "episode_rows", "field_path", "open_cache", "pack_cache",
+    "FrameData", "Location", "SlotArray", "SlotTree",
+    "array_path", "atomic_path", "camera_array_shapes", "create_cache", "episode_rows", "field_path", "locate", "open_cache", "pack_cache",
     "read_tree", "replace_dir", "resolve_device", "spec_from_cache", "to_jsonable", "write_json_atomic", "write_text_atomic",
     "write_tree",
 ]

@@ -43,6 +43,7 @@ import zarr
 
 from .errors import CacheError, HodorError, InterruptedCacheError
 from .slots import SLOT_ARRAYS, SlotArray, array_path
+from .storage import Location, locate
 
 SCHEMA_VERSION = 1
 
@@ -189,8 +190,9 @@ def frame_stats(x: np.ndarray) -> dict[str, np.ndarray]:
     }
 
 
-def create_cache(path: str | Path, spec: CacheSpec, frames: FrameData, attrs: dict[str, Any]) -> zarr.Group:
-    """Create a cache with every array preallocated and the frame-level arrays filled.
+def create_cache(path: str | Path | Location, spec: CacheSpec, frames: FrameData, attrs: dict[str, Any]) -> zarr.Group:
+    """Create a cache (at a local path or an fsspec URL, see storage.py) with every array preallocated and the
+    frame-level arrays filled.
 
     Per-camera arrays start as invalid slots (their fill in slots.SLOT_ARRAYS: zero features, valid False,
     parent -1); `episodes/done` is
@@ -204,7 +206,7 @@ def create_cache(path: str | Path, spec: CacheSpec, frames: FrameData, attrs: di
                 f"the dataset's frame table has {len(getattr(frames, name))} rows of {name} but its episode metadata "
                 f"counts {T} frames: the dataset is inconsistent; re-record or re-convert it"
             )
-    root = zarr.open_group(str(path), mode="w", zarr_format=3)
+    root = zarr.open_group(locate(path).store(), mode="w", zarr_format=3)
 
     def put(name: str, data: np.ndarray, chunks: tuple[int, ...] | None = None) -> None:
         arr = root.create_array(name, shape=data.shape, dtype=data.dtype, chunks=chunks or _frame_chunk(data.shape))
@@ -238,17 +240,17 @@ def create_cache(path: str | Path, spec: CacheSpec, frames: FrameData, attrs: di
     return root
 
 
-def open_cache(path: str | Path, mode: str = "r", require_complete: bool = True) -> zarr.Group:
-    """Open a cache and check that this code can read it.
+def open_cache(path: str | Path | Location, mode: str = "r", require_complete: bool = True) -> zarr.Group:
+    """Open a cache (at a local path or an fsspec URL, see storage.py) and check that this code can read it.
 
     Raises CacheError with a one-line message naming the problem and the fix; InterruptedCacheError (a
     CacheError) for a cache whose creation was interrupted, which can be created again from scratch.
     """
-    path = Path(path)
+    path = locate(path)
     if not path.exists():
         raise CacheError(f"cache {path} does not exist: make one with `hodor precompute --dataset D --out {path}`")
     try:
-        root = zarr.open_group(str(path), mode=mode)
+        root = zarr.open_group(path.store(read_only=mode == "r"), mode=mode)
     except Exception as exc:  # zarr raises several types for a folder that is not a group
         raise CacheError(f"{path} is not a Zarr cache ({type(exc).__name__}): point --cache at a hodor precompute output") from None
     version = root.attrs.get("schema_version")

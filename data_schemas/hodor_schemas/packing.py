@@ -3,28 +3,37 @@
 While episodes are encoded, per-camera arrays are chunked one frame along T, so that writing an episode
 never touches a chunk of another and an interrupted precompute resumes exactly. Reading one-frame chunks
 costs zarr about 0.3 ms of Python per chunk and array, which makes loading and streaming a large cache slow.
-Once every episode is done, each array is therefore copied into a new array chunked about 1 MiB along T, and
-the new array takes the old one's place by two renames. The values do not change.
+Once every episode is done, each array is therefore copied into a sibling array `<name>.packing` chunked about
+1 MiB along T, which then takes the original's place. The values do not change.
 
-Killed at any moment, packing is finished by running it again: an array whose copy is complete replaces the
-original, an incomplete copy is discarded, and the original is never removed before its replacement is in
-place. `attrs["packed"]` is set last.
+The swap is made of fsspec operations that local disk and object stores both have (exists, find, rm, mv), so
+one code path packs either (storage.py). A move is a rename on local disk but, on an object store, a copy of
+every object followed by the deletion of the source. Crash safety therefore rests on one rule: the original is
+removed only once its copy is complete and whole. A copy is complete when its `complete` attribute is set,
+and that attribute holds the number of objects the copy was written with, so the copy is whole while that many
+are still there. Killed at any moment, packing is finished by running it again, from what it finds:
+- a whole copy: the original (intact, partly removed, or partly overwritten by an interrupted move) is removed
+  and the copy moved into its place;
+- any other copy: it is incomplete, and the original is intact, or it lost objects to the deletion that ends
+  a move, and the move had copied all of it already; either way it is removed, and the array in place is
+  packed unless it already is.
+`attrs["packed"]` is set last.
 """
 
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 
 import numpy as np
 import zarr
 
 from .slots import SLOT_ARRAYS, camera_group
+from .storage import Location, locate
 
 TARGET_CHUNK_BYTES = 1 << 20
 COPY_FRAMES = 4096
 """Frames copied per read-write step (bounds memory for large caches)."""
-PACKING, UNPACKED = ".packing", ".unpacked"
+PACKING = ".packing"
 
 
 def frames_per_chunk(frame_bytes: int) -> int:
@@ -33,48 +42,55 @@ def frames_per_chunk(frame_bytes: int) -> int:
     return min(4096, 1 << (n.bit_length() - 1))
 
 
-def _pack_array(array_dir: Path) -> None:
-    tmp = array_dir.with_name(array_dir.name + PACKING)
-    old = array_dir.with_name(array_dir.name + UNPACKED)
-    # Finish or undo an interrupted swap.
-    if old.exists():
-        if array_dir.exists():
-            shutil.rmtree(old)
+def _is_whole_copy(copy: Location) -> bool:
+    """Whether `copy` was completed and has lost none of its objects since."""
+    try:
+        complete = zarr.open_array(copy.store(read_only=True), mode="r").attrs.get("complete")
+    except Exception:  # its zarr.json is missing or was deleted first by an interrupted move: not whole
+        return False
+    return isinstance(complete, int) and len(copy.fs.find(copy.path)) == complete
+
+
+def _replace(array: Location, copy: Location) -> None:
+    """Put the whole `copy` in the place of `array`; rerun after a crash, it picks up where it stopped."""
+    array.remove()
+    array.fs.mv(copy.path, array.path, recursive=True)
+
+
+def _pack_array(array: Location) -> None:
+    copy = array.suffixed(PACKING)
+    if copy.fs.exists(copy.path):
+        if _is_whole_copy(copy):
+            _replace(array, copy)
             return
-        if tmp.exists() and zarr.open_array(str(tmp), mode="r").attrs.get("complete"):
-            tmp.rename(array_dir)
-            shutil.rmtree(old)
-            return
-        old.rename(array_dir)
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    source = zarr.open_array(str(array_dir), mode="r")
+        copy.remove()
+    source = zarr.open_array(array.store(read_only=True), mode="r")
     if source.chunks[0] > 1 or source.shape[0] <= 1:
         return  # already packed (or nothing to pack)
     frame_bytes = int(np.prod(source.shape[1:], dtype=np.int64)) * source.dtype.itemsize
     chunks = (min(source.shape[0], frames_per_chunk(frame_bytes)), *source.chunks[1:])
     target = zarr.create_array(
-        str(tmp), shape=source.shape, dtype=source.dtype, chunks=chunks, fill_value=source.fill_value,
+        copy.store(), shape=source.shape, dtype=source.dtype, chunks=chunks, fill_value=source.fill_value,
         compressors=source.compressors, zarr_format=3,
     )
     step = max(chunks[0], COPY_FRAMES // chunks[0] * chunks[0])
     for start in range(0, source.shape[0], step):
         target[start : start + step] = source[start : start + step]
-    target.attrs["complete"] = True
-    array_dir.rename(old)
-    tmp.rename(array_dir)
-    shutil.rmtree(old)
+    # Rewriting zarr.json with the attribute keeps the number of objects: the count includes it.
+    target.attrs["complete"] = len(copy.fs.find(copy.path))
+    _replace(array, copy)
 
 
-def pack_cache(path: str | Path) -> None:
-    """Rechunk every per-camera array of a finished cache for fast reading (idempotent, resumable)."""
-    path = Path(path)
-    root = zarr.open_group(str(path), mode="r+")
+def pack_cache(path: str | Path | Location) -> None:
+    """Rechunk every per-camera array of a finished cache, local or on an object store, for fast reading
+    (idempotent, resumable)."""
+    cache = locate(path)
+    root = zarr.open_group(cache.store(), mode="r+")
     if root.attrs.get("packed"):
         return
     for camera in root.attrs["cameras"]:
-        base = path / camera_group(camera)
+        base = cache.join(camera_group(camera))
         for a in SLOT_ARRAYS:
-            if not a.optional or (base / a.level).exists():
-                _pack_array(base / a.path)
+            if not a.optional or cache.fs.exists(base.join(a.level).path):
+                _pack_array(base.join(a.path))
     root.attrs["packed"] = True

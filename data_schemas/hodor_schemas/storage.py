@@ -1,0 +1,127 @@
+"""Where a cache lives: a local folder or a prefix on an object store, given as a path or an fsspec URL.
+
+`locate` turns `cache.zarr`, `/data/cache.zarr`, `file:///data/cache.zarr`, `s3://bucket/prefix/cache.zarr` or
+`gs://bucket/cache.zarr` into a `Location`: the fsspec filesystem that reaches it, the path on that filesystem,
+and the zarr store of the cache. Everything that creates, opens, resumes, removes or packs a cache goes through
+it, so local disk and object stores share one code path.
+
+Credentials and endpoints come from the environment, read by the store's own client: for S3 botocore reads
+AWS_ACCESS_KEY_ID, AWS_SECRET_ACCESS_KEY (or AWS_PROFILE), AWS_DEFAULT_REGION and AWS_ENDPOINT_URL (an
+S3-compatible store other than AWS), which s3fs passes on; gcsfs reads GOOGLE_APPLICATION_CREDENTIALS.
+"""
+
+from __future__ import annotations
+
+import posixpath
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import fsspec
+from fsspec.core import split_protocol
+from zarr.abc.store import Store
+from zarr.storage import FsspecStore, LocalStore
+
+from .errors import HodorError, describe
+
+LOCAL_PROTOCOLS = (None, "file", "local")
+
+REMOTE_OPTIONS: dict[str, Any] = {"use_listings_cache": False}
+"""fsspec options of every remote filesystem. Zarr writes through its own (asynchronous) filesystem instance, so a
+listing cached by another instance would miss its objects: packing and resuming must see the store as it is."""
+
+CREDENTIALS = {
+    "s3": "AWS_ACCESS_KEY_ID and AWS_SECRET_ACCESS_KEY (or AWS_PROFILE), and AWS_ENDPOINT_URL for an S3-compatible store other than AWS",
+    "gs": "GOOGLE_APPLICATION_CREDENTIALS",
+}
+"""What to set, per protocol, when a store cannot be reached."""
+
+
+@dataclass(frozen=True)
+class Location:
+    """A cache's place (or an array's, inside a cache) and the fsspec filesystem that reaches it."""
+
+    url: str
+    """As given, a local path or a URL: what messages name."""
+    fs: fsspec.AbstractFileSystem
+    """Synchronous filesystem for whole-folder operations (exists, rm, mv, find)."""
+    path: str
+    """The location on `fs`: an absolute path on local disk, `bucket/prefix` on an object store."""
+    protocol: str | None
+    """The URL's protocol; None for a plain local path."""
+
+    def __str__(self) -> str:
+        return self.url
+
+    @property
+    def is_local(self) -> bool:
+        return self.protocol in LOCAL_PROTOCOLS
+
+    @property
+    def absolute(self) -> str:
+        """The location independent of the working directory (a resolved path, or the URL): what records keep."""
+        return str(Path(self.path).resolve()) if self.is_local else self.fs.unstrip_protocol(self.path)
+
+    @property
+    def name(self) -> str:
+        """The last component, such as `cache.zarr`."""
+        return posixpath.basename(self.path.rstrip("/"))
+
+    @property
+    def bucket(self) -> str:
+        """The first component of a remote path: the bucket (or container) an object store holds it in."""
+        return self.path.split("/", 1)[0]
+
+    def join(self, *parts: str) -> Location:
+        """The location of `parts` (slash-separated names) inside this one."""
+        return Location(posixpath.join(self.url, *parts), self.fs, posixpath.join(self.path, *parts), self.protocol)
+
+    def suffixed(self, suffix: str) -> Location:
+        """The location beside this one whose name ends in `suffix` as well."""
+        return Location(self.url + suffix, self.fs, self.path + suffix, self.protocol)
+
+    def exists(self) -> bool:
+        """Whether anything is stored here. On an object store the bucket must exist and be readable: a missing
+        bucket, missing credentials or an unreachable endpoint are a one-line HodorError naming the fix."""
+        if self.is_local:
+            return self.fs.exists(self.path)
+        try:
+            self.fs.info(self.bucket)
+        except FileNotFoundError:
+            raise HodorError(f"bucket {self.bucket!r} of {self.url} does not exist: create it, or fix the URL") from None
+        except Exception as exc:  # each store's client raises its own types (botocore's NoCredentialsError, ...)
+            hint = CREDENTIALS.get(self.protocol, f"the credentials the {self.protocol} filesystem reads")
+            raise HodorError(f"cannot reach {self.url} ({describe(exc, 100)}): check the URL and set {hint}") from None
+        return self.fs.exists(self.path)
+
+    def store(self, read_only: bool = False) -> Store:
+        """The zarr store rooted here: zarr's LocalStore on local disk, its FsspecStore on an object store."""
+        if self.is_local:
+            return LocalStore(self.path, read_only=read_only)
+        return FsspecStore.from_url(self.absolute, storage_options=REMOTE_OPTIONS, read_only=read_only)
+
+    def remove(self) -> None:
+        """Delete whatever is stored here (a folder with its contents, or a file); nothing when nothing is."""
+        if self.fs.exists(self.path):
+            self.fs.rm(self.path, recursive=True)
+
+
+def locate(cache: str | Path | Location) -> Location:
+    """The Location of a local path or fsspec URL (a Location is returned as it is).
+
+    An unknown protocol, or one whose filesystem package is not installed, is a one-line HodorError; nothing is
+    read from the store yet (see `Location.exists`).
+    """
+    if isinstance(cache, Location):
+        return cache
+    url = str(cache)
+    protocol, _ = split_protocol(url)
+    try:
+        fs, path = fsspec.url_to_fs(url, **({} if protocol in LOCAL_PROTOCOLS else REMOTE_OPTIONS))
+    except ValueError as exc:  # fsspec: "Protocol not known: ..."
+        raise HodorError(f"{url}: {describe(exc)}; give a local path or a URL of a filesystem fsspec knows, such as s3://bucket/cache.zarr") from None
+    except ImportError as exc:  # a known protocol whose package is missing, such as gcsfs for gs://
+        raise HodorError(f"{url}: {exc}") from None
+    if protocol not in LOCAL_PROTOCOLS and not path.split("/", 1)[0]:
+        raise HodorError(f"{url} names no bucket: give one, like {protocol}://bucket/cache.zarr")
+    return Location(url, fs, path, protocol)
