@@ -10,7 +10,7 @@ from .base import app
 
 @app.command("inspect-tree")
 def inspect_tree(
-    cache: Path = typer.Option(..., "--cache", help="Slot-tree cache made by `hodor precompute`."),
+    cache: str = typer.Option(..., "--cache", help="Slot-tree cache made by `hodor precompute` (a local path or an fsspec URL such as s3://bucket/cache.zarr)."),
     episode: int = typer.Option(..., "--episode", help="Dataset episode index (as in the cache's episodes/index and the LeRobot dataset), not a position in the cache."),
     frame: Optional[int] = typer.Option(None, "--frame", help="Frame index within the episode (0 = its first frame); needed for a single-frame --out."),
     out: Optional[Path] = typer.Option(None, "--out", help="PNG (or JPG) to write: the frame, or a contact sheet with --sheet. An existing file is replaced."),
@@ -34,7 +34,7 @@ def inspect_tree(
 
 @app.command("inspect-cache")
 def inspect_cache(
-    cache: Path = typer.Argument(..., help="Slot-tree cache made by `hodor precompute`."),
+    cache: str = typer.Argument(..., help="Slot-tree cache made by `hodor precompute` (a local path or an fsspec URL such as s3://bucket/cache.zarr)."),
     as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON (lost spans as episode, start, stop with stop exclusive)."),
 ) -> None:
     """Summarise a cache: episodes, frames, cameras, entities, how often each object is valid, parts per object, lost spans, and what made it."""

@@ -24,7 +24,7 @@ LOOP = {"steps", "batch_size", "lr", "min_lr_ratio", "warmup_steps", "weight_dec
 @app.command("train")
 def train(
     ctx: typer.Context,
-    cache: Optional[Path] = TRAIN("cache", "--cache", default=None, extra_help="With --resume: defaults to the run's."),
+    cache: Optional[str] = TRAIN("cache", "--cache", default=None, extra_help="With --resume: defaults to the run's."),
     out: Path = TRAIN("out", "--out", extra_help="Holds metrics.jsonl, tb/, config.json, checkpoints/{last,step-N}/."),
     steps: int = TRAIN("steps", extra_help=(
         "The cosine decay is stretched to the new total (the rate goes up to the longer schedule's value at the current "

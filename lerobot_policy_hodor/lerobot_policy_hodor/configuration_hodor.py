@@ -55,10 +55,10 @@ class HodorSchedulerConfig(LRSchedulerConfig):
 @dataclass
 class HodorConfig(PreTrainedConfig):
     cache: dict[str, Any] | str | None = None
-    """The slot-tree cache of the training dataset, made by `hodor precompute`: training reads its trees and
-    statistics; a trained policy acts without it. (A `hodor train` checkpoint records {"path", "spec"} here: read
-    as the path and `cache_spec`. The dict comes first in the type: draccus takes the first type a value decodes
-    to, and any value decodes to a str.)"""
+    """The slot-tree cache of the training dataset, made by `hodor precompute`, a local path or an fsspec URL (as
+    `hodor train --cache`): training reads its trees and statistics; a trained policy acts without it. (A
+    `hodor train` checkpoint records {"path", "spec"} here: read as the path and `cache_spec`. The dict comes
+    first in the type: draccus takes the first type a value decodes to, and any value decodes to a str.)"""
     levels: str = "scene,objects,parts"
     """Levels fed to the policy, as `hodor train --levels`: scene, scene,objects, scene,objects,parts, dense or none."""
     cameras: str = ""
@@ -130,7 +130,7 @@ class HodorConfig(PreTrainedConfig):
     """Empty, so that LeRobot's normaliser steps (which lerobot-train sets up again when it resumes a run or starts
     from --policy.path) leave every feature as it is: the model normalises with the cache's statistics itself."""
 
-    # A hodor policy is trained locally from a local cache: nothing goes to the hub unless asked.
+    # A hodor policy is trained from its cache: nothing goes to the hub unless asked.
     push_to_hub: bool = False
 
     def __post_init__(self) -> None:

@@ -2,11 +2,14 @@
 
 Decoding is bound by one core per process (zarr spends about 0.2-0.3 ms of Python per chunk, and a finished
 cache is packed into chunks of about 1 MiB along T), so worker processes read pieces of up to PIECE
-consecutive rows in parallel. This module imports NumPy and zarr only, so that workers start quickly.
+consecutive rows in parallel. A cache on an object store is read the same way, through its fsspec store
+(hodor_schemas.storage); each piece is then one request per chunk, made by the worker. This module imports NumPy,
+zarr and fsspec only, so that workers start quickly.
 """
 
 from __future__ import annotations
 
+import functools
 import multiprocessing
 import os
 from concurrent.futures import ProcessPoolExecutor
@@ -15,6 +18,8 @@ from typing import Any
 
 import numpy as np
 import zarr
+
+from hodor_schemas.storage import locate
 
 PIECE = 256
 """Consecutive rows read by one task."""
@@ -30,8 +35,14 @@ def contiguous_runs(rows: np.ndarray) -> list[np.ndarray]:
     return np.split(rows, np.flatnonzero(np.diff(rows) != 1) + 1) if len(rows) else []
 
 
+@functools.cache
+def _worker_array(cache: str, path: str) -> zarr.Array:
+    # Opened once per worker process: opening reads the array's zarr.json, a request of its own on an object store.
+    return zarr.open_array(locate(cache).store(read_only=True), path=path, mode="r")
+
+
 def _read_piece(cache: str, path: str, start: int, stop: int) -> np.ndarray:
-    return zarr.open_array(str(Path(cache) / path), mode="r")[start:stop]
+    return _worker_array(cache, path)[start:stop]
 
 
 class RowReader:
@@ -39,7 +50,7 @@ class RowReader:
 
     def __init__(self, cache: str | Path, workers: int) -> None:
         self.cache = str(cache)
-        self.root = zarr.open_group(self.cache, mode="r")
+        self.root = zarr.open_group(locate(cache).store(read_only=True), mode="r")
         self.pool = None
         if workers > 0:
             # Forked, as PyTorch's DataLoader workers are: spawn would re-import the caller's main module, which

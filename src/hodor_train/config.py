@@ -192,9 +192,10 @@ class TrainConfig:
     """How a policy is trained: data, optimisation, logging. Stored resolved in the run's config.json."""
 
     cache: str
-    """Path of the Zarr slot-tree cache made by `hodor precompute`."""
+    """The Zarr slot-tree cache made by `hodor precompute`: a local path or an fsspec URL (s3://bucket/prefix/cache.zarr,
+    gs://..., with credentials and endpoint from the environment)."""
     out: str
-    """Run folder."""
+    """Run folder, on local disk (a local path, not a URL)."""
     steps: int = 10_000
     """Total optimisation steps. With --resume, a larger value extends the run."""
     batch_size: int = 64

@@ -20,7 +20,7 @@ import numpy as np
 import torch
 import zarr
 
-from hodor_schemas import EncoderRecord, HodorError, spec_from_cache, to_jsonable
+from hodor_schemas import EncoderRecord, HodorError, locate, spec_from_cache, to_jsonable
 from hodor_schemas.files import replace_dir, write_json_atomic
 
 from .batch import batch_to
@@ -91,7 +91,7 @@ def provenance(root: zarr.Group, cache: str) -> dict[str, Any]:
             f"trained from a cache made with the {record.preset!r} preset, which is for plumbing and smoke tests only: never report it"
         ),
         "encoder": record.to_dict(),  # so that evaluation rebuilds the exact encoder
-        "cache": {"path": str(Path(cache).resolve()), "spec": to_jsonable(spec_from_cache(root))},
+        "cache": {"path": locate(cache).absolute, "spec": to_jsonable(spec_from_cache(root))},
     }
 
 

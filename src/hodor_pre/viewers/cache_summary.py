@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hodor_schemas import HodorError, episode_rows, open_cache
+from hodor_schemas import HodorError, episode_rows, locate, open_cache
 
 NOT_A_RESULT = "random weights: not a result"
 """The note every picture and summary of a cache stamped `for_results: false` carries."""
@@ -45,7 +45,7 @@ class CacheView:
     """A cache opened for reading, with its episodes and entity involvement at hand."""
 
     def __init__(self, path: str | Path):
-        self.path = Path(path)
+        self.path = locate(path)
         # An unfinished cache is still worth inspecting; episodes not yet encoded are refused one by one.
         self.root = open_cache(self.path, require_complete=False)
         attrs = self.root.attrs

@@ -107,7 +107,7 @@ def parse_frames(spec: str, length: int) -> list[int]:
 
 
 def inspect_tree(
-    cache: Path, episode: int, frame: int | None = None, out: Path | None = None, video: Path | None = None,
+    cache: str | Path, episode: int, frame: int | None = None, out: Path | None = None, video: Path | None = None,
     contact_sheet: bool = False, frames: str | None = None, count: int = 8, camera: str | None = None,
     dataset: str | None = None, fps: float | None = None,
 ) -> list[str]:

@@ -1,0 +1,110 @@
+"""Caches on object storage (hodor_schemas.storage): paths and URLs located alike, a cache packed on an S3 store
+(moto's server) equal to one packed on local disk, and every way a URL can be wrong as a one-line error."""
+
+import numpy as np
+import pytest
+import zarr
+
+from hodor_cli.app import HODOR_ERROR_EXIT
+from hodor_schemas import CacheError, HodorError, locate, open_cache, pack_cache
+from hodor_schemas.synthetic import make_synthetic_cache
+
+
+def test_paths_and_urls_are_located_alike(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    for given in ("c.zarr", str(tmp_path / "c.zarr"), f"file://{tmp_path}/c.zarr"):
+        place = locate(given)
+        assert place.is_local and place.path == str(tmp_path / "c.zarr") and place.absolute == str((tmp_path / "c.zarr").resolve())
+        assert str(place) == given and place.name == "c.zarr"
+    place = locate("s3://bucket/prefix/c.zarr")
+    assert not place.is_local and place.path == "bucket/prefix/c.zarr" and place.bucket == "bucket"
+    assert place.absolute == "s3://bucket/prefix/c.zarr" and place.join("frames", "action").path == "bucket/prefix/c.zarr/frames/action"
+    assert locate(place) is place
+
+
+@pytest.fixture(scope="module")
+def unpacked(tmp_path_factory):
+    return make_synthetic_cache(tmp_path_factory.mktemp("remote") / "c.zarr", lengths=(7, 5, 9), dense_grid=(2, 2))
+
+
+def _tree(cache):
+    """Every array of a cache with its values, dtype and chunks, and the root attributes."""
+    root = zarr.open_group(locate(cache).store(read_only=True), mode="r")
+    arrays = {}
+
+    def walk(group, prefix):
+        for name, arr in group.arrays():
+            arrays[prefix + name] = (arr[...], arr.dtype, arr.chunks)
+        for name, sub in group.groups():
+            walk(sub, f"{prefix}{name}/")
+
+    walk(root, "")
+    return arrays, dict(root.attrs)
+
+
+def test_packing_on_s3_equals_packing_on_local_disk(unpacked, s3_bucket, tmp_path):
+    import shutil
+
+    local = tmp_path / "c.zarr"
+    shutil.copytree(unpacked, local)
+    remote = locate(f"{s3_bucket}/caches/c.zarr")
+    remote.fs.put(str(unpacked), remote.path, recursive=True)
+    pack_cache(local)
+    pack_cache(remote.url)
+    (a, a_attrs), (b, b_attrs) = _tree(local), _tree(remote)
+    assert a.keys() == b.keys() and a_attrs == b_attrs and a_attrs["packed"] is True
+    for key, (values, dtype, chunks) in a.items():
+        np.testing.assert_array_equal(b[key][0], values, err_msg=key)
+        assert b[key][1:] == (dtype, chunks), key
+    assert a["cameras/observation.images.top/dense/feature"][2][0] > 1  # the optional level is packed too
+    assert open_cache(remote.url).attrs["packed"] is True
+
+
+def _one_line(exc_info, *needles):
+    message = str(exc_info.value)
+    assert "\n" not in message, message
+    for needle in needles:
+        assert needle in message, message
+
+
+def test_a_missing_cache_or_bucket_names_the_fix(s3_bucket):
+    with pytest.raises(CacheError) as missing:
+        open_cache(f"{s3_bucket}/none.zarr")
+    _one_line(missing, f"cache {s3_bucket}/none.zarr does not exist", "hodor precompute")
+    with pytest.raises(HodorError) as bucket:
+        open_cache("s3://no-such-bucket/c.zarr")
+    _one_line(bucket, "bucket 'no-such-bucket' of s3://no-such-bucket/c.zarr does not exist", "create it")
+
+
+def test_cli_commands_refuse_a_missing_bucket_in_one_line(s3_bucket, tmp_path, cli):
+    code, _, err = cli("train", "--cache", "s3://no-such-bucket/c.zarr", "--out", tmp_path / "run", "--no-progress")
+    errors = [line for line in err.splitlines() if line.startswith("error:")]
+    assert code == HODOR_ERROR_EXIT and len(errors) == 1 and "Traceback" not in err, err
+    assert "bucket 'no-such-bucket'" in errors[0] and not (tmp_path / "run").exists()
+    code, _, err = cli("inspect-cache", "s3://no-such-bucket/c.zarr")
+    assert code == HODOR_ERROR_EXIT and "bucket 'no-such-bucket'" in err, err
+
+
+def test_no_credentials_names_the_variables(s3_bucket, monkeypatch, tmp_path):
+    import s3fs
+
+    for name in ("AWS_ACCESS_KEY_ID", "AWS_SECRET_ACCESS_KEY"):
+        monkeypatch.delenv(name)
+    # No other source of credentials: no files, no instance metadata service to wait for.
+    monkeypatch.setenv("AWS_SHARED_CREDENTIALS_FILE", str(tmp_path / "none"))
+    monkeypatch.setenv("AWS_CONFIG_FILE", str(tmp_path / "none"))
+    monkeypatch.setenv("AWS_EC2_METADATA_DISABLED", "true")
+    s3fs.S3FileSystem.clear_instance_cache()
+    with pytest.raises(HodorError) as refused:
+        open_cache(f"{s3_bucket}/c.zarr")
+    _one_line(refused, f"cannot reach {s3_bucket}/c.zarr", "NoCredentialsError", "AWS_ACCESS_KEY_ID")
+
+
+@pytest.mark.parametrize("url, needle", [
+    ("nosuch://bucket/c.zarr", "Protocol not known: nosuch"),
+    ("s3://", "names no bucket"),
+])
+def test_a_url_fsspec_cannot_use_is_refused(url, needle):
+    with pytest.raises(HodorError) as refused:
+        open_cache(url)
+    _one_line(refused, needle)
