@@ -28,10 +28,10 @@ from hodor_train.data import CacheData, open_training_cache
 from hodor_train.train import train
 
 
-def loader_rate(cache: Path, batch_size: int, load: str, seconds: float) -> float:
-    """Training samples per second the loader delivers (after its first batch)."""
+def loader_rate(cache: str | Path, batch_size: int, load: str, seconds: float, read_workers: int = -1) -> float:
+    """Training samples per second the loader delivers (after its first batch) from a cache path or URL."""
     root = open_training_cache(cache)
-    cfg = TrainConfig(cache=str(cache), out="unused", batch_size=batch_size, load=load)
+    cfg = TrainConfig(cache=str(cache), out="unused", batch_size=batch_size, load=load, read_workers=read_workers)
     data = CacheData(root, policy_config_for_cache(spec_from_cache(root)), cfg)
     with data.train_batches(0) as batches:
         next(batches)
