@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import importlib.util
 import json
 from dataclasses import dataclass, field
 
@@ -223,3 +224,41 @@ def resolve_config(preset: str, overrides: dict) -> PrecomputeConfig:
         elif value is not None:
             values[key] = value
     return PrecomputeConfig(**values)
+
+
+EXECUTORS = ("local", "ray")
+"""What encodes a precompute's episodes (`ExecutorConfig.executor`)."""
+
+
+@dataclass
+class ExecutorConfig:
+    """Where a precompute's episodes are encoded. Not part of a cache's identity: a cache started with one executor
+    resumes with another, and every executor writes the same cache."""
+
+    executor: str = "local"
+    """`local`: one episode after another in this process; `ray`: Ray actors, each loading the models once and encoding
+    whole episodes (a worker that dies is restarted and its episode encoded again). Ray is the `scale` extra."""
+    address: str | None = None
+    """Ray cluster to connect to (as ray.init(address=...): auto, or ray://HEAD:10001), whose nodes have hodor installed
+    and the dataset and cache at the same paths; default: start Ray on this machine."""
+    workers: int | None = None
+    """Ray actors, each holding one CPU, at most one per episode left to encode. Default: as many as the cluster's CPUs
+    (with --gpus-per-worker, its GPUs) hold; a Ray started here has this machine's CPUs."""
+    gpus_per_worker: float = 0.0
+    """GPUs each Ray actor holds (a fraction shares a GPU); above 0 its models run on cuda, at 0 on the CPU."""
+
+    def __post_init__(self) -> None:
+        if self.executor not in EXECUTORS:
+            raise HodorError(f"--executor must be one of {', '.join(EXECUTORS)}, not {self.executor!r}")
+        if self.executor == "local":
+            given = [name for name, unset in (("--address", self.address is None), ("--workers", self.workers is None),
+                                              ("--gpus-per-worker", self.gpus_per_worker == 0)) if not unset]
+            if given:
+                raise HodorError(f"{given[0]} is an option of the Ray executor: add --executor ray, or leave {given[0]} out")
+            return
+        if self.workers is not None and self.workers < 1:
+            raise HodorError(f"--workers must be at least 1, not {self.workers}")
+        if self.gpus_per_worker < 0:
+            raise HodorError(f"--gpus-per-worker must be 0 or more, not {self.gpus_per_worker}")
+        if importlib.util.find_spec("ray") is None:
+            raise HodorError("--executor ray needs Ray, which is not installed: pip install -e '.[scale]'")
