@@ -42,9 +42,10 @@ def small_unpacked(tmp_path_factory):
     return make_synthetic_cache(tmp_path_factory.mktemp("pack") / "small.zarr", lengths=(5, 4, 6), cameras=("observation.images.top",))
 
 
-@pytest.fixture(params=["local", "s3"])
+@pytest.fixture(params=["local", pytest.param("s3", marks=pytest.mark.slow)])
 def place(request, tmp_path):
-    """Where a test's caches go: a local folder or a bucket on the S3 server."""
+    """Where a test's caches go: a local folder or a bucket on the S3 server (some hundred requests per test, slow
+    on a loaded machine)."""
     return locate(tmp_path if request.param == "local" else request.getfixturevalue("s3_bucket"))
 
 
