@@ -14,12 +14,13 @@ from .options import ConfigOptions
 PRECOMPUTE = ConfigOptions("hodor_pre.config", "PrecomputeConfig")
 AUTO_MASKS = ConfigOptions("hodor_pre.segmentation", "AutoMaskConfig")
 PARTS = ConfigOptions("hodor_pre.parts", "PartRules")
+EXECUTOR = ConfigOptions("hodor_pre.config", "ExecutorConfig")
 
 
 @app.command("precompute")
 def precompute(
     dataset: str = typer.Option(..., help="LeRobot dataset folder (format v3.0), or a hub repo id with --root."),
-    out: Path = typer.Option(..., help="Zarr cache to write (resumed if it exists with the same settings)."),
+    out: str = typer.Option(..., help="Zarr cache to write (resumed if it exists with the same settings): a local path or an fsspec URL such as s3://bucket/prefix/cache.zarr, with credentials and endpoint from the environment (AWS_ACCESS_KEY_ID, AWS_ENDPOINT_URL, ...)."),
     root: Optional[Path] = typer.Option(None, help="Local folder of a hub dataset given by repo id."),
     preset: str = PRECOMPUTE("preset", help="paper (the paper's models), tiny-random (random tiny models, plumbing only), offline (simulator datasets)."),
     episodes: Optional[str] = typer.Option(None, help="Episodes to cache, like 0,2,5-7 (default: all)."),
@@ -51,11 +52,16 @@ def precompute(
     precision: Optional[str] = PRECOMPUTE("precision", default=None),
     seed: Optional[int] = PRECOMPUTE("seed", default=None),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing cache made with other settings."),
+    executor: str = EXECUTOR("executor"),
+    address: Optional[str] = EXECUTOR("address"),
+    workers: Optional[int] = EXECUTOR("workers"),
+    gpus_per_worker: float = EXECUTOR("gpus_per_worker"),
 ) -> None:
     """Encode every frame and camera of a LeRobot dataset into a three-level slot tree (scene, objects, parts)."""
-    from hodor_pre.config import resolve_config
+    from hodor_pre.config import ExecutorConfig, resolve_config
     from hodor_pre.precompute import run_precompute
 
+    executor_config = ExecutorConfig(executor, address, workers, gpus_per_worker)
     square = lambda n: None if n is None else (n, n)  # noqa: E731
     cfg = resolve_config(
         preset,
@@ -75,11 +81,12 @@ def precompute(
     summary = run_precompute(
         dataset, out, cfg, root=str(root) if root else None, episodes=parse_episodes(episodes),
         cameras=[c.strip() for c in cameras.split(",")] if cameras else None, overwrite=overwrite, echo=typer.echo,
+        executor=executor_config,
     )
     _print_summary(summary, out, cfg)
 
 
-def _print_summary(summary, out: Path, cfg) -> None:
+def _print_summary(summary, out: str, cfg) -> None:
     for line in summary.warnings[:10]:
         typer.echo(f"warning: {line}", err=True)
     if len(summary.warnings) > 10:

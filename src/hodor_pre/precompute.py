@@ -1,7 +1,8 @@
 """`hodor precompute`: a LeRobot dataset in, a Zarr cache of slot trees out, resumably.
 
-The cache is created with every array preallocated; episodes are then encoded one by one and each is
-marked done only after all of its cameras are written. A run killed at any point and started again with
+The cache is created with every array preallocated; episodes are then encoded (episodes.py), one by one in
+this process or by Ray workers (`--executor ray`, ray_executor.py), and each is marked done only after all of its
+cameras are written. A run killed at any point and started again with
 the same arguments skips the finished episodes and rewrites the unfinished one from scratch, so the
 result is identical to an uninterrupted run's. A cache made with other settings is never touched
 without --overwrite.
@@ -9,27 +10,25 @@ without --overwrite.
 
 from __future__ import annotations
 
-import shutil
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import torch
 import zarr
 
 from hodor_schemas import (
-    CacheError, CacheSpec, CameraSpec, EncoderRecord, HodorError, InterruptedCacheError, create_cache, episode_rows, field_path,
-    open_cache, pack_cache, write_tree,
+    CacheError, CacheSpec, CameraSpec, EncoderRecord, HodorError, InterruptedCacheError, Location, create_cache, field_path,
+    locate, open_cache, pack_cache,
 )
 
 from . import lerobot_io
 from .boxes import BoxAnnotations
-from .config import PrecomputeConfig, fingerprint_of
-from .encoder import EpisodeStart
+from .config import ExecutorConfig, PrecomputeConfig, fingerprint_of
 from .entities import dataset_entities, slot_validity
+from .episodes import EncodeJob, EpisodeEncoder
 from .pipeline import EntityPlan, Pipeline, make_extractor
-from .replay import STATE_KEY, Replay, find_recording, open_replay
+from .replay import Replay, find_recording, open_replay
 
 ALL_OBJECTS = "all"
 
@@ -101,9 +100,10 @@ def _simulator_record(src: lerobot_io.LeRobotSource, required: bool) -> dict | N
     return record
 
 
-def _resumable(out: Path, fingerprint: str, overwrite: bool) -> bool:
+def _resumable(out: Location, fingerprint: str, overwrite: bool) -> bool:
     """Whether `out` holds this very cache, unfinished or finished, to resume. Refuses (untouched) a cache made
-    otherwise and anything that is not a cache, unless --overwrite; touches nothing either way."""
+    otherwise and anything that is not a cache, unless --overwrite; touches nothing either way. Asking whether
+    `out` exists also checks that its store can be reached (bucket, credentials), before any model loads."""
     if not out.exists() or overwrite:
         return False
     try:
@@ -122,10 +122,10 @@ def _resumable(out: Path, fingerprint: str, overwrite: bool) -> bool:
 
 def run_precompute(
     dataset: str, out: str | Path, cfg: PrecomputeConfig, root: str | None = None, episodes: list[int] | None = None,
-    cameras: list[str] | None = None, overwrite: bool = False, echo=print,
+    cameras: list[str] | None = None, overwrite: bool = False, echo=print, executor: ExecutorConfig | None = None,
 ) -> Summary:
     start_time = time.perf_counter()
-    out = Path(out)
+    out = locate(out)  # a local path or an fsspec URL
     src = lerobot_io.open_lerobot(dataset, root, episodes, cameras)
     sim_record = _simulator_record(src, required=cfg.uses_simulator)
     # The simulator is built once, for simulator masks and rendered frames alike.
@@ -142,10 +142,9 @@ def run_precompute(
     # Models load before anything is written, so a model that cannot load leaves the output as it was.
     pipeline = Pipeline(cfg, plan, replay)
     if resume:
-        root_group = zarr.open_group(str(out), mode="r+")
+        root_group = zarr.open_group(out.store(), mode="r+")
     else:
-        if out.exists():
-            shutil.rmtree(out) if out.is_dir() else out.unlink()
+        out.remove()
         spec = CacheSpec(
             episodes=tuple(src.episodes), lengths=tuple(lengths), entities=tuple(plan.entities), max_parts=cfg.parts.max_parts,
             cameras=tuple(_camera_spec(pipeline.backbone, cam, _frame_size(src, cam), cfg.store_dense) for cam in src.cameras),
@@ -166,7 +165,10 @@ def run_precompute(
             attrs["not_for_results"] = "made with randomly initialised models (tiny-random): plumbing only, not a result"
         root_group = create_cache(out, spec, frames, attrs)
 
-    summary = _encode_all(src, root_group, pipeline, replay, plan, boxes, cfg, echo)
+    # The dataset by repo id and folder and the cache by its absolute place, which open in any working directory (a
+    # local folder and a hub dataset alike).
+    job = EncodeJob(src.repo_id, str(src.root.resolve()), out.absolute, src.episodes, src.cameras, cfg, plan, boxes, sim_record)
+    summary = _encode_all(EpisodeEncoder(job, src, root_group, pipeline, replay), executor or ExecutorConfig(), echo)
     with pipeline.timer("pack"):
         pack_cache(out)  # every episode is done: rechunk for fast reading
     summary.seconds = time.perf_counter() - start_time
@@ -174,50 +176,31 @@ def run_precompute(
     return summary
 
 
-def _encode_all(
-    src, root_group, pipeline: Pipeline, replay: Replay | None, plan: EntityPlan, boxes, cfg: PrecomputeConfig, echo
-) -> Summary:
+def _encode_all(encoder: EpisodeEncoder, executor: ExecutorConfig, echo) -> Summary:
     from tqdm import tqdm
 
+    root_group, src = encoder.root_group, encoder.src
     summary = Summary()
-    done = root_group["episodes/done"]
-    todo = [pos for pos, finished in enumerate(done[:]) if not finished]
+    todo = [pos for pos, finished in enumerate(root_group["episodes/done"][:]) if not finished]
     summary.episodes_skipped = len(src.episodes) - len(todo)
     if summary.episodes_skipped:
         echo(f"resuming: {summary.episodes_skipped} of {len(src.episodes)} episodes already done")
     lengths = root_group["episodes/length"][:]
-    timestamps = root_group["frames/timestamp"]
-    renderer = replay.frames() if cfg.frames == "render" else None
     bar = tqdm(total=int(sum(lengths[p] for p in todo)) * len(src.cameras), unit="frame", desc="precompute", dynamic_ncols=True)
     try:
-        for pos in todo:
-            ep = src.episodes[pos]
-            rows = episode_rows(root_group, pos)
-            states = lerobot_io.read_column(src, ep, STATE_KEY) if cfg.uses_simulator else None
-            for cam in src.cameras:
-                if renderer is not None:
-                    with pipeline.timer("render_frames"):
-                        images = np.stack([renderer.render(s) for s in states])
-                else:
-                    with pipeline.timer("decode"):
-                        images = lerobot_io.decode_frames(src, ep, cam, timestamps[rows])
-                episode = EpisodeStart(
-                    task=lerobot_io.episode_task(src, ep), active=plan.active[ep],
-                    boxes=boxes.boxes(ep, cam, plan.entities, images.shape[1:3]) if boxes else None,
-                )
-                extras = [{STATE_KEY: s} for s in states] if states is not None else None
-                torch.manual_seed(cfg.seed + ep)
-                tree = pipeline.encoder.encode_episode(images, episode, extras, batch_size=cfg.batch_size, progress=bar.update)
-                for name in pipeline.source.missing:
-                    summary.warnings.append(f"{name!r} not found on the first frame of episode {ep} ({cam}): its slots are invalid")
-                with pipeline.timer("write"):
-                    write_tree(root_group, cam, rows, tree)
-            done[pos] = True  # the completion mark goes last
-            summary.episodes_done += 1
-            summary.frames += int(lengths[pos])
+        if executor.executor == "ray":
+            from .ray_executor import encode_on_ray
+
+            results = encode_on_ray(encoder.job, todo, executor, encoder.pipeline.timer, bar.update)
+        else:
+            results = [encoder.encode(pos, bar.update) for pos in todo]
     finally:
         bar.close()
-    _slot_statistics(root_group, src, plan, summary)
+    for result in sorted(results, key=lambda r: r.position):  # warnings in episode order, whichever finished first
+        summary.warnings += result.warnings
+        summary.episodes_done += 1
+        summary.frames += result.frames
+    _slot_statistics(root_group, src, encoder.job.plan, summary)
     return summary
 
 

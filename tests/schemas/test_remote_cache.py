@@ -24,7 +24,9 @@ def test_paths_and_urls_are_located_alike(tmp_path, monkeypatch):
 
 @pytest.fixture(scope="module")
 def unpacked(tmp_path_factory):
-    return make_synthetic_cache(tmp_path_factory.mktemp("remote") / "c.zarr", lengths=(7, 5, 9), dense_grid=(2, 2))
+    # One camera and few frames: every chunk is an object to copy to the server and back.
+    return make_synthetic_cache(tmp_path_factory.mktemp("remote") / "c.zarr", lengths=(4, 3, 5), cameras=("observation.images.top",),
+                                dense_grid=(2, 2))
 
 
 def _tree(cache):
@@ -76,13 +78,21 @@ def test_a_missing_cache_or_bucket_names_the_fix(s3_bucket):
     _one_line(bucket, "bucket 'no-such-bucket' of s3://no-such-bucket/c.zarr does not exist", "create it")
 
 
-def test_cli_commands_refuse_a_missing_bucket_in_one_line(s3_bucket, tmp_path, cli):
-    code, _, err = cli("train", "--cache", "s3://no-such-bucket/c.zarr", "--out", tmp_path / "run", "--no-progress")
+def _one_error_line(result, needle):
+    code, _, err = result
     errors = [line for line in err.splitlines() if line.startswith("error:")]
     assert code == HODOR_ERROR_EXIT and len(errors) == 1 and "Traceback" not in err, err
-    assert "bucket 'no-such-bucket'" in errors[0] and not (tmp_path / "run").exists()
-    code, _, err = cli("inspect-cache", "s3://no-such-bucket/c.zarr")
-    assert code == HODOR_ERROR_EXIT and "bucket 'no-such-bucket'" in err, err
+    assert needle in errors[0], errors[0]
+
+
+def test_cli_commands_refuse_a_missing_bucket_in_one_line(s3_bucket, tmp_path, cli, toy_dataset, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # where a URL taken for a local path would be written
+    missing = "s3://no-such-bucket/c.zarr"
+    _one_error_line(cli("train", "--cache", missing, "--out", tmp_path / "run", "--no-progress"), "bucket 'no-such-bucket'")
+    _one_error_line(cli("inspect-cache", missing), "bucket 'no-such-bucket'")
+    _one_error_line(cli("precompute", "--dataset", toy_dataset, "--out", missing, "--preset", "tiny-random", "--objects", "red block",
+                        "--episodes", "1"), "bucket 'no-such-bucket'")
+    assert not list(tmp_path.iterdir())
 
 
 def test_no_credentials_names_the_variables(s3_bucket, monkeypatch, tmp_path):
