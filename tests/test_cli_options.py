@@ -13,7 +13,7 @@ from hodor_cli.base import app
 from hodor_cli.options import ConfigOptions
 
 COMMANDS = {"train": train_cmd.train, "precompute": precompute_cmd.precompute}
-CONFIGS = {"train": ("hodor_train.config:TrainConfig", "hodor_train.config:PolicyConfig"), "precompute": ("hodor_pre.config:PrecomputeConfig",)}
+CONFIGS = {"train": ("hodor_train.config:TrainConfig", "hodor_train.config:PolicyConfig"), "precompute": ("hodor_pre.config:PrecomputeConfig", "hodor_pre.config:ExecutorConfig")}
 OWN = {"train": {"cameras"}, "precompute": {"device"}}
 """Options named like a field that are not that field: train's --cameras picks cameras of the cache by name,
 precompute's --device may be auto, resolved by the CLI."""

@@ -239,8 +239,9 @@ class ExecutorConfig:
     """`local`: one episode after another in this process; `ray`: Ray actors, each loading the models once and encoding
     whole episodes (a worker that dies is restarted and its episode encoded again). Ray is the `scale` extra."""
     address: str | None = None
-    """Ray cluster to connect to (as ray.init(address=...): auto, or ray://HEAD:10001), whose nodes have hodor installed
-    and the dataset and cache at the same paths; default: start Ray on this machine."""
+    """Ray cluster to connect to (as ray.init(address=...): auto, or ray://HEAD:10001), whose nodes have hodor installed,
+    the dataset at the same path and the cache at the same path or URL (its credentials in their environment); default:
+    start Ray on this machine."""
     workers: int | None = None
     """Ray actors, each holding one CPU, at most one per episode left to encode. Default: as many as the cluster's CPUs
     (with --gpus-per-worker, its GPUs) hold; a Ray started here has this machine's CPUs."""

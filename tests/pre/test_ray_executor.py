@@ -1,6 +1,6 @@
 """`hodor precompute --executor ray`: Ray actors write the very cache the local executor writes, also when a worker
 process is killed in the middle of an episode and when some episodes were done before; a worker's user error comes
-back as itself; the executor's bad settings are user errors."""
+back as itself; the executor's bad settings are user errors, one line from the command line."""
 
 import shutil
 import sys
@@ -9,11 +9,13 @@ import numpy as np
 import pytest
 import zarr
 
+from hodor_cli.app import HODOR_ERROR_EXIT
 from hodor_pre.config import ExecutorConfig, resolve_config
 from hodor_pre.precompute import run_precompute
 from hodor_pre.toy_dataset import ToyDatasetConfig, write_toy_dataset
 from hodor_schemas import HodorError
 
+ARGS = ["--preset", "tiny-random", "--objects", "red block,blue bowl"]
 LENGTHS = (6, 4, 5)
 KILLED_EPISODE = 1
 """The episode whose worker is killed once, right after it wrote its first camera's rows."""
@@ -169,3 +171,40 @@ def test_ray_executor_without_ray_names_the_extra(monkeypatch):
     monkeypatch.setitem(sys.modules, "ray", None)  # as if not installed: find_spec finds nothing, import fails
     with pytest.raises(HodorError, match=r"Ray.*pip install -e '\.\[scale\]'"):
         ExecutorConfig("ray")
+
+
+# -- the command line -------------------------------------------------------------------------------------
+
+def _one_line_error(result, *needles):
+    code, _, err = result
+    lines = [line for line in err.strip().splitlines() if line.startswith("error:")]
+    assert code == HODOR_ERROR_EXIT and len(lines) == 1 and "Traceback" not in err, err
+    for needle in needles:
+        assert needle in lines[0], lines[0]
+
+
+@pytest.mark.parametrize(
+    "options, needle",
+    [
+        (["--executor", "dask"], "--executor must be one of local, ray, not 'dask'"),
+        (["--address", "auto"], "--address is an option of the Ray executor: add --executor ray"),
+    ],
+)
+def test_bad_executor_options_are_one_line_errors(cli, small_dataset, tmp_path, options, needle):
+    _one_line_error(cli("precompute", "--dataset", small_dataset, "--out", tmp_path / "c.zarr", *ARGS, *options), needle)
+    assert not (tmp_path / "c.zarr").exists()
+
+
+def test_executor_ray_without_ray_is_a_one_line_error(cli, small_dataset, tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "ray", None)
+    _one_line_error(cli("precompute", "--dataset", small_dataset, "--out", tmp_path / "c.zarr", *ARGS, "--executor", "ray"),
+                    "pip install -e '.[scale]'")
+
+
+@pytest.mark.slow
+def test_precompute_on_ray_from_the_command_line(ray_cluster, cli, small_dataset, tmp_path):
+    code, stdout, err = cli("precompute", "--dataset", small_dataset, "--out", tmp_path / "c.zarr", *ARGS, "--executor", "ray",
+                            "--workers", "2", "--episodes", "1", "--cameras", "observation.images.wrist")
+    assert code == 0, err
+    assert "1 episodes (4 frames) encoded, 0 already done" in stdout
+    assert zarr.open_group(str(tmp_path / "c.zarr"), mode="r")["episodes/done"][:].tolist() == [True]
