@@ -13,15 +13,18 @@ sources. Colour decides what the patch
 grid cannot: which pixels of a cell an object covers, so an object a few pixels wide keeps its shape, and
 whether the pixel still shows what it showed, so that an occluder's pixels leave the object. A pixel whose
 colour matches none of its sources becomes background (`unmatched_weight`). Where nothing moves, a patch's
-best match is itself in the anchor or a recent frame, and its pixels copy their labels exactly.
+best match is itself in the anchor or a recent frame, and its pixels copy their labels, less the small share
+the background takes on every frame, which the anchor's labels make up for (`anchor_weight`).
 
 Departures from DINO, and why:
 - pixel labels carried within the matched patches and gated by colour, as above; DINO propagates one label
   per patch and upsamples it, which loses objects smaller than a few patches (the argmax of an object
   covering 30 % of its cells is background everywhere) and lets a patch's label survive an occluder;
-- the anchor gets a top-k of its own beside the recent frames' and its votes count `anchor_weight` times:
-  after an occluder has passed, the recent frames agree on its wrong labels with pixels that look as before,
-  and one top-k over all frames would let them outvote the anchor for good;
+- the anchor gets a top-k of its own beside the recent frames' and its votes count `anchor_weight` (10)
+  times: after an occluder has passed, the recent frames agree on its wrong labels with pixels that look as
+  before, and one top-k over all frames would let them outvote the anchor for good; and where something
+  beside an object has changed its cells' features, the softmax leaves the anchor little of the vote, which
+  must still outweigh the background's (`unmatched_weight`), or a half-labelled still pixel drifts to it;
 - pixels are also read at sub-cell offsets (`shift`, at a lower weight), since matched patches move in whole
   cells;
 - first-frame labels are the masks' area fractions at pixel resolution (bilinear), not nearest-neighbour
@@ -64,9 +67,17 @@ class TrackerConfig:
     pixel_topk: int = 5
     """Sources (matched patch x offset) a pixel takes its label from: the best by patch weight x colour
     agreement."""
-    anchor_weight: float = 3.0
+    anchor_weight: float = 10.0
     """Factor on the votes of the anchor's patches (the first frame's, or the last correction's), whose
-    labels are given rather than propagated."""
+    labels are given rather than propagated. The recent frames only pass labels on, so a still pixel whose
+    recent sources agree with it keeps their label, pulled towards the anchor's by the anchor's vote and
+    towards the background by `unmatched_weight`: it settles at anchor vote / (anchor vote + unmatched_weight).
+    When something comes close to an object (the arm beside a knob), a CNN's features of the object's cells
+    change, the recent frames match them far better than the anchor, and the softmax leaves the anchor
+    little of the vote (0.2 % for a knob pixel's own anchor patch, 38 % for the last frame's, in a tuning
+    episode): times 3 that is below `unmatched_weight`, and pixels that the finger once left half-labelled
+    fall to the background while they show the knob. 10, measured on tuning recordings: the bottom burner's
+    IoU rises from 0.81 to 0.89 and the other four objects' stay within 0.001 (6 and 20 do a little worse)."""
     shift: float = 0.5
     """Sub-cell offsets at which source pixels are also read, as a fraction of a cell: -shift, 0 and +shift
     cells on each axis (9 offsets; 0: the same place in the matched patch only). Matched patches move in
@@ -133,11 +144,14 @@ class LabelPropagationTracker:
         self.image_size = tuple(masks.shape[1:])  # (H, W)
         self.cell = tuple(-(-size // cells) for size, cells in zip(self.image_size, self.grid))  # (ch, cw)
         self.fine = (self.grid[0] * self.cell[0], self.grid[1] * self.cell[1])
-        self.window = _window(*self.grid, self.config.radius).to(self.device)  # (N, N)
+        self.outside = ~_window(*self.grid, self.config.radius).to(self.device)  # (N, N)
         steps = [round(self.config.shift * c) for c in self.cell]  # (sy, sx) fine pixels
         self.offsets = [(dy, dx) for dy in sorted({-steps[0], 0, steps[0]}) for dx in sorted({-steps[1], 0, steps[1]})]
         offset_weight = [1.0 if offset == (0, 0) else self.config.shift_weight for offset in self.offsets]
         self.offset_weight = torch.tensor(offset_weight, device=self.device)  # (O,)
+        self.pad = max(steps)  # fine pixels around each frame's labels, for reads beyond the border
+        self.frame_pixels = (self.fine[0] + 2 * self.pad) * (self.fine[1] + 2 * self.pad)  # Hp * Wp
+        self.source_pixel = self._source_pixels()  # (N, P, O)
         labels = self._fine_labels(masks, valid)  # (K + 1, Fh, Fw)
         self.first = self._memory(frame, labels)
         self.recent: deque[tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = deque(maxlen=self.config.n_last_frames)
@@ -158,7 +172,7 @@ class LabelPropagationTracker:
             raise ValueError(f"expected masks {expected} and valid {expected[:1]}, got {tuple(masks.shape)}")
         labels = self._fine_labels(masks, valid)  # (K + 1, Fh, Fw)
         keys, colours, _ = self.recent[-1] if self.recent else self.first
-        self.first = (keys, colours, self._shifted_tiles(labels))
+        self.first = (keys, colours, self._padded(labels))
         self.recent.clear()
         self._set_reference(labels, valid)
 
@@ -171,10 +185,10 @@ class LabelPropagationTracker:
         query = self._flatten(frame.patches)  # (N, D)
         keys = torch.cat([k for k, _, _ in context])  # (C * N, D)
         similarity = query @ keys.T  # (N, C * N)
-        similarity = similarity.masked_fill(~self.window.repeat(1, len(context)), float("-inf"))
+        n = len(query)
+        similarity.view(n, len(context), n).masked_fill_(self.outside[:, None], float("-inf"))
         # The anchor is always consulted: a top-k of its own beside the recent frames' (DINO takes one top-k
         # over all frames, where recent frames that agree on a wrong label crowd the anchor out and keep it).
-        n = len(query)
         top, index = similarity[:, :n].topk(min(cfg.topk, n), dim=1)  # (N, k)
         anchor = top.shape[1]
         if self.recent:
@@ -188,7 +202,6 @@ class LabelPropagationTracker:
         colours = self._tiles(image)  # (N, P, 3), P = ch * cw pixels per patch
         # Each source pixel is read at every offset (O of them) within the matched patch and its surroundings.
         source_colours = torch.cat([c for _, c, _ in context], dim=1)[:, index]  # (O, N, k, P, 3)
-        source_labels = torch.cat([lab for _, _, lab in context], dim=1)[:, index]  # (O, N, k, P, K + 1)
         distance2 = (source_colours - colours[None, :, None]).square().sum(-1)  # (O, N, k, P)
         agreement = torch.exp(-distance2 / (2 * cfg.colour_sigma**2))
         votes = self.offset_weight[:, None, None, None] * weights[None, ..., None] * agreement  # (O, N, k, P)
@@ -196,8 +209,13 @@ class LabelPropagationTracker:
         # merely resemble it (an object's few pixels against a background of a similar colour).
         votes = votes.permute(1, 3, 0, 2).flatten(2)  # (N, P, O * k)
         votes, best = votes.topk(min(cfg.pixel_topk, votes.shape[2]), dim=2)  # (N, P, m)
-        source_labels = source_labels.permute(1, 3, 0, 2, 4).flatten(2, 3)  # (N, P, O * k, K + 1)
-        source_labels = source_labels.gather(2, best[..., None].expand(-1, -1, -1, source_labels.shape[3]))  # (N, P, m, K + 1)
+        # Labels are read for the kept sources only (reading all O * k' of them, as for colours, took a fifth
+        # of a step): source = offset * k' + match, the match a frame c and a patch j (index = c * N + j), read
+        # in frame c's padded labels at row source_pixel[j, p, offset].
+        match = index.gather(1, (best % index.shape[1]).flatten(1)).view(best.shape)  # (N, P, m)
+        pixel = torch.arange(best.shape[1], device=self.device)[:, None]  # (P, 1)
+        read = (match // n) * self.frame_pixels + self.source_pixel[match % n, pixel, best // index.shape[1]]  # (N, P, m)
+        source_labels = torch.cat([lab for _, _, lab in context])[read]  # (N, P, m, K + 1)
         probs = torch.einsum("npm,npmc->npc", votes, source_labels)  # (N, P, K + 1)
         probs[..., 0] += cfg.unmatched_weight
         probs = probs / (votes.sum(2) + cfg.unmatched_weight).clamp(min=1e-12)[..., None]
@@ -211,14 +229,14 @@ class LabelPropagationTracker:
         self.valid = self.tracked & shown & (confidence >= cfg.min_confidence)
         masks = F.interpolate(fine_masks[None].float(), size=self.image_size, mode="nearest")[0] > 0.5  # (K, H, W)
         masks &= self.valid[:, None, None]
-        self.recent.append((query, self._shifted_tiles(image), self._shifted_tiles(probs)))
+        self.recent.append((query, self._shifted_tiles(image), self._padded(probs)))
         return masks, self.valid.clone()
 
     # -- helpers -----------------------------------------------------------------------------------------
 
     def _memory(self, frame: FrameInput, labels: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """A context entry: keys (N, D), colour tiles (O, N, P, 3) and label tiles (O, N, P, K + 1)."""
-        return self._flatten(frame.patches), self._shifted_tiles(self._fine_image(frame.image)), self._shifted_tiles(labels)
+        """A context entry: keys (N, D), colour tiles (O, N, P, 3) and padded labels (Hp * Wp, K + 1)."""
+        return self._flatten(frame.patches), self._shifted_tiles(self._fine_image(frame.image)), self._padded(labels)
 
     @staticmethod
     def _flatten(features: torch.Tensor) -> torch.Tensor:
@@ -232,11 +250,27 @@ class LabelPropagationTracker:
 
     def _shifted_tiles(self, x: torch.Tensor) -> torch.Tensor:
         """(C, Fh, Fw) -> (O, N, P, C): the tiles of x read at each offset (dy, dx), tile pixel (y, x) holding
-        x[y + dy, x + dx]; beyond the border, the nearest border pixel."""
-        pad = max(max(abs(dy), abs(dx)) for dy, dx in self.offsets)
-        padded = F.pad(x[None], (pad, pad, pad, pad), mode="replicate")[0] if pad else x
-        fh, fw = self.fine
+        x[y + dy, x + dx]; beyond the border, the nearest border pixel. Colours are kept this way, every
+        source's tile one contiguous read; labels, read for a few sources per pixel, as `_padded`."""
+        padded, pad, (fh, fw) = self._pad(x), self.pad, self.fine
         return torch.stack([self._tiles(padded[:, pad + dy : pad + dy + fh, pad + dx : pad + dx + fw]) for dy, dx in self.offsets])
+
+    def _pad(self, x: torch.Tensor) -> torch.Tensor:
+        """(C, Fh, Fw) -> (C, Hp, Wp): `pad` more pixels on each side, the nearest border pixel's."""
+        return F.pad(x[None], (self.pad,) * 4, mode="replicate")[0] if self.pad else x
+
+    def _padded(self, x: torch.Tensor) -> torch.Tensor:
+        """(C, Fh, Fw) -> (Hp * Wp, C): `_pad`, one row per pixel (what `source_pixel` indexes)."""
+        return self._pad(x).flatten(1).T.contiguous()
+
+    def _source_pixels(self) -> torch.Tensor:
+        """(N, P, O) long: for patch j, tile pixel p (row by row) and offset (dy, dx), the row in `_padded` of
+        fine pixel (y + dy, x + dx), (y, x) the tile pixel's place."""
+        fh, fw = self.fine
+        ys, xs = torch.meshgrid(torch.arange(fh), torch.arange(fw), indexing="ij")
+        place = self._tiles(torch.stack([ys, xs]))  # (N, P, 2)
+        pixel = place[:, :, None] + torch.tensor(self.offsets) + self.pad  # (N, P, O, 2)
+        return (pixel[..., 0] * (fw + 2 * self.pad) + pixel[..., 1]).to(self.device)
 
     def _untile(self, tiles: torch.Tensor) -> torch.Tensor:
         """(N, P, C) -> (C, Fh, Fw), the inverse of `_tiles`."""

@@ -151,6 +151,31 @@ def test_occluded_object_becomes_invalid_and_comes_back(occluder):
     assert all(v[1] for _, v in outputs)
 
 
+def test_object_comes_back_when_its_cells_look_less_like_the_anchor():
+    # The disc is hidden (by something looking like the background) for longer than the recent frames reach
+    # back, so when it shows again only the anchor labels it. Meanwhile something the pixels do not show has
+    # changed the features of the cells around it, as an arm beside a knob changes a CNN's: extra channels,
+    # zero on the first frame, make the disc's cells match the recent frames' (cosine 0.97) far better than
+    # the anchor's (0.6), without changing which anchor cell matches best. The anchor's share of the vote
+    # must still outweigh the background's, or the disc's pixels settle as background (anchor_weight 3: a
+    # third of them, on every frame after it shows again).
+    disc = Shape("disc", 16, start=(52, 48), end=(52, 48), hidden=range(10, 18))
+    features, truth = make_video([disc, Shape("square", 20, start=(8, 80), end=(80, 80))], seed=3)
+    gen = torch.Generator().manual_seed(53)
+    scale = features[0].patches.norm(dim=-1).mean()
+    context = torch.zeros(GRID, GRID, 8)
+    context[4:12, 5:13] = 1.3 * scale * F.normalize(torch.randn(8, generator=gen), dim=0)  # the disc's cells, +- 2
+    features = [FrameInput(image=f.image, patches=torch.cat([f.patches, min(t / 10, 1) * context], -1))
+                for t, f in enumerate(features)]
+
+    _, outputs = run_tracker(features, truth)
+    back = range(18, 30)
+    assert all(bool(outputs[t - 1][1][0]) for t in back)
+    iou = [float(mask_iou(outputs[t - 1][0][:1], truth[t][:1])) for t in back]
+    print(f"\ndisc after it shows again: IoU min {min(iou):.3f}")
+    assert min(iou) > 0.9
+
+
 def test_correct_hands_back_and_drops_objects():
     features, truth = _occlusion_video("background")  # the disc is hidden on frames 10-17
     torch.set_num_threads(1)
