@@ -4,6 +4,7 @@ LeRobot picks the training frames; each batch carries their absolute dataset `in
 `frame_index` does not survive LeRobot's pre-processor). A frame at index i of episode e is row
 start(e) + (i - dataset_from_index(e)) of the cache, whose episodes lie back to back. The batches themselves
 are hodor_train's (`CacheData.frames_batch`): the same slots, dtypes and H-step action targets as `hodor train`.
+Since no pixel is read in training, the training dataset stops decoding its camera videos (`skip_video_decoding`).
 """
 
 from __future__ import annotations
@@ -61,3 +62,15 @@ def check_dataset(spec: CacheSpec, dataset_meta, cache: str) -> None:
         have = int(np.prod(features[key]["shape"])) if key in features else 0
         if have != width:
             raise HodorError(f"cache {cache} is not of this dataset: its {key} is {width}-d, the dataset's {have}-d; {FIX}")
+
+
+def skip_video_decoding(dataset_meta) -> None:
+    """Drop the video features from the training dataset's metadata, so that LeRobot's dataset stops decoding them.
+
+    LeRobot 0.6's dataset reader decodes every video feature of its metadata for every item it returns, whatever
+    the policy's input features say (DatasetReader.get_item), and decoding is most of a training step's data cost
+    here. lerobot-train hands the policy the training dataset's own metadata object, which its reader reads on
+    every item and which its DataLoader workers receive with the dataset, so removing the videos from it is what
+    stops the decoding. Cameras stored as images are columns of the dataset's table and are still read."""
+    for key in dataset_meta.video_keys:
+        del dataset_meta.features[key]

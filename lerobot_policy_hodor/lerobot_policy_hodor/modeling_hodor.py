@@ -1,7 +1,7 @@
 """`HodorPolicy`, LeRobot's face of hodor_train's `HodorPolicy`: the one model, held as `self.model`.
 
 Training (`forward`) reads the slot trees of the batch's frames from the cache by dataset index, as `hodor
-train` reads them; acting (`select_action`) encodes the raw camera frames online with the cache's encoder
+train` reads them, and the training dataset decodes no video; acting (`select_action`) encodes the raw camera frames online with the cache's encoder
 and hands the trees to the model. The model normalises actions and state itself with the cache's statistics,
 so the processors add none (see processor_hodor).
 
@@ -28,7 +28,7 @@ from hodor_train.checkpoint import MODEL_NAME, load_weights
 from hodor_train.data import open_training_cache
 from hodor_train.train import param_groups, policy_for_cache, provenance
 
-from .cache_frames import CacheFrames
+from .cache_frames import CacheFrames, skip_video_decoding
 from .configuration_hodor import HodorConfig
 from .observations import ObservationEncoder
 
@@ -65,7 +65,11 @@ class HodorPolicy(PreTrainedPolicy):
             if root is not None and config.policy_config(spec_from_cache(root)) != self.model.config:
                 raise HodorError(f"cache {config.cache} does not give the inputs this policy was trained on: pass the cache it was trained on")
         config.policy = self.model.config.to_dict()  # what `hodor eval` rebuilds the model from
-        self.frames = None if dataset_meta is None else CacheFrames(root, spec, self.model.config, config.train_config(), dataset_meta)
+        self.frames = None
+        if dataset_meta is not None:
+            # Training: the trees come from the cache, looked up by the frames of LeRobot's batches.
+            self.frames = CacheFrames(root, spec, self.model.config, config.train_config(), dataset_meta)
+            skip_video_decoding(dataset_meta)
         self.observations: ObservationEncoder | None = None  # built on the first select_action
         config.input_features = self._input_features(spec)
         config.output_features = {ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(spec.action_dim,))}

@@ -45,19 +45,20 @@ def toy(tmp_path_factory, cli) -> Toy:
     return Toy(dataset, folder / "cache.zarr")
 
 
-def _make_policy(dataset: Path, cache: Path | None, **settings):
+def _make_policy(dataset, cache: Path | None, **settings):
     import lerobot_policy_hodor
     from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
     from lerobot.policies.factory import make_policy
 
     config = lerobot_policy_hodor.HodorConfig(cache=cache and str(cache), device="cpu", **{**TINY, **settings})
-    return make_policy(config, ds_meta=LeRobotDatasetMetadata(Toy.repo_id, root=dataset))
+    meta = dataset if isinstance(dataset, LeRobotDatasetMetadata) else LeRobotDatasetMetadata(Toy.repo_id, root=dataset)
+    return make_policy(config, ds_meta=meta)
 
 
 @pytest.fixture
 def plugin_policy():
-    """plugin_policy(dataset_root, cache, **settings): the plugin's tiny policy, built as lerobot-train builds it
-    (lerobot's make_policy with the dataset's metadata)."""
+    """plugin_policy(dataset, cache, **settings): the plugin's tiny policy, built as lerobot-train builds it
+    (lerobot's make_policy with the dataset's metadata); dataset: its root, or its LeRobotDatasetMetadata."""
     return _make_policy
 
 

@@ -90,3 +90,27 @@ def test_lerobot_train_resumes(trained, lerobot_train, tmp_path):
                            "--steps=30", f"--output_dir={run}")
     assert result.returncode == 0, result.stderr[-3000:]
     assert json.loads((run / "checkpoints" / "last" / "training_state" / "training_step.json").read_text())["step"] == 30
+
+
+def test_training_dataset_decodes_no_video(toy, plugin_policy, monkeypatch):
+    import lerobot.datasets.dataset_reader as dataset_reader
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from lerobot.policies.factory import make_pre_post_processors
+
+    dataset = LeRobotDataset(toy.repo_id, root=toy.dataset)  # as lerobot-train makes it, before the policy
+    video, image = "observation.images.top", "observation.images.wrist"
+    assert video in dataset[5] and image in dataset[5]
+    policy = plugin_policy(dataset.meta, toy.cache).eval()
+
+    def no_decoding(*args, **kwargs):
+        raise AssertionError("a video was decoded")
+
+    monkeypatch.setattr(dataset_reader, "decode_video_frames", no_decoding)
+    items = [dataset[i] for i in (5, 1)]
+    assert video not in items[0] and image in items[0]  # the image camera is a column of the table
+    assert video in policy.config.input_features  # what select_action reads is unchanged
+    pre, _ = make_pre_post_processors(policy.config)
+    batch = pre(default_collate(items))
+    loss, _ = policy(batch)
+    expected, _ = policy.model(policy.frames.batch(torch.tensor([5, 1]), batch["episode_index"]))
+    assert loss.item() == pytest.approx(expected.item())
