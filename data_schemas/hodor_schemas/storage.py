@@ -12,6 +12,7 @@ S3-compatible store other than AWS), which s3fs passes on; gcsfs reads GOOGLE_AP
 
 from __future__ import annotations
 
+import atexit
 import posixpath
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,6 +21,7 @@ from typing import Any
 import fsspec
 from fsspec.core import split_protocol
 from zarr.abc.store import Store
+from zarr.core.sync import sync as zarr_sync
 from zarr.storage import FsspecStore, LocalStore
 
 from .errors import HodorError, describe
@@ -98,12 +100,36 @@ class Location:
         """The zarr store rooted here: zarr's LocalStore on local disk, its FsspecStore on an object store."""
         if self.is_local:
             return LocalStore(self.path, read_only=read_only)
-        return FsspecStore.from_url(self.absolute, storage_options=REMOTE_OPTIONS, read_only=read_only)
+        store = FsspecStore.from_url(self.absolute, storage_options=REMOTE_OPTIONS, read_only=read_only)
+        if self.protocol in ("s3", "s3a"):
+            _own_s3_client(store.fs, self.bucket)
+        return store
 
     def remove(self) -> None:
         """Delete whatever is stored here (a folder with its contents, or a file); nothing when nothing is."""
         if self.fs.exists(self.path):
             self.fs.rm(self.path, recursive=True)
+
+
+def _own_s3_client(fs, bucket: str) -> None:
+    """Open the S3 client of zarr's (asynchronous) filesystem once, before zarr's first reads, and close it at exit.
+
+    s3fs takes a client without an HTTP session yet for a closed one and makes a new client on every request
+    until one request has gone through (S3FileSystem.set_session), so zarr's concurrent first reads of a group's
+    metadata each make their own, and the ones dropped are never closed (s3fs #1025); nor does zarr 3.4 close the
+    one it keeps (zarr-python #2901). Each prints "Unclosed client session" when the process ends. fsspec hands
+    every store of the same URL and options made in one thread the same filesystem, so this runs once per process.
+    """
+    if fs._s3 is not None:
+        return
+
+    async def first_request() -> None:
+        await fs.set_session()
+        await fs._call_s3("head_bucket", Bucket=bucket)
+
+    zarr_sync(first_request())
+    # atexit runs the last registered first: this runs before zarr stops its event loop, registered on import.
+    atexit.register(lambda: zarr_sync(fs._s3creator.__aexit__(None, None, None)))
 
 
 def locate(cache: str | Path | Location) -> Location:

@@ -69,6 +69,23 @@ def _one_line(exc_info, *needles):
         assert needle in message, message
 
 
+def test_a_command_on_s3_ends_without_unclosed_sessions(unpacked, s3_bucket):
+    # zarr's first reads are concurrent: without one client opened before them, each makes its own S3 client,
+    # and every client left open is an "Unclosed client session" warning when the process ends.
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    remote = locate(f"{s3_bucket}/warnings/c.zarr")
+    remote.fs.put(str(unpacked), remote.path, recursive=True)
+    pack_cache(remote.url)
+    result = subprocess.run([str(Path(sys.executable).with_name("hodor")), "inspect-cache", remote.url],
+                            capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    assert "observation.images.top" in result.stdout
+    assert "Unclosed" not in result.stderr, result.stderr
+
+
 def test_a_missing_cache_or_bucket_names_the_fix(s3_bucket):
     with pytest.raises(CacheError) as missing:
         open_cache(f"{s3_bucket}/none.zarr")
