@@ -113,6 +113,9 @@ class SlotTreeEncoder:
         self.slot_features = slot_features
         self.crop_size = crop_size
         self.read_objects = None if read_objects is None else torch.as_tensor(read_objects, dtype=torch.bool)
+        # A policy that reads no object or part slot (scene-only, online) gets trees whose every object and part
+        # is invalid: the source is never asked, so no detector, SAM or tracker runs for it.
+        self.asks_source = self.read_objects is None or bool(self.read_objects.any())
         self.timer = timer or StageTimer()
         self._started = False
 
@@ -147,16 +150,22 @@ class SlotTreeEncoder:
     def _encode_batch(self, frames: np.ndarray, extras: list[dict], episode: EpisodeStart | None) -> list[SlotTree]:
         with self.timer("backbone"):
             feats: BackboneOutput = self.backbone(frames)
-        self.source.prepare(frames)
+        if self.asks_source:
+            self.source.prepare(frames)
         trees = []
         for i, frame in enumerate(frames):
             inp = FrameInput(image=frame, patches=feats.patches[i], extras=extras[i])
-            if i == 0 and episode is not None:
-                obj_masks, obj_valid = self.source.start(inp, episode)
-                self._started = True
+            self._started |= i == 0 and episode is not None
+            if not self.asks_source:
+                obj_masks = torch.zeros((self.num_objects, *frame.shape[:2]), dtype=torch.bool)  # (K, H, W)
+                obj_valid = torch.zeros(self.num_objects, dtype=torch.bool)  # (K,)
+                candidates = obj_masks[:0]  # (0, H, W)
             else:
-                obj_masks, obj_valid = self.source.follow(inp)
-            candidates = self.source.part_candidates(inp, obj_masks, obj_valid)
+                if i == 0 and episode is not None:
+                    obj_masks, obj_valid = self.source.start(inp, episode)
+                else:
+                    obj_masks, obj_valid = self.source.follow(inp)
+                candidates = self.source.part_candidates(inp, obj_masks, obj_valid)
             with self.timer("assign_parts"):
                 part = assign_parts(obj_masks, obj_valid, candidates, self.parts)
             with self.timer("pool"):

@@ -15,7 +15,7 @@ from hodor_pre.tracking import LabelPropagationTracker
 ENTITIES = ["red block", "blue bowl"]
 
 
-def _encoder(store_dense=False, slot_features="pooled"):
+def _encoder(store_dense=False, slot_features="pooled", read_objects=None):
     backbone = load_backbone("tiny-random", "cpu", (56, 56), seed=0)
     sam, _ = load_sam("tiny-random", "cpu", seed=1)
     detector = load_detector("tiny-random", "cpu", box_threshold=0.0, seed=2)
@@ -24,7 +24,8 @@ def _encoder(store_dense=False, slot_features="pooled"):
         LabelPropagationTracker(), ENTITIES, detector,
     )
     return SlotTreeEncoder(
-        backbone, source, len(ENTITIES), PartRules(max_parts=3), (32, 32), store_dense=store_dense, slot_features=slot_features
+        backbone, source, len(ENTITIES), PartRules(max_parts=3), (32, 32), store_dense=store_dense, slot_features=slot_features,
+        read_objects=read_objects,
     )
 
 
@@ -65,3 +66,30 @@ def test_tree_shapes_and_invalid_entities():
 def test_step_before_reset_is_refused():
     with pytest.raises(RuntimeError, match="reset"):
         _encoder().step(_frames(1)[0])
+
+
+class _Refusing:
+    """An object source that fails whenever it is asked."""
+
+    def __getattr__(self, name):
+        raise AssertionError(f"the source was asked: {name}")
+
+
+def test_an_encoder_that_reads_no_object_never_asks_its_source():
+    # A scene-only policy online: its trees are those the source's masks, every one emptied, give.
+    frames = _frames(3)
+    episode = EpisodeStart(task="put the red block in the blue bowl", active=np.array([True, True]))
+    asked = _encoder(read_objects=(False, False))
+    asked.asks_source = True  # the source is run and its masks emptied afterwards
+    reference = [asked.reset(frames[0], episode)] + [asked.step(f) for f in frames[1:]]
+    enc = _encoder(read_objects=(False, False))
+    enc.source = _Refusing()
+    online = [enc.reset(frames[0], episode)] + [enc.step(f) for f in frames[1:]]
+    seen = _encoder().encode_episode(frames, episode)
+    assert seen.object_valid.any() and seen.part_valid.any()  # there are objects and parts to leave out
+    for tree, ref in zip(online, reference):
+        for name in ("object_valid", "object_feature", "object_box", "object_mask", "part_valid", "part_feature", "part_box",
+                     "part_parent", "part_mask"):
+            np.testing.assert_array_equal(getattr(tree, name), getattr(ref, name), err_msg=name)
+        np.testing.assert_allclose(tree.scene_feature, ref.scene_feature, atol=1e-6)
+        assert not tree.object_valid.any() and (tree.part_parent == -1).all()
