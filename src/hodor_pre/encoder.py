@@ -155,17 +155,15 @@ class SlotTreeEncoder:
         trees = []
         for i, frame in enumerate(frames):
             inp = FrameInput(image=frame, patches=feats.patches[i], extras=extras[i])
-            self._started |= i == 0 and episode is not None
-            if not self.asks_source:
+            starts = i == 0 and episode is not None
+            self._started |= starts
+            if self.asks_source:
+                obj_masks, obj_valid = self.source.start(inp, episode) if starts else self.source.follow(inp)
+                candidates = self.source.part_candidates(inp, obj_masks, obj_valid)
+            else:
                 obj_masks = torch.zeros((self.num_objects, *frame.shape[:2]), dtype=torch.bool)  # (K, H, W)
                 obj_valid = torch.zeros(self.num_objects, dtype=torch.bool)  # (K,)
                 candidates = obj_masks[:0]  # (0, H, W)
-            else:
-                if i == 0 and episode is not None:
-                    obj_masks, obj_valid = self.source.start(inp, episode)
-                else:
-                    obj_masks, obj_valid = self.source.follow(inp)
-                candidates = self.source.part_candidates(inp, obj_masks, obj_valid)
             with self.timer("assign_parts"):
                 part = assign_parts(obj_masks, obj_valid, candidates, self.parts)
             with self.timer("pool"):
