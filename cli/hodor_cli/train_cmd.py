@@ -16,7 +16,7 @@ POLICY = ConfigOptions("hodor_train.config", "PolicyConfig")
 # Options that a resumed run may change; everything else is fixed by the run's config.json.
 RESUMABLE = {"cache", "out", "steps", "log_every", "val_every", "save_every", "device", "load", "read_workers", "progress", "resume", "overwrite"}
 
-ARCH = {"width", "layers", "heads", "dropout", "head", "horizon", "n_action_steps", "normalization"}
+ARCH = {"width", "layers", "heads", "dropout", "head", "horizon", "n_action_steps", "temporal_ensemble_coeff", "normalization"}
 LOOP = {"steps", "batch_size", "lr", "min_lr_ratio", "warmup_steps", "weight_decay", "grad_clip", "seed", "val_fraction",
         "val_frames", "log_every", "val_every", "save_every", "device", "amp", "load", "read_workers", "ema"}
 
@@ -50,6 +50,7 @@ def train(
     camera_levels: Optional[list[str]] = typer.Option(None, "--camera-levels", help="CAMERA=LEVELS for one camera, for example wrist=scene (wrist=none leaves it out); repeatable. Other cameras use --levels."),
     cameras: Optional[str] = typer.Option(None, help="Comma-separated cameras to use (full keys or their last part); default all."),
     state: bool = typer.Option(True, "--state/--no-state", help="Feed the proprioceptive state as a token, when the cache has one."),
+    privileged: bool = typer.Option(False, "--privileged/--no-privileged", help="Also feed the cache's privileged state (a simulator recording's furniture offset) as a token: the oracle, the bracket above every representation; `hodor eval` hands it the episode's offset."),
     objects: Optional[str] = typer.Option(None, help="Comma-separated entities of the cache whose object and part slots the policy reads (default all): e.g. the task's object from a cache of every object."),
     episodes: Optional[str] = TRAIN("episodes", default=None, extra_help=(
         "Given like 0-4 or 0,2,5-7: learning curves over the number of demonstrations from one cache.")),
@@ -62,6 +63,7 @@ def train(
     dropout: float = POLICY("dropout"),
     horizon: int = POLICY("horizon"),
     n_action_steps: int = POLICY("n_action_steps"),
+    temporal_ensemble_coeff: Optional[float] = POLICY("temporal_ensemble_coeff"),
     normalization: str = POLICY("normalization"),
     resume: bool = typer.Option(False, "--resume", help="Continue the run in --out where it stopped (optimizer, schedule, RNG and data order included)."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Delete the run in --out and start again."),
@@ -95,7 +97,7 @@ def train(
         policy_cfg = policy_config_for_cache(
             spec_from_cache(root), levels=levels, camera_levels=_camera_levels(camera_levels or []),
             cameras=tuple(c.strip() for c in cameras.split(",") if c.strip()) if cameras else (), use_state=state,
-            objects=tuple(o.strip() for o in objects.split(",") if o.strip()) if objects else (),
+            objects=tuple(o.strip() for o in objects.split(",") if o.strip()) if objects else (), use_privileged=privileged,
             head_hidden=_widths(hidden) if hidden else (), **{name: values[name] for name in ARCH},
         )
         cfg = TrainConfig(cache=str(cache), out=str(out), episodes=tuple(parse_episodes(episodes) or ()),

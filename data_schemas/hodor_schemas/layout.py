@@ -10,7 +10,8 @@ episodes/length (E,) int64
 episodes/done (E,) bool      completion mark, written after all of the episode's slots
 frames/episode_index (T,) int64   frames/frame_index (T,) int64   frames/timestamp (T,) float32
 frames/action (T,A) float32       frames/state (T,S) float32  (S = 0 when the dataset has no state)
-stats/{action,state}/{mean,std,min,max} (A,) / (S,) float32
+frames/privileged (T,E) float32   a simulator's privileged state (E = 0 without it; absent in older caches)
+stats/{action,state,privileged}/{mean,std,min,max} (A,) / (S,) / (E,) float32
 cameras/<key>/scene/feature (T,Ds) float16    scene/box (T,4) float32
 cameras/<key>/objects/feature (T,K,D) float16 objects/box (T,K,4) float32  objects/valid (T,K) bool
 cameras/<key>/objects/mask (T,K,h,w) bool
@@ -83,13 +84,16 @@ class CacheSpec:
     action_dim: int
     state_dim: int
     """0 when the dataset has no `observation.state`."""
+    privileged_dim: int = 0
+    """E: width of the privileged state (a simulator recording's furniture offset, hodor_pre.replay.PRIVILEGED_KEY);
+    0 when the dataset has none. Only the oracle reads it."""
     mask_size: tuple[int, int] = (112, 112)
     """(h, w) at which object and part masks are stored for drawing."""
 
     def __post_init__(self) -> None:
         if len(self.episodes) != len(self.lengths):
             raise ValueError("episodes and lengths must be of equal length")
-        if self.max_parts < 0 or self.state_dim < 0:  # PartRules checks --max-parts; a shape is never negative
+        if self.max_parts < 0 or self.state_dim < 0 or self.privileged_dim < 0:  # PartRules checks --max-parts; a shape is never negative
             raise ValueError(f"max_parts and state_dim must be >= 0, got {self.max_parts} and {self.state_dim}")
         # The rest follows from the dataset and the options a user chose.
         if not self.episodes:
@@ -144,6 +148,7 @@ class FrameData:
     timestamp: np.ndarray  # (T,) float32
     action: np.ndarray  # (T, A) float32
     state: np.ndarray  # (T, S) float32
+    privileged: np.ndarray  # (T, E) float32
 
 
 def _frame_chunk(shape: tuple[int, ...]) -> tuple[int, ...]:
@@ -200,7 +205,7 @@ def create_cache(path: str | Path | Location, spec: CacheSpec, frames: FrameData
     recognisable and can be created again.
     """
     T = spec.num_frames
-    for name in ("episode_index", "frame_index", "timestamp", "action", "state"):
+    for name in ("episode_index", "frame_index", "timestamp", "action", "state", "privileged"):
         if len(getattr(frames, name)) != T:
             raise HodorError(
                 f"the dataset's frame table has {len(getattr(frames, name))} rows of {name} but its episode metadata "
@@ -224,7 +229,9 @@ def create_cache(path: str | Path | Location, spec: CacheSpec, frames: FrameData
     put("frames/timestamp", frames.timestamp.astype(np.float32))
     put("frames/action", frames.action.astype(np.float32))
     put("frames/state", frames.state.astype(np.float32).reshape(T, spec.state_dim))
-    for key, data in (("action", frames.action), ("state", frames.state.reshape(T, spec.state_dim))):
+    put("frames/privileged", frames.privileged.astype(np.float32).reshape(T, spec.privileged_dim))
+    for key, data in (("action", frames.action), ("state", frames.state.reshape(T, spec.state_dim)),
+                      ("privileged", frames.privileged.reshape(T, spec.privileged_dim))):
         for stat, value in frame_stats(data).items():
             put(f"stats/{key}/{stat}", value, chunks=(max(1, value.shape[0]),))
 
@@ -298,6 +305,7 @@ def spec_from_cache(root: zarr.Group) -> CacheSpec:
         cameras=cameras,
         action_dim=int(root["frames/action"].shape[1]),
         state_dim=int(root["frames/state"].shape[1]),
+        privileged_dim=int(root["frames/privileged"].shape[1]) if "frames/privileged" in root else 0,
         mask_size=tuple(root.attrs["mask_size"]),
     )
 

@@ -39,6 +39,7 @@ def make_synthetic_cache(
     slot_dim: int = 24,
     action_dim: int = 7,
     state_dim: int = 7,
+    privileged_dim: int = 0,
     dense_grid: tuple[int, int] | None = None,
     scene_carries_box: bool = False,
     action_fn: ActionFn | None = None,
@@ -53,7 +54,8 @@ def make_synthetic_cache(
     Object 0 is valid on every frame and its box follows a smooth per-episode trajectory (seen by each
     camera through a fixed affine map); the other objects are invalid on about `invalid_rate` of the frames;
     each valid object has 0 to `max_parts` valid parts inside its box. Features are per-entity identity
-    vectors plus noise, so they carry no box. State is an independent random walk. Actions are
+    vectors plus noise, so they carry no box. State is an independent random walk; the privileged state (`privileged_dim` wide) a per-episode constant, as a
+    simulator's furniture offset is. Actions are
     `action_fn(trees, state)`, by default `object_box_action`.
     """
     rng = np.random.default_rng(seed)
@@ -64,7 +66,7 @@ def make_synthetic_cache(
             CameraSpec(key=key, scene_dim=scene_dim, slot_dim=slot_dim, image_size=(96, 96), dense_grid=dense_grid)
             for key in cameras
         ),
-        action_dim=action_dim, state_dim=state_dim, mask_size=mask_size,
+        action_dim=action_dim, state_dim=state_dim, privileged_dim=privileged_dim, mask_size=mask_size,
     )
     object_identity = rng.normal(size=(K, slot_dim))
     part_identity = rng.normal(size=(K, M, slot_dim))
@@ -86,6 +88,7 @@ def make_synthetic_cache(
         timestamp=np.concatenate([np.arange(n) / 10.0 for n in lengths]).astype(np.float32),
         action=np.concatenate([a for _, _, a in episodes]),
         state=np.concatenate([s for _, s, _ in episodes]),
+        privileged=np.concatenate([np.repeat(rng.uniform(-0.1, 0.1, (1, privileged_dim)), n, 0) for n in lengths]).astype(np.float32),
     )
     attrs = {
         "config": {"synthetic": {"seed": seed, "scene_carries_box": scene_carries_box, "invalid_rate": invalid_rate}},

@@ -29,7 +29,8 @@ from hodor_train.train import ADAM_BETAS, lr_at
 
 _POLICY = {f.name: f.default for f in dataclasses.fields(PolicyConfig)}
 _TRAIN = {f.name: f.default for f in dataclasses.fields(TrainConfig)}
-ARCHITECTURE = ("width", "layers", "heads", "dropout", "head", "head_hidden", "horizon", "n_action_steps", "normalization")
+ARCHITECTURE = ("width", "layers", "heads", "dropout", "head", "head_hidden", "horizon", "n_action_steps", "temporal_ensemble_coeff",
+                "normalization")
 """The PolicyConfig fields a HodorConfig sets as they are (the others come from the cache)."""
 
 
@@ -39,7 +40,7 @@ class HodorSchedulerConfig(LRSchedulerConfig):
     """`hodor train`'s schedule (hodor_train.train.lr_at): linear warm-up, then cosine decay to lr x min_lr_ratio."""
 
     num_warmup_steps: int | None = _TRAIN["warmup_steps"]
-    """Warm-up steps; -1 means 5% of the run's steps."""
+    """Warm-up steps; -1 means a twentieth of the run's steps."""
     min_lr_ratio: float = _TRAIN["min_lr_ratio"]
     """The decay ends at lr x min_lr_ratio."""
 
@@ -84,7 +85,10 @@ class HodorConfig(PreTrainedConfig):
     horizon: int = _POLICY["horizon"]
     """H, actions predicted per step (action chunking)."""
     n_action_steps: int = _POLICY["n_action_steps"]
-    """Predicted actions executed before predicting again; 0 means all H."""
+    """Predicted actions executed before predicting again; 0 means all H (1 with temporal ensembling)."""
+    temporal_ensemble_coeff: float | None = _POLICY["temporal_ensemble_coeff"]
+    """ACT's temporal ensembling: a chunk predicted every step, the overlapping predictions of a step averaged with
+    weights exp(-coeff x i), i = 0 the oldest; None: execute the chunks as they come."""
     normalization: str = _POLICY["normalization"]
     """`mean_std` or `min_max`, with the cache's statistics."""
 
@@ -93,7 +97,7 @@ class HodorConfig(PreTrainedConfig):
     min_lr_ratio: float = _TRAIN["min_lr_ratio"]
     """The cosine decay ends at lr x min_lr_ratio."""
     warmup_steps: int = _TRAIN["warmup_steps"]
-    """Linear warm-up steps; -1 means 5% of `--steps`."""
+    """Linear warm-up steps; -1 means a twentieth of `--steps`."""
     weight_decay: float = _TRAIN["weight_decay"]
     """AdamW weight decay, on the weights of linear layers only."""
     grad_clip: float = _TRAIN["grad_clip"]
@@ -211,6 +215,9 @@ def settings_of(policy: PolicyConfig, spec: CacheSpec) -> dict[str, Any]:
     """The HodorConfig settings that resolve to `policy` on a cache of shapes `spec` (the inverse of
     HodorConfig.policy_config). A HodorError for a policy whose cameras read different levels (`hodor train
     --camera-levels`), which one --policy.levels cannot say."""
+    if policy.privileged_dim:
+        raise HodorError("this checkpoint is an oracle (hodor train --privileged): it reads the simulator's privileged state, "
+                         "which LeRobot's observations do not carry; evaluate it with `hodor eval`")
     levels = {cam.levels for cam in policy.cameras}
     if len(levels) > 1:
         raise HodorError("this checkpoint's cameras read different levels (hodor train --camera-levels), which LeRobot's "

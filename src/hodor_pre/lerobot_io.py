@@ -18,6 +18,8 @@ import numpy as np
 from hodor_schemas import FrameData, HodorError
 from hodor_schemas.errors import describe
 
+from .replay import PRIVILEGED_KEY
+
 CONVERTER = "python -m lerobot.scripts.convert_dataset_v21_to_v30"
 
 
@@ -152,17 +154,20 @@ def episode_task(src: LeRobotSource, episode: int) -> str:
 def read_frame_table(src: LeRobotSource) -> FrameData:
     """Frame-level arrays of the selected episodes, in dataset order."""
     hf = src.dataset.hf_dataset
-    has_state = "observation.state" in hf.column_names
-    cols = ["episode_index", "frame_index", "timestamp", "action"] + (["observation.state"] if has_state else [])
-    table = hf.select_columns(cols).with_format("numpy")[:]
+    optional = [key for key in ("observation.state", PRIVILEGED_KEY) if key in hf.column_names]
+    table = hf.select_columns(["episode_index", "frame_index", "timestamp", "action", *optional]).with_format("numpy")[:]
     action = np.asarray(table["action"], np.float32).reshape(len(table["action"]), -1)
-    state = np.asarray(table["observation.state"], np.float32).reshape(len(action), -1) if has_state else np.zeros((len(action), 0), np.float32)
+
+    def column(key: str) -> np.ndarray:  # (T, n), n = 0 for a column the dataset lacks
+        return np.asarray(table[key], np.float32).reshape(len(action), -1) if key in optional else np.zeros((len(action), 0), np.float32)
+
     return FrameData(
         episode_index=np.asarray(table["episode_index"], np.int64),
         frame_index=np.asarray(table["frame_index"], np.int64),
         timestamp=np.asarray(table["timestamp"], np.float32),
         action=action,
-        state=state,
+        state=column("observation.state"),
+        privileged=column(PRIVILEGED_KEY),
     )
 
 

@@ -148,7 +148,8 @@ def run_precompute(
         spec = CacheSpec(
             episodes=tuple(src.episodes), lengths=tuple(lengths), entities=tuple(plan.entities), max_parts=cfg.parts.max_parts,
             cameras=tuple(_camera_spec(pipeline.backbone, cam, _frame_size(src, cam), cfg.store_dense) for cam in src.cameras),
-            action_dim=frames.action.shape[1], state_dim=frames.state.shape[1], mask_size=tuple(cfg.mask_size),
+            action_dim=frames.action.shape[1], state_dim=frames.state.shape[1],
+            privileged_dim=frames.privileged.shape[1], mask_size=tuple(cfg.mask_size),
         )
         # The simulator record tells evaluation how to render exactly the frames and masks training saw.
         record = EncoderRecord(

@@ -53,7 +53,8 @@ class ExpertAgent:
 
 class PolicyAgent:
     """A HodorPolicy reading the slot trees the online encoder builds from each rendered frame, and the joint
-    state; without an encoder (a policy that reads no camera) it reads the joint state alone."""
+    state; without an encoder (a policy that reads no camera) it reads the joint state alone. An oracle is also
+    handed the episode's furniture offset, the privileged state its recording stored."""
 
     def __init__(self, policy, encoder, task_text: str):
         self.policy, self.encoder, self.task_text = policy, encoder, task_text
@@ -70,7 +71,8 @@ class PolicyAgent:
     def act(self, obs, env):
         if self.trees is None and self.encoder is not None:
             self.trees = self.encoder.step(obs["image"], self._extras(env))
-        action = self.policy.select_action(self.trees, obs["state"])
+        privileged = env.offset if self.policy.config.privileged_dim else None
+        action = self.policy.select_action(self.trees, obs["state"], privileged)
         self.trees = None  # the next call encodes the next frame
         return action
 

@@ -9,6 +9,8 @@ Besides what any LeRobot dataset has (video frames, 9-d state, actions, rewards,
 frame stores the full MuJoCo physics state as float64 (`sim.state`, not a camera), from which the offline
 preset re-renders exact frames and segmentation masks; in the random layout the episode's furniture offset
 follows it in the same vector (`hodor_sim.layout`), so a re-rendered state shows the kitchen where it stood.
+The offset is also its own column (`sim.layout_offset`, zero in the fixed layout): the privileged state that
+the oracle policy is handed (`hodor train --privileged`) and a camera must find out.
 Seeds, noise levels, the layout, the camera and versions are written to `meta/hodor_sim.json`; an evaluation
 env built from it (`KitchenConfig.for_recording`) has the recording's layout.
 """
@@ -22,11 +24,12 @@ from pathlib import Path
 
 import numpy as np
 
-from hodor_pre.replay import STATE_KEY
+from hodor_pre.replay import PRIVILEGED_KEY, STATE_KEY
 from hodor_schemas import HodorError
 
 from . import SIM_META
 from .kitchen import ACTION_DIM, ENV_ID, STATE_DIM, KitchenConfig, KitchenEnv
+from .layout import LAYOUT_SIZE
 from .objects import TASK_TEXT
 
 CAMERA_KEY = "observation.images.scene"
@@ -81,6 +84,7 @@ def _features(image_size: int, state_size: int) -> dict:
         "next.success": {"dtype": "bool", "shape": (1,), "names": None},
         "sim.applied_action": {"dtype": "float32", "shape": (ACTION_DIM,), "names": None},
         STATE_KEY: {"dtype": "float64", "shape": (state_size,), "names": None},
+        PRIVILEGED_KEY: {"dtype": "float32", "shape": (LAYOUT_SIZE,), "names": ["dx", "dy"]},
     }
 
 
@@ -158,7 +162,7 @@ def _rollout(env: KitchenEnv, expert, seed: int) -> list[dict] | None:
         frames.append({
             CAMERA_KEY: obs["image"], "observation.state": obs["state"], "action": action,
             "next.reward": np.array([reward], np.float32), "next.success": np.array([success]),
-            "sim.applied_action": info["applied_action"], STATE_KEY: state,
+            "sim.applied_action": info["applied_action"], STATE_KEY: state, PRIVILEGED_KEY: env.offset.astype(np.float32),
         })
         if success:
             return frames

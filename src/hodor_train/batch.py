@@ -5,6 +5,7 @@ with the shapes of `SlotTree` plus a leading B):
 
     batch["trees"][camera_key]["object_feature"]  (B, K, D) ... as in SlotTree
     batch["state"]           (B, S)       unnormalised, when the policy has a state token
+    batch["privileged"]      (B, E)       unnormalised privileged state, when the policy has that token (the oracle)
     batch["action"]          (B, H, A)    unnormalised targets (training only)
     batch["action_is_pad"]   (B, H) bool  targets past the episode's end (training only)
 """

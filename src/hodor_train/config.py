@@ -68,6 +68,10 @@ class PolicyConfig:
     action_dim: int
     state_dim: int
     """Width of the proprioceptive state token; 0 means no state token."""
+    privileged_dim: int = 0
+    """Width of the privileged-state token: what a simulator knows and a camera must find out (the kitchen's
+    furniture offset, `frames/privileged` of the cache). A policy handed it is the oracle that brackets the
+    representations from above; 0 means no such token."""
     width: int = 256
     """Model width: every token is projected to it."""
     layers: int = 1
@@ -82,7 +86,12 @@ class PolicyConfig:
     horizon: int = 1
     """H, actions predicted per step (action chunking; 1 is the paper's single-step policy)."""
     n_action_steps: int = 0
-    """Predicted actions that `select_action` executes before predicting again; 0 means all H."""
+    """Predicted actions that `select_action` executes before predicting again; 0 means all H (1 with
+    temporal ensembling)."""
+    temporal_ensemble_coeff: float | None = None
+    """ACT's temporal ensembling at execution: a chunk is predicted at every step and the executed action is the
+    mean of every chunk's prediction for that step, weighted exp(-coeff x i) with i = 0 the oldest chunk (ACT's
+    0.01); None executes the chunk's actions as they come (n_action_steps of them). Needs horizon > 1."""
     normalization: str = "mean_std"
     """How actions and state are normalised with the cache's statistics: `mean_std` or `min_max` (to [-1, 1])."""
     object_slots: tuple[int, ...] = ()
@@ -95,8 +104,8 @@ class PolicyConfig:
         if not self.head_hidden:
             object.__setattr__(self, "head_hidden", HEAD_HIDDEN.get(self.head, ()))
         if not self.n_action_steps:
-            object.__setattr__(self, "n_action_steps", self.horizon)
-        if not self.cameras and not self.state_dim:
+            object.__setattr__(self, "n_action_steps", 1 if self.temporal_ensemble_coeff is not None else self.horizon)
+        if not self.cameras and not self.state_dim and not self.privileged_dim:
             raise HodorError("the policy reads nothing: give it a camera's levels or the state")
         if self.head not in HEAD_HIDDEN:
             raise HodorError(f"unknown head {self.head!r}: use concat or cls")
@@ -110,10 +119,12 @@ class PolicyConfig:
             raise HodorError(f"head hidden widths {self.head_hidden} must be positive")
         if self.horizon < 1 or not 1 <= self.n_action_steps <= self.horizon:
             raise HodorError(f"need horizon >= 1 and 1 <= n-action-steps <= horizon (got {self.horizon}, {self.n_action_steps})")
+        if self.temporal_ensemble_coeff is not None and (self.horizon < 2 or self.n_action_steps != 1):
+            raise HodorError(f"temporal ensembling needs horizon > 1 and n-action-steps 1 (got {self.horizon}, {self.n_action_steps})")
         if self.normalization not in ("mean_std", "min_max"):
             raise HodorError(f"unknown normalization {self.normalization!r}: use mean_std or min_max")
-        if self.num_objects < 0 or self.action_dim < 1 or self.state_dim < 0:
-            raise HodorError("num_objects >= 0, action_dim >= 1 and state_dim >= 0 are required")
+        if self.num_objects < 0 or self.action_dim < 1 or self.state_dim < 0 or self.privileged_dim < 0:
+            raise HodorError("num_objects >= 0, action_dim >= 1, state_dim >= 0 and privileged_dim >= 0 are required")
         if self.object_slots and (len(self.object_slots) != self.num_objects or self.parts_per_object < 0):
             raise HodorError("object_slots must list num_objects slot indices, with parts_per_object set")
 
@@ -144,6 +155,7 @@ def policy_config_for_cache(
     cameras: tuple[str, ...] = (),
     use_state: bool = True,
     objects: tuple[str, ...] = (),
+    use_privileged: bool = False,
     **architecture: Any,
 ) -> PolicyConfig:
     """Resolve the user's choice of inputs against a cache.
@@ -152,7 +164,8 @@ def policy_config_for_cache(
     those cameras (all when empty). A camera may be named by its full key or by its last dot-separated part
     (`wrist` for `observation.images.wrist`). Levels `none` leave a camera out; with every camera left out the
     policy reads only the state (the state-only baseline). `objects` keeps only those entities' slots (all
-    when empty). `architecture` holds the remaining PolicyConfig fields.
+    when empty). `use_privileged` adds the cache's privileged state (the oracle). `architecture` holds the
+    remaining PolicyConfig fields.
     """
     unknown = [name for name in objects if name not in spec.entities]
     if unknown:
@@ -171,11 +184,14 @@ def policy_config_for_cache(
     )
     if not inputs and not spec.state_dim:
         raise HodorError("levels none leave the policy only the state, but the cache has none (its dataset has no observation.state)")
-    if not inputs and not use_state:
+    if use_privileged and not spec.privileged_dim:
+        raise HodorError("the cache holds no privileged state: record the dataset again with `hodor sim record` (it stores "
+                         "the furniture offset as sim.layout_offset) and precompute it again, or train without --privileged")
+    if not inputs and not use_state and not use_privileged:
         raise HodorError("levels none with --no-state leave the policy nothing to read")
     return PolicyConfig(
         cameras=inputs, num_objects=len(slots) if slots else spec.num_objects, action_dim=spec.action_dim,
-        state_dim=spec.state_dim if use_state else 0, object_slots=slots,
+        state_dim=spec.state_dim if use_state else 0, privileged_dim=spec.privileged_dim if use_privileged else 0, object_slots=slots,
         parts_per_object=spec.max_parts if slots else 0, **architecture,
     )
 

@@ -69,15 +69,17 @@ def episode_positions(index: np.ndarray, episodes: tuple[int, ...]) -> np.ndarra
 
 
 def normalization_stats(root: zarr.Group, episodes: tuple[int, ...]) -> dict[str, dict[str, np.ndarray]]:
-    """{action, state} -> {mean, std, min, max} the policy normalises with: the cache's statistics, or with
-    `episodes` (TrainConfig.episodes) those of these episodes' frames, validation episodes included as in the
-    cache's. A policy trained on a few demonstrations of a larger cache must not know the others' ranges."""
+    """{action, state, privileged} -> {mean, std, min, max} the policy normalises with (privileged only where the
+    cache holds it): the cache's statistics, or with `episodes` (TrainConfig.episodes) those of these episodes'
+    frames, validation episodes included as in the cache's. A policy trained on a few demonstrations of a larger
+    cache must not know the others' ranges."""
+    keys = [key for key in ("action", "state", "privileged") if f"frames/{key}" in root]
     if not episodes:
-        return {key: {stat: root[f"stats/{key}/{stat}"][:] for stat in ("mean", "std", "min", "max")} for key in ("action", "state")}
+        return {key: {stat: root[f"stats/{key}/{stat}"][:] for stat in ("mean", "std", "min", "max")} for key in keys}
     starts, lengths = root["episodes/start"][:], root["episodes/length"][:]
     used = episode_positions(root["episodes/index"][:], episodes)
     rows = np.concatenate([np.arange(starts[e], starts[e] + lengths[e]) for e in used])
-    return {key: frame_stats(root[f"frames/{key}"][:][rows]) for key in ("action", "state")}
+    return {key: frame_stats(root[f"frames/{key}"][:][rows]) for key in keys}
 
 
 def action_targets(starts: np.ndarray, lengths: np.ndarray, horizon: int) -> tuple[np.ndarray, np.ndarray]:
@@ -222,6 +224,7 @@ class CacheData:
         }
         self.action = root["frames/action"][:]  # (T, A) float32
         self.state = root["frames/state"][:] if policy.state_dim else None  # (T, S)
+        self.privileged = root["frames/privileged"][:] if policy.privileged_dim else None  # (T, E)
         starts, lengths = root["episodes/start"][:], root["episodes/length"][:]
         self.target_rows, self.target_pad = action_targets(starts, lengths, policy.horizon)  # (T, H), (T, H)
         used = episode_positions(root["episodes/index"][:], cfg.episodes)  # positions of the episodes to use
@@ -274,6 +277,8 @@ class CacheData:
         }
         if self.state is not None:
             batch["state"] = torch.from_numpy(self.state[rows])  # (B, S)
+        if self.privileged is not None:
+            batch["privileged"] = torch.from_numpy(self.privileged[rows])  # (B, E)
         return batch
 
     def frames_batch(self, rows: np.ndarray) -> Batch:

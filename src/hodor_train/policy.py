@@ -2,7 +2,8 @@
 
 Every valid slot becomes one token: a projection of its feature plus a projection of its box, plus learned
 embeddings for its level (the scene; object i; the parts of object i) and its camera. The proprioceptive state
-is one more token, and a learned CLS token is prepended. A self-attention encoder runs over the token set,
+is one more token (and, for the oracle, the simulator's privileged state another), and a learned CLS token is
+prepended. A self-attention encoder runs over the token set,
 with invalid and padded slots masked out, and an MLP head maps the result to H future actions. A policy
 with no camera reads the CLS and state tokens only: the state-only baseline, trained by the same code.
 
@@ -125,6 +126,7 @@ class HodorPolicy(nn.Module):
             self.register_buffer("part_index", (objects[:, None] * m + torch.arange(m)).flatten(), persistent=False)  # (K*M,)
             self.register_buffer("part_owner", torch.arange(len(objects)).repeat_interleave(m), persistent=False)  # (K*M,)
         self.state_proj = nn.Linear(c.state_dim, W) if c.state_dim else None
+        self.privileged_proj = nn.Linear(c.privileged_dim, W) if c.privileged_dim else None
         self.blocks = nn.ModuleList(Block(W, c.heads, c.dropout) for _ in range(c.layers))
         self.ln_f = nn.LayerNorm(W)
         dims = [W * (self.head_tokens() if c.head == "concat" else 1), *c.head_hidden]
@@ -132,10 +134,12 @@ class HodorPolicy(nn.Module):
                                   nn.Linear(dims[-1], c.horizon * c.action_dim))
         self.action_norm = Normalizer(c.action_dim)
         self.state_norm = Normalizer(c.state_dim) if c.state_dim else None
+        self.privileged_norm = Normalizer(c.privileged_dim) if c.privileged_dim else None
         self.apply(self._init_weights)
         for p in (self.cls_token, self.camera_embed, *self.level_embed.values()):
             nn.init.normal_(p, std=0.02)
         self._queue: deque[np.ndarray] = deque()
+        self._chunks: deque[np.ndarray] = deque()  # temporal ensembling: the live chunks, oldest first, each (H, A)
         self.metadata: dict[str, Any] = {}
         """What `from_pretrained` read from config.json besides the policy config."""
 
@@ -146,11 +150,11 @@ class HodorPolicy(nn.Module):
             nn.init.zeros_(module.bias)
 
     def head_tokens(self) -> int:
-        """Token positions the concat head reads: CLS, state, and per camera its scene, dense patches,
-        K objects and K pooled part sets."""
+        """Token positions the concat head reads: CLS, state, privileged state, and per camera its scene, dense
+        patches, K objects and K pooled part sets."""
         c = self.config
         per_level = {"scene": 1, "objects": c.num_objects, "parts": c.num_objects}
-        n = 1 + (c.state_dim > 0)
+        n = 1 + (c.state_dim > 0) + (c.privileged_dim > 0)
         for cam in c.cameras:
             n += sum(cam.dense_grid[0] * cam.dense_grid[1] if level == "dense" else per_level[level] for level in cam.levels)
         return n
@@ -158,9 +162,10 @@ class HodorPolicy(nn.Module):
     # ---- tokens -------------------------------------------------------------------------------------------
 
     def token_groups(self, batch: Batch) -> list[TokenGroup]:
-        """The batch as token groups, in the fixed order CLS, state, then per camera scene, dense, objects, parts."""
+        """The batch as token groups, in the fixed order CLS, state, privileged state, then per camera scene, dense,
+        objects, parts."""
         c = self.config
-        any_input = batch["trees"][c.cameras[0].key] if c.cameras else {"state": batch["state"]}
+        any_input = batch["trees"][c.cameras[0].key] if c.cameras else {k: batch[k] for k in ("state", "privileged") if k in batch}
         B = next(iter(any_input.values())).shape[0]
         device = self.cls_token.device
         always = torch.ones(B, 1, dtype=torch.bool, device=device)
@@ -168,6 +173,9 @@ class HodorPolicy(nn.Module):
         if self.state_proj is not None:
             state = self.state_norm(batch["state"].float())  # (B, S)
             groups.append(TokenGroup(self.state_proj(state)[:, None], always))
+        if self.privileged_proj is not None:
+            privileged = self.privileged_norm(batch["privileged"].float())  # (B, E)
+            groups.append(TokenGroup(self.privileged_proj(privileged)[:, None], always))
         for i, cam in enumerate(c.cameras):
             tree, cam_embed = self._read_objects(batch["trees"][cam.key]), self.camera_embed[i]
             if "scene" in cam.levels:
@@ -263,24 +271,43 @@ class HodorPolicy(nn.Module):
     # ---- online interface ---------------------------------------------------------------------------------
 
     def reset(self) -> None:
-        """Forget queued actions; call at the start of every episode."""
+        """Forget queued actions and ensembled chunks; call at the start of every episode."""
         self._queue.clear()
+        self._chunks.clear()
 
     @torch.no_grad()
-    def select_action(self, trees: dict[str, SlotTree] | None = None, state: np.ndarray | None = None) -> np.ndarray:
+    def select_action(self, trees: dict[str, SlotTree] | None = None, state: np.ndarray | None = None,
+                      privileged: np.ndarray | None = None) -> np.ndarray:
         """One unnormalised action (A,) for the current frame.
 
         `trees` maps each of the policy's cameras to that frame's slot tree, as the online encoder produces it
         (no leading time dimension; None for a policy without cameras); `state` is the (S,) proprioceptive
-        state, needed when the policy has a state token. With action chunking, a chunk is predicted when the
-        queue is empty and its first `n_action_steps` actions are executed one call at a time.
+        state, needed when the policy has a state token, `privileged` the (E,) privileged state of the oracle.
+        With action chunking, a chunk is predicted when the queue is empty and its first `n_action_steps`
+        actions are executed one call at a time; with temporal ensembling, a chunk is predicted every call.
         """
+        coeff = self.config.temporal_ensemble_coeff
+        if coeff is not None:
+            chunk = self.predict_action_chunk(self.batch_from_trees(trees, state, privileged))[0]  # (H, A)
+            return self._ensembled(chunk.cpu().numpy(), coeff)
         if not self._queue:
-            chunk = self.predict_action_chunk(self.batch_from_trees(trees, state))[0]  # (H, A)
+            chunk = self.predict_action_chunk(self.batch_from_trees(trees, state, privileged))[0]  # (H, A)
             self._queue.extend(chunk[: self.config.n_action_steps].cpu().numpy())
         return self._queue.popleft()
 
-    def batch_from_trees(self, trees: dict[str, SlotTree] | None, state: np.ndarray | None = None) -> Batch:
+    def _ensembled(self, chunk: np.ndarray, coeff: float) -> np.ndarray:
+        """ACT's temporal ensemble: the live chunks' predictions for this step (chunk i, predicted i steps ago
+        counted from the oldest, gives its action at its own age), weighted exp(-coeff x i), oldest first."""
+        self._chunks.append(chunk)  # (H, A)
+        if len(self._chunks) > self.config.horizon:
+            self._chunks.popleft()  # its predictions end before this step
+        n = len(self._chunks)
+        actions = np.stack([c[n - 1 - i] for i, c in enumerate(self._chunks)])  # (n, A), oldest chunk first
+        weights = np.exp(-coeff * np.arange(n))  # (n,)
+        return (weights @ actions / weights.sum()).astype(np.float32)  # (A,)
+
+    def batch_from_trees(self, trees: dict[str, SlotTree] | None, state: np.ndarray | None = None,
+                         privileged: np.ndarray | None = None) -> Batch:
         """A batch of one frame from single-frame trees, with the dtypes the cache stores (so online features
         are rounded exactly as training features were)."""
         c, device = self.config, self.cls_token.device
@@ -307,6 +334,10 @@ class HodorPolicy(nn.Module):
             if state is None:
                 raise HodorError(f"this policy reads a {c.state_dim}-d state: pass state to select_action")
             batch["state"] = torch.as_tensor(np.asarray(state, np.float32).reshape(1, c.state_dim), device=device)
+        if c.privileged_dim:
+            if privileged is None:
+                raise HodorError(f"this policy (an oracle) reads a {c.privileged_dim}-d privileged state: pass privileged to select_action")
+            batch["privileged"] = torch.as_tensor(np.asarray(privileged, np.float32).reshape(1, c.privileged_dim), device=device)
         return batch
 
     # ---- files --------------------------------------------------------------------------------------------

@@ -73,6 +73,8 @@ def policy_for_cache(policy_cfg: PolicyConfig, root: zarr.Group, episodes: tuple
     policy.action_norm.set_stats(stats["action"], policy_cfg.normalization)
     if policy.state_norm is not None:
         policy.state_norm.set_stats(stats["state"], policy_cfg.normalization)
+    if policy.privileged_norm is not None:
+        policy.privileged_norm.set_stats(stats["privileged"], policy_cfg.normalization)
     return policy
 
 

@@ -38,13 +38,14 @@ def test_each_representation_reads_its_inputs_and_profiles_choose_theirs(tmp_pat
     from hodor_sim.bench import PROFILES, Profile
     from hodor_sim.representations import REPRESENTATIONS, VISUAL, policy_config
 
-    cache = make_synthetic_cache(tmp_path / "c.zarr", lengths=(3, 2), entities=("light switch", "kettle"))
+    cache = make_synthetic_cache(tmp_path / "c.zarr", lengths=(3, 2), entities=("light switch", "kettle"), privileged_dim=2)
     spec = spec_from_cache(open_cache(cache))
     for name, rep in REPRESENTATIONS.items():
         cfg = policy_config(name, "light switch", spec)
         assert cfg.state_dim == (spec.state_dim if rep["state"] else 0), name
-        assert (cfg.cameras == ()) == (name == "state-only"), name
-        assert name.removesuffix("-no-state") in VISUAL or name == "state-only"
+        assert cfg.privileged_dim == (2 if name == "oracle" else 0), name
+        assert (cfg.cameras == ()) == (name in ("state-only", "oracle")), name
+        assert name.removesuffix("-no-state") in VISUAL or name in ("state-only", "oracle")
         assert cfg.object_slots == ((0,) if rep["objects"] == "task" and cfg.cameras else ()), name
     assert "state-only" in PROFILES["quick"].representations and PROFILES["full"].representations == tuple(REPRESENTATIONS)
     assert PROFILES["quick"].cache_objects == "all"  # no-task-conditioning reads every object

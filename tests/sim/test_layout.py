@@ -109,3 +109,42 @@ def test_replayed_random_layout_states_give_the_env_frames_and_moving_masks(rand
     assert first_masks[0].any() and first_masks[1].any()
     assert not np.array_equal(first_masks[0], first_masks[1])
     assert json.loads((random_recording / "meta/hodor_sim.json").read_text())["state_spec"] == "mjSTATE_PHYSICS+layout_offset"
+
+
+def test_the_oracle_is_trained_on_the_recorded_offset_and_handed_the_episodes_own(random_recording, cli, tmp_path, monkeypatch):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from hodor_schemas import open_cache
+    from hodor_sim.agents import load_policy
+    from hodor_sim.evaluate import evaluate
+    from hodor_train.policy import HodorPolicy
+
+    table = LeRobotDataset("r", root=random_recording).hf_dataset.select_columns(["sim.state", "sim.layout_offset", "episode_index"])
+    table = table.with_format("numpy", dtype=np.float64)[:]
+    offsets, episodes = table["sim.layout_offset"], table["episode_index"]
+    # The privileged column is the offset the stored state ends with, one per episode, different between episodes.
+    np.testing.assert_allclose(offsets, table["sim.state"][:, -LAYOUT_SIZE:], atol=1e-7)
+    assert len({tuple(offsets[episodes == e][0]) for e in (0, 1)}) == 2
+    assert all((offsets[episodes == e] == offsets[episodes == e][0]).all() for e in (0, 1))
+
+    cache, run = tmp_path / "c.zarr", tmp_path / "run"
+    code, _, err = cli("precompute", "--dataset", random_recording, "--out", cache, "--preset", "offline", "--input-size", "64", "--mask-size", "16")
+    assert code == 0, err
+    np.testing.assert_allclose(open_cache(cache)["frames/privileged"][:], offsets, atol=1e-7)
+    code, _, err = cli("train", "--cache", cache, "--out", run, "--levels", "none", "--privileged", "--steps", "2", "--val-fraction", "0",
+                       "--horizon", "3", "--temporal-ensemble-coeff", "0.01", "--device", "cpu", "--no-progress")
+    assert code == 0, err
+    loaded = load_policy(run)
+    assert loaded.policy.config.privileged_dim == 2 and loaded.encoder is None
+    seen = []
+    act = HodorPolicy.select_action
+    monkeypatch.setattr(HodorPolicy, "select_action", lambda self, trees, state, privileged=None: seen.append(privileged) or act(self, trees, state, privileged))
+    env_cfg = loaded.env_config(TASK)
+    evaluate(lambda _env: loaded.agent(), env_cfg, episodes=2, seed=11, max_steps=2)
+    expected = []
+    with KitchenEnv(env_cfg) as env:
+        for seed in (11, 12):
+            env.reset(seed)
+            expected.append(env.offset.copy())
+    np.testing.assert_array_equal(np.stack(seen), np.repeat(np.stack(expected), 2, 0))
+

@@ -48,6 +48,8 @@ def test_bad_input_gives_one_line_errors(tmp_path):
     assert "no dense patch grid" in one_line_error("train", "--cache", cache, "--out", tmp_path / "r", "--levels", "dense")
     assert "not in the cache" in one_line_error("train", "--cache", cache, "--out", tmp_path / "r", "--camera-levels", "side=scene")
     assert "nothing to resume" in one_line_error("train", "--out", tmp_path / "r", "--resume")
+    assert "holds no privileged state" in one_line_error("train", "--cache", cache, "--out", tmp_path / "r", "--levels", "none", "--privileged")
+    assert not (tmp_path / "r").exists()
     root = zarr.open_group(str(cache), mode="r+")
     root.attrs["schema_version"] = 7
     assert "schema version 7" in one_line_error("train", "--cache", cache, "--out", tmp_path / "r")

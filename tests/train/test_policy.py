@@ -209,3 +209,55 @@ def test_a_policy_without_state_acts_on_trees_alone(random_batch):
     batch = random_batch(policy.config, B=1)
     assert policy.state_proj is None and policy.head_tokens() == 1 + 2 * (1 + 3 + 3)
     np.testing.assert_array_equal(policy.select_action(_frame_trees(batch)), policy.predict_action_chunk(batch)[0, 0].numpy())
+
+
+def _oracle(seed=0, **kw):
+    """A state-only policy with the privileged token (the bench's oracle), its normalisers set."""
+    policy = make_policy(cameras=(), privileged_dim=2, seed=seed, **kw)
+    policy.privileged_norm.set_stats({"mean": np.zeros(2), "std": np.full(2, 0.05), "min": -np.ones(2), "max": np.ones(2)}, "mean_std")
+    return policy
+
+
+def test_the_oracle_reads_its_privileged_state_and_round_trips(tmp_path):
+    policy = _oracle()
+    assert policy.head_tokens() == 3  # CLS, state, privileged state
+    state, offset = np.linspace(-1, 1, 7).astype(np.float32), np.array([0.05, -0.03], np.float32)
+    policy.save_pretrained(tmp_path / "last")
+    loaded = HodorPolicy.from_pretrained(tmp_path / "last")
+    assert loaded.config.privileged_dim == 2
+    for (name, a), (_, b) in zip(policy.state_dict().items(), loaded.state_dict().items()):
+        assert torch.equal(a, b), name
+    np.testing.assert_array_equal(loaded.select_action(state=state, privileged=offset), policy.select_action(state=state, privileged=offset))
+    # Where the furniture stands changes what the oracle does: the token reaches the output.
+    assert not np.allclose(loaded.select_action(state=state, privileged=offset), loaded.select_action(state=state, privileged=-offset))
+    with pytest.raises(HodorError, match="privileged state: pass privileged"):
+        loaded.select_action(state=state)
+
+
+def test_temporal_ensembling_averages_the_overlapping_chunks_with_acts_weights():
+    coeff, H = 0.3, 4
+    policy = _oracle(horizon=H, temporal_ensemble_coeff=coeff)
+    assert policy.config.n_action_steps == 1
+    rng = np.random.default_rng(0)
+    states = rng.normal(size=(7, 7)).astype(np.float32)
+    offset = np.array([0.02, 0.01], np.float32)
+    chunks = [policy.predict_action_chunk({"trees": {}, "state": torch.from_numpy(s[None]),
+                                           "privileged": torch.from_numpy(offset[None])})[0].numpy() for s in states]  # each (H, A)
+    policy.reset()
+    executed = [policy.select_action(state=s, privileged=offset) for s in states]
+    for t, action in enumerate(executed):
+        # By hand: every chunk predicted at step s <= t with t - s < H gives its action t - s; the oldest weighs most.
+        live = [s for s in range(t + 1) if t - s < H]
+        weights = np.exp(-coeff * np.arange(len(live)))
+        expected = sum(w * chunks[s][t - s] for w, s in zip(weights, live)) / weights.sum()
+        np.testing.assert_allclose(action, expected, rtol=1e-5, atol=1e-6)
+    policy.reset()  # a new episode starts with no chunk in memory
+    np.testing.assert_allclose(policy.select_action(state=states[3], privileged=offset), chunks[3][0], rtol=1e-6)
+
+
+def test_temporal_ensembling_needs_a_chunk_executed_one_step_at_a_time():
+    base = {"cameras": (), "num_objects": 0, "action_dim": 7, "state_dim": 7}
+    with pytest.raises(HodorError, match="temporal ensembling needs horizon > 1"):
+        PolicyConfig(**base, horizon=1, temporal_ensemble_coeff=0.01)
+    with pytest.raises(HodorError, match="temporal ensembling needs"):
+        PolicyConfig(**base, horizon=8, n_action_steps=4, temporal_ensemble_coeff=0.01)
