@@ -30,6 +30,7 @@ from .stats import (
     Term,
     cluster_bootstrap,
     design_effect,
+    ratio_bootstrap,
     detectable_difference,
     estimate,
     intra_cluster_correlations,
@@ -39,16 +40,19 @@ from .stats import (
 BOOTSTRAP = {"resamples": 2000, "seed": 0, "level": 0.95}
 """Fixed, so that the same evaluations always give the same report."""
 
-BASELINES = ("scene-only", "no-parts", "no-task-conditioning", "state-only")
+BASELINES = ("scene-only", "no-parts", "no-task-conditioning", "state-only", "oracle")
 """What `hodor` is compared with, in this order, where the bench has it."""
+
+LOW, HIGH = "state-only", "oracle"
+"""The brackets of a gap closure, (rep - LOW) / (HIGH - LOW): blind, and handed the furniture's offset."""
 
 POOLED = "all"
 """The `task` of the comparisons pooled over tasks."""
 
 
 def _number(value: float) -> float | None:
-    """NaN (not estimable) as JSON null."""
-    return None if value is None or math.isnan(value) else float(value)
+    """NaN (not estimable) and infinity (not bounded) as JSON null."""
+    return None if value is None or not math.isfinite(value) else float(value)
 
 
 def _rate(parts: list[Term]) -> dict:
@@ -77,6 +81,7 @@ def aggregate(profile, evals: list[dict]) -> dict:
         "rows": [_row(key, cell) for key, cell in cells.items()],
         "pooled": _pooled(cells),
         "comparisons": _comparisons(cells, profile),
+        "gap_closures": _gap_closures(cells, profile),
         "stability": _stability(cells),
         "power": _power(cells, profile),
     }
@@ -119,7 +124,38 @@ def _comparison(cells: dict[tuple, Cell], task: str, scene: str, baseline: str, 
         "rollouts_per_arm": rollouts, "design_effect": _number(deff),
         # The binomial worst case (base rate 0.5) with the rollouts deflated to their effective number.
         "detectable_difference": _number(detectable_difference(rollouts) * math.sqrt(deff)),
+        "gap_closure": {rep: _gap_closure(cells, rep, scene, pairs) for rep in ("hodor", baseline) if rep not in (LOW, HIGH)},
     }
+
+
+def _gap_closure(cells: dict[tuple, Cell], rep: str, scene: str, pairs: list[tuple]) -> dict | None:
+    """(rep - state-only) / (oracle - state-only) over the (task, demos) `pairs`, equal weight per cell, with its
+    bootstrap interval: 0 is the blind policy, 1 the one handed the answer. None where a bracket is missing."""
+    if not all((t, r, n, scene) in cells for t, n in pairs for r in (rep, LOW, HIGH)):
+        return None
+    k, w = len(pairs), 1 / len(pairs)
+    parts = [term for r in (rep, LOW, HIGH) for term in terms(cells, [(t, r, n, scene) for t, n in pairs], w)]
+    numerator = [w] * k + [-w] * k + [0.0] * k  # rep - state-only
+    denominator = [0.0] * k + [-w] * k + [w] * k  # oracle - state-only
+    value, (low, high), undefined = ratio_bootstrap(parts, numerator, denominator, **BOOTSTRAP)
+    return {"estimate": _number(value), "ci": [_number(low), _number(high)], "undefined_share": undefined}
+
+
+def _gap_closures(cells: dict[tuple, Cell], profile) -> list[dict]:
+    """Every representation's gap closure per task and scene and, with several tasks, pooled over tasks;
+    pooled over demonstration counts, on the (task, demos) cells where the brackets were run."""
+    present = {key[1] for key in cells}
+    out = []
+    for rep in (r for r in REPRESENTATIONS if r in present and r not in (LOW, HIGH)):
+        for scene in profile.scenes:
+            pairs = [(t, n) for t in profile.tasks for n in profile.demo_counts
+                     if all((t, r, n, scene) in cells for r in (rep, LOW, HIGH))]
+            tasks = list(dict.fromkeys(t for t, _ in pairs))
+            for task in tasks + [POOLED] * (len(tasks) > 1):
+                chosen = [(t, n) for t, n in pairs if task in (t, POOLED)]
+                out.append({"task": task, "scene": scene, "representation": rep, "demos": sorted({n for _, n in chosen}),
+                            **_gap_closure(cells, rep, scene, chosen)})
+    return out
 
 
 def _stability(cells: dict[tuple, Cell]) -> list[dict]:
@@ -198,6 +234,16 @@ def markdown(results: dict, profile, timings: dict, command: str) -> str:
     lines += _table(["task", "scene", "baseline", "difference [95 %]", "design effect", "detectable"],
                     [[c["task"], c["scene"], c["b"], f"{c['difference']:+.2f} [{c['ci'][0]:+.2f}, {c['ci'][1]:+.2f}]",
                       _opt(c["design_effect"], ".1f"), _opt(c["detectable_difference"])] for c in results["comparisons"]])
+    if results["gap_closures"]:
+        lines += ["## Gap closure", "",
+                  f"(rep - {LOW}) / ({HIGH} - {LOW}) on the same starts: 0 sees nothing the blind policy does not, 1 does "
+                  "as well as the policy handed the furniture's offset. The mean over demonstration counts (and, for task "
+                  f"`{POOLED}`, over tasks) of each bracket enters the ratio; 95 % bootstrap interval, unbounded (n/a) "
+                  "where resamples put the oracle at or below the blind policy.", ""]
+        lines += _table(["task", "scene", "representation", "gap closure [95 %]", "undefined resamples"],
+                        [[g["task"], g["scene"], g["representation"],
+                          f"{_opt(g['estimate'], '+.2f')} [{_opt(g['ci'][0], '+.2f')}, {_opt(g['ci'][1], '+.2f')}]",
+                          f"{g['undefined_share']:.0%}"] for g in results["gap_closures"]])
     swings = {(s["representation"], s["scene"]): s["checkpoint_swing"] for s in results["stability"]}
     lines += ["## Stability", "", "Mean absolute change of a run's success rate from one checkpoint to the next "
               "(a diagnostic of how much a best-checkpoint number would owe to the choice):", ""]

@@ -57,27 +57,56 @@ def _counts(rng: np.random.Generator, n: int, resamples: int) -> np.ndarray:
     return rng.multinomial(n, np.full(n, 1.0 / n), size=resamples).astype(float)
 
 
-def cluster_bootstrap(terms: Sequence[Term], resamples: int = 2000, seed: int = 0,
-                      level: float = 0.95) -> tuple[float, float]:
-    """Percentile interval of the statistic under the two-level bootstrap; deterministic for a seed.
+def resampled_means(terms: Sequence[Term], resamples: int = 2000, seed: int = 0) -> np.ndarray:
+    """Each term's mean in each resample of the two-level bootstrap, shape (resamples, terms).
 
     A resample draws the runs of each term and the starts of each start key with replacement; its mean of a
     term is w_runs @ outcomes @ w_starts / (runs * starts) with the draw counts as weights, so all resamples
-    are a few matrix products instead of a Python loop. Resampling both ways counts the episode-level noise
-    up to three times (Owen 2007, "The pigeonhole bootstrap"): the interval is conservative, by at most a
-    factor of about sqrt(3) in width when the episodes are in fact independent, and close to exact when runs
-    or starts dominate the variance, which is the case the binomial interval gets wrong.
+    are a few matrix products instead of a Python loop. Deterministic for a seed.
     """
     rng = np.random.default_rng(seed)
     start_counts = {key: _counts(rng, size, resamples) for key, size in _groups(terms).items()}
-    stats = np.zeros(resamples)
-    for t in terms:
+    means = np.zeros((resamples, len(terms)))
+    for i, t in enumerate(terms):
         runs, starts = t.outcomes.shape
-        per_start = _counts(rng, runs, resamples) @ np.asarray(t.outcomes, dtype=float)
-        stats += t.weight * np.einsum("bs,bs->b", per_start, start_counts[t.starts]) / (runs * starts)
+        per_start = _counts(rng, runs, resamples) @ np.asarray(t.outcomes, dtype=float)  # (resamples, starts)
+        means[:, i] = np.einsum("bs,bs->b", per_start, start_counts[t.starts]) / (runs * starts)
+    return means
+
+
+def cluster_bootstrap(terms: Sequence[Term], resamples: int = 2000, seed: int = 0,
+                      level: float = 0.95) -> tuple[float, float]:
+    """Percentile interval of the statistic under the two-level bootstrap (`resampled_means`).
+
+    Resampling both ways counts the episode-level noise up to three times (Owen 2007, "The pigeonhole
+    bootstrap"): the interval is conservative, by at most a factor of about sqrt(3) in width when the episodes
+    are in fact independent, and close to exact when runs or starts dominate the variance, which is the case
+    the binomial interval gets wrong.
+    """
+    stats = resampled_means(terms, resamples, seed) @ np.array([t.weight for t in terms])
     alpha = (1 - level) / 2
     low, high = np.quantile(stats, [alpha, 1 - alpha])
     return float(low), float(high)
+
+
+def ratio_bootstrap(terms: Sequence[Term], numerator: Sequence[float], denominator: Sequence[float],
+                    resamples: int = 2000, seed: int = 0, level: float = 0.95) -> tuple[float, tuple[float, float], float]:
+    """(estimate, percentile interval, undefined share) of a ratio of two weighted sums of the same terms'
+    means, both taken on the same resamples, as the gap closure (rep - low) / (high - low) needs.
+
+    Where a resample's denominator is not positive the ratio is undefined; it counts as +-inf by the sign of
+    its numerator, so an interval bound that falls there is infinite (the data cannot bound it).
+    """
+    num, den = np.asarray(numerator, float), np.asarray(denominator, float)
+    means = np.array([[np.mean(t.outcomes) for t in terms]])
+    draws = np.vstack([means, resampled_means(terms, resamples, seed)])  # (1 + resamples, terms)
+    top, bottom = draws @ num, draws @ den
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.where(bottom > 0, top / bottom, np.where(top >= 0, np.inf, -np.inf))
+    alpha = (1 - level) / 2
+    low, high = np.quantile(ratio[1:], [alpha, 1 - alpha], method="inverted_cdf")
+    estimate_ = float(ratio[0]) if bottom[0] > 0 else math.nan
+    return estimate_, (float(low), float(high)), float(np.mean(bottom[1:] <= 0))
 
 
 def _residual_variance(outcomes: np.ndarray) -> float:

@@ -216,3 +216,25 @@ def test_summary_lines_print_each_pooled_rate_with_its_interval():
     hodor = next(line for line in lines if " hodor " in line)
     pooled = next(p for p in results["pooled"] if p["representation"] == "hodor")
     assert hodor.startswith("slide cabinet") and f"{pooled['rate']:.2f} [{pooled['ci95'][0]:.2f}, {pooled['ci95'][1]:.2f}]" in hodor
+
+
+def test_gap_closure_places_each_representation_between_the_blind_policy_and_the_oracle():
+    evals = [evaluation("state-only", hits({0, 1})), evaluation("oracle", hits(range(10))),
+             evaluation("hodor", hits(range(6))), evaluation("scene-only", hits({0, 1, 2}))]
+    results = aggregate(profile(seeds=(0,)), evals)
+    closure = {g["representation"]: g for g in results["gap_closures"]}
+    assert set(closure) == {"hodor", "scene-only"}
+    assert closure["hodor"]["estimate"] == pytest.approx((0.6 - 0.2) / (1.0 - 0.2))
+    assert closure["scene-only"]["estimate"] == pytest.approx((0.3 - 0.2) / (1.0 - 0.2))
+    low, high = closure["hodor"]["ci"]
+    assert low < closure["hodor"]["estimate"] < high
+    # Each comparison carries the closures of both of its sides (a bracket's own closure is 0 or 1 by definition).
+    assert comparison(results, "scene-only")["gap_closure"]["hodor"] == {k: closure["hodor"][k] for k in ("estimate", "ci", "undefined_share")}
+    assert comparison(results, "scene-only")["gap_closure"]["scene-only"]["estimate"] == closure["scene-only"]["estimate"]
+    assert set(comparison(results, "oracle")["gap_closure"]) == {"hodor"}
+    assert "## Gap closure" in markdown(results, profile(seeds=(0,)), {}, "cmd")
+
+
+def test_gap_closure_is_absent_without_both_brackets():
+    results = aggregate(profile(seeds=(0,)), [evaluation("state-only", hits({0})), evaluation("hodor", hits({0, 1}))])
+    assert results["gap_closures"] == [] and comparison(results, "state-only")["gap_closure"] == {"hodor": None}

@@ -10,6 +10,7 @@ from hodor_sim.stats import (
     detectable_difference,
     estimate,
     intra_cluster_correlations,
+    ratio_bootstrap,
     variance_components,
     wilson_interval,
 )
@@ -103,3 +104,31 @@ def test_variance_components_of_an_additive_matrix():
 def test_terms_sharing_starts_must_have_the_same_number():
     with pytest.raises(ValueError, match="different numbers of starts"):
         cluster_bootstrap([Term(np.ones((2, 5)), starts="s"), Term(np.ones((2, 6)), starts="s")])
+
+
+def _enumerated_ratio_draws(rep, low, high):
+    """Every draw of two starts with replacement (one run per cell, so only starts vary), with its probability,
+    and the gap closure it gives: the exact bootstrap distribution, by enumeration."""
+    draws = []
+    for counts, p in (((2, 0), 0.25), ((1, 1), 0.5), ((0, 2), 0.25)):
+        w = np.array(counts) / 2
+        num, den = w @ rep - w @ low, w @ high - w @ low
+        draws.append((p, num / den if den > 0 else (np.inf if num >= 0 else -np.inf)))
+    return draws
+
+
+@pytest.mark.parametrize("rep,low,high", [
+    ([1.0, 0.0], [0.0, 0.0], [1.0, 1.0]),  # closure 1 on the first start, 0 on the second
+    ([1.0, 1.0], [0.0, 0.0], [1.0, 0.0]),  # the second start alone puts the oracle at the blind rate: undefined
+])
+def test_the_ratio_bootstrap_matches_the_enumerated_bootstrap(rep, low, high):
+    terms = [Term(np.array([rep]), starts="s"), Term(np.array([low]), starts="s"), Term(np.array([high]), starts="s")]
+    estimate_, (lo, hi), undefined = ratio_bootstrap(terms, [1, -1, 0], [0, -1, 1], resamples=4000, seed=3)
+    rep, low, high = map(np.mean, (rep, low, high))
+    assert estimate_ == pytest.approx((rep - low) / (high - low))
+    draws = _enumerated_ratio_draws(*(np.array(t.outcomes[0]) for t in terms))
+    # Every outcome of the enumeration has probability >= 0.25, so the 2.5 % and 97.5 % quantiles of 4000
+    # resamples are the smallest and largest ratios the enumeration can give.
+    assert (lo, hi) == (min(r for _, r in draws), max(r for _, r in draws))
+    exact_undefined = sum(p for p, r in draws if not np.isfinite(r))
+    assert undefined == pytest.approx(exact_undefined, abs=0.03)
