@@ -1,4 +1,5 @@
-"""`hodor diagnose ...`: diagnostics of the encoder (how far distractors reach the slots, how well objects are tracked)."""
+"""`hodor diagnose ...`: diagnostics of the encoder (how far distractors reach the slots, how well objects are tracked,
+how well the slots locate the furniture)."""
 
 import json
 from pathlib import Path
@@ -103,6 +104,27 @@ def tracker_cmd(
     finally:
         for bar in bars:
             bar.close()
+    typer.echo(format_report(report))
+    if out is not None:
+        out.write_text(json.dumps(asdict(report), indent=2))
+        typer.echo(f"report written to {out}")
+
+
+@diagnose_app.command("localisation")
+def localisation_cmd(
+    cache: str = typer.Option(..., help="A cache of a random-layout kitchen recording (it holds each episode's furniture offset)."),
+    representations: Optional[str] = typer.Option(None, help="Comma-separated: hodor, no-parts, scene-only, object-boxes (default: all)."),
+    objects: Optional[str] = typer.Option(None, help="Comma-separated entities of the cache whose slots are read (default: all)."),
+    out: Optional[Path] = typer.Option(None, help="Also write the report as JSON here."),
+) -> None:
+    """Regress the furniture offset from each representation's slot inputs (features and boxes, as the policy's
+    tokens receive them) and report the error on held-out episodes, per camera, in cm."""
+    from dataclasses import asdict
+
+    from hodor_sim.localisation import INPUTS, diagnose_localisation, format_report
+
+    names = lambda text: tuple(n.strip() for n in text.split(",") if n.strip())  # noqa: E731
+    report = diagnose_localisation(cache, names(representations) if representations else tuple(INPUTS), names(objects) if objects else ())
     typer.echo(format_report(report))
     if out is not None:
         out.write_text(json.dumps(asdict(report), indent=2))
