@@ -36,10 +36,16 @@ class CameraConfig:
     """A MuJoCo free camera, stored as plain data so it can go into dataset metadata.
 
     The default frames the microwave, both upper cabinets, the light switch and the burner
-    knobs, closed and open, with the robot. The env's own view (distance 2.2, elevation -35,
-    look-at (-0.2, 0.5, 2.0)) cuts off the cabinets' tops and much of the slide cabinet;
-    this one looks 0.2 m higher, from 0.1 m further back and 5 deg less steeply. At 224x224
-    the burner knob covers about 100 pixels and the light switch's lever about 45.
+    knobs, closed and open, with the robot, wherever the random layout puts the furniture within
+    +-10 cm: every task object stays at least 5 pixels inside a 224x224 frame at the range's
+    four corners (tested), so that its box says where it is instead of ending at the frame's
+    edge. The env's own view (distance 2.2, elevation -35, look-at (-0.2, 0.5, 2.0)) cuts off
+    the cabinets' tops and much of the slide cabinet; this one looks 0.2 m higher, from 0.4 m
+    further back, 0.15 m further left and 5 deg less steeply. (Recordings made with the earlier
+    default, distance 2.3 and look-at x -0.25, which cut the microwave and the hinge cabinet at
+    the left edge for offsets below about -5 cm, keep their camera in their metadata.) At
+    224x224 the burner knob covers about 70 pixels and 1 cm of offset moves an object by about
+    1 pixel.
 
     Attributes:
         distance: distance from the look-at point, metres.
@@ -48,10 +54,10 @@ class CameraConfig:
         lookat: world point the camera looks at, metres.
     """
 
-    distance: float = 2.3
+    distance: float = 2.6
     azimuth: float = 70.0
     elevation: float = -30.0
-    lookat: tuple[float, float, float] = (-0.25, 0.5, 2.2)
+    lookat: tuple[float, float, float] = (-0.35, 0.5, 2.2)
 
     def to_mjv(self) -> mujoco.MjvCamera:
         camera = mujoco.MjvCamera()

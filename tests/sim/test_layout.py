@@ -148,3 +148,25 @@ def test_the_oracle_is_trained_on_the_recorded_offset_and_handed_the_episodes_ow
             expected.append(env.offset.copy())
     np.testing.assert_array_equal(np.stack(seen), np.repeat(np.stack(expected), 2, 0))
 
+
+
+def test_every_task_object_stays_inside_the_default_frame_at_the_layouts_corners():
+    from hodor_sim.bench import KITCHEN
+    from hodor_sim.kitchen import TASKS
+    from hodor_sim.objects import KitchenMasks
+    from hodor_sim.rendering import CameraConfig, get_state
+    from hodor_sim.layout import with_offset
+
+    size, reach = 224, KITCHEN["layout_range"]
+    with KitchenEnv(KitchenConfig(task=TASK, render=False, layout="random", layout_range=reach)) as env:
+        env.reset(seed=0)
+        physics = get_state(env.model, env.data)
+        masks = KitchenMasks(env.model, list(TASKS), CameraConfig(), size)
+        for dx in (-reach, reach):
+            for dy in (-reach, reach):
+                objects, _ = masks.render(with_offset(physics, np.array([dx, dy])))
+                for name, mask in zip(TASKS, objects):
+                    ys, xs = np.nonzero(mask)
+                    margin = min(xs.min(), ys.min(), size - 1 - xs.max(), size - 1 - ys.max())
+                    assert margin >= 5, f"{name} at offset ({dx}, {dy}) is {margin} pixels from the frame's edge"
+        masks.close()
