@@ -1,6 +1,6 @@
 """Closed-loop evaluation cost: milliseconds per env step by stage, and rollouts per second, for one checkpoint.
 
-Runs `hodor_sim.evaluate.evaluate` on a trained checkpoint (as `hodor eval` and the bench do) in one process
+Runs `hodor_bench.evaluate.evaluate` on a trained checkpoint (as `hodor eval` and the bench do) in one process
 of one thread, and splits each step into physics, the RGB frame, the simulator masks, the backbone, parts,
 slot features and the policy. Model loading and the first (warm-up) episode are not counted. To compare two
 versions of the code in one run, call it once per source tree, alternating, on the same machine:
@@ -34,8 +34,8 @@ def main() -> None:
 
     torch.set_num_threads(1)
     import hodor_pre
-    from hodor_sim import evaluate as evaluation
-    from hodor_sim.agents import load_policy
+    from hodor_bench import evaluate as evaluation
+    from hodor_bench.agents import load_policy
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--checkpoint", required=True, help="a run or checkpoint folder trained on a kitchen recording")

@@ -19,7 +19,7 @@ def main() -> None:
     from hodor_pre.encoder import EpisodeStart
     from hodor_pre.pipeline import EntityPlan, Pipeline
     from hodor_pre.replay import STATE_KEY
-    from hodor_sim.invariance import expert_record, expert_states
+    from hodor_bench.invariance import expert_record, expert_states
     from hodor_sim.objects import TASK_TEXT
     from hodor_sim.replay import KitchenReplay
 

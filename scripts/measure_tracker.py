@@ -1,6 +1,6 @@
 """Sweep tracker settings and backbone input sizes against the simulator's masks (`hodor diagnose tracker`).
 
-The diagnosis (`hodor_sim.tracker_diagnosis`) scores one tracker at one input size; this script loads each
+The diagnosis (`hodor_bench.tracker_diagnosis`) scores one tracker at one input size; this script loads each
 recording's frames and true masks once, encodes them once per input size, and scores every settings variant
 on the same features. Record the datasets first (`hodor sim record`); the columns are the report's
 (see the module's docstring).
@@ -20,7 +20,7 @@ import torch
 
 from hodor_pre.backbone import load_backbone
 from hodor_pre.config import resolve_config
-from hodor_sim.tracker_diagnosis import (
+from hodor_bench.tracker_diagnosis import (
     ObjectResult, build_tracker, encode, load_episodes, open_recording, parse_settings, resolve_objects, score_episode, track,
 )
 

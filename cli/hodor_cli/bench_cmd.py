@@ -19,8 +19,8 @@ def kitchen(
     layout: Optional[str] = typer.Option(None, help="fixed or random furniture placement (default: the profile's, random); a rerun must keep the recordings' layout."),
 ) -> None:
     """Record, precompute, train and evaluate HODOR and its ablations; write results.json, results.md, success_vs_demos.png."""
-    from hodor_sim.bench import get_profile, run_bench
-    from hodor_sim.report import summary_lines
+    from hodor_bench.bench import get_profile, run_bench
+    from hodor_bench.report import summary_lines
 
     from hodor_sim.layout import check_layout
 

@@ -42,7 +42,7 @@ def invariance_cmd(
 
     from hodor_pre.config import resolve_config
     from hodor_schemas import HodorError
-    from hodor_sim.invariance import OOD_SCENES, check_ood_scenes, expert_record, expert_states, format_report, recording_states, run_invariance
+    from hodor_bench.invariance import OOD_SCENES, check_ood_scenes, expert_record, expert_states, format_report, recording_states, run_invariance
     from hodor_sim.kitchen import check_task
 
     if starts < 1 or frames < 1:
@@ -85,7 +85,7 @@ def tracker_cmd(
 
     from tqdm import tqdm
 
-    from hodor_sim.tracker_diagnosis import diagnose_tracker, format_report, parse_settings
+    from hodor_bench.tracker_diagnosis import diagnose_tracker, format_report, parse_settings
 
     names = [o.strip() for o in objects.split(",") if o.strip()] if objects else None
     bars = []  # opened with the first tracked episode, so that an error before it is one line
@@ -121,7 +121,7 @@ def localisation_cmd(
     tokens receive them) and report the error on held-out episodes, per camera, in cm."""
     from dataclasses import asdict
 
-    from hodor_sim.localisation import INPUTS, diagnose_localisation, format_report
+    from hodor_bench.localisation import INPUTS, diagnose_localisation, format_report
 
     names = lambda text: tuple(n.strip() for n in text.split(",") if n.strip())  # noqa: E731
     report = diagnose_localisation(cache, names(representations) if representations else tuple(INPUTS), names(objects) if objects else ())

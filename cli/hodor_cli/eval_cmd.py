@@ -54,7 +54,7 @@ def eval_cmd(
         raise HodorError("--episodes must be at least 1")
     from tqdm import tqdm
 
-    from hodor_sim.evaluate import ExpertAgent, evaluate, evaluate_chain
+    from hodor_bench.evaluate import ExpertAgent, evaluate, evaluate_chain
 
     if chain:
         if expert:
@@ -110,9 +110,9 @@ def eval_cmd(
 
 
 def _load_policy(checkpoint: Path, device: str, task: str | None = None) -> dict:
-    """A policy loaded for evaluation (`hodor_sim.agents.PolicyCheckpoint`), its agent for `task` (default: the
+    """A policy loaded for evaluation (`hodor_bench.agents.PolicyCheckpoint`), its agent for `task` (default: the
     trained task), and its stamp."""
-    from hodor_sim.agents import load_policy
+    from hodor_bench.agents import load_policy
     from hodor_train.checkpoint import resolve_checkpoint
 
     policy = load_policy(checkpoint, resolve_device(device))

@@ -20,7 +20,7 @@ from lerobot.utils.constants import ACTION, OBS_IMAGES, OBS_STATE
 
 from hodor_schemas import EncoderRecord, HodorError
 from hodor_schemas.files import read_json
-from hodor_sim.evaluate import step_cap
+from hodor_bench.evaluate import step_cap
 from hodor_sim.kitchen import ACTION_DIM, STATE_DIM, KitchenConfig, check_task
 from hodor_sim.objects import TASK_TEXT
 from hodor_train.checkpoint import CONFIG_NAME, DAMAGED, resolve_checkpoint

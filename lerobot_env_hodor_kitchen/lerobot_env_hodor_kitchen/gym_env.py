@@ -1,5 +1,5 @@
 """`KitchenGymEnv`: hodor_sim's KitchenEnv as the gymnasium env lerobot-eval steps, episode for episode the
-episodes of `hodor eval` (hodor_sim.evaluate.evaluate).
+episodes of `hodor eval` (hodor_bench.evaluate.evaluate).
 
 An episode starts from the seed it is reset with (lerobot-eval resets the episodes of one run with seed,
 seed + 1, ...), ends at the task's first success (`terminated`, from the kitchen's own completion test) or at the

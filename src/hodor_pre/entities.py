@@ -417,7 +417,7 @@ class LLMEntityExtractor:
         """trust_remote_code: let the checkpoint run its own modelling code (transformers' option)."""
         from transformers import AutoModelForCausalLM, AutoTokenizer
 
-        from .models import hf_from_pretrained
+        from .models import hf_from_pretrained  # with transformers above: only an LLM extractor loads them
 
         tokenizer = hf_from_pretrained(
             AutoTokenizer, model_id_or_path, "entity model tokenizer", trust_remote_code=trust_remote_code

@@ -190,7 +190,7 @@ def _encode_all(encoder: EpisodeEncoder, executor: ExecutorConfig, echo) -> Summ
     bar = tqdm(total=int(sum(lengths[p] for p in todo)) * len(src.cameras), unit="frame", desc="precompute", dynamic_ncols=True)
     try:
         if executor.executor == "ray":
-            from .ray_executor import encode_on_ray
+            from .ray_executor import encode_on_ray  # Ray is an optional extra: imported only when asked for
 
             results = encode_on_ray(encoder.job, todo, executor, encoder.pipeline.timer, bar.update)
         else:

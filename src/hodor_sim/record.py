@@ -24,10 +24,12 @@ from pathlib import Path
 
 import numpy as np
 
+from hodor_pre.lerobot_io import quiet_video_logs, save_episode
 from hodor_pre.replay import PRIVILEGED_KEY, STATE_KEY
 from hodor_schemas import HodorError
 
 from . import SIM_META
+from .experts import make_expert
 from .kitchen import ACTION_DIM, ENV_ID, STATE_DIM, KitchenConfig, KitchenEnv
 from .layout import LAYOUT_SIZE
 from .objects import TASK_TEXT
@@ -92,10 +94,6 @@ def record(cfg: RecordConfig, out: str | Path, overwrite: bool = False, progress
     """Record `cfg.episodes` successful demonstrations into a new LeRobot dataset at `out`."""
     from lerobot.configs.video import RGBEncoderConfig
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
-
-    from hodor_pre.lerobot_io import quiet_video_logs, save_episode
-
-    from .experts import make_expert
 
     out = Path(out)
     if out.exists():

@@ -19,6 +19,8 @@ class KitchenReplay:
     def __init__(self, record: dict[str, Any]):
         """record: the recording's `meta/hodor_sim.json` (task, camera, image size, versions); an added `scene`
         (which recordings never hold: they are made in `ind`) renders their states in that scene's colours."""
+        # Imported here: the encoder loads this class as an entry point (hodor_pre.replay) just to ask for a
+        # recording's metadata, which needs no MuJoCo.
         from .kitchen import KitchenEnv
         from .objects import KITCHEN_OBJECTS
         from .rendering import CameraConfig
@@ -41,11 +43,11 @@ class KitchenReplay:
         return list(self._objects)
 
     def frames(self):
-        from .objects import KitchenFrames
+        from .objects import KitchenFrames  # MuJoCo only when rendering (see __init__)
 
         return KitchenFrames(self._model, self._camera, self._size)
 
     def masks(self, entities: list[str]):
-        from .objects import KitchenMasks
+        from .objects import KitchenMasks  # MuJoCo only when rendering (see __init__)
 
         return KitchenMasks(self._model, entities, self._camera, self._size)

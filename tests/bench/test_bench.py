@@ -7,7 +7,7 @@ import pytest
 
 @pytest.mark.slow
 def test_tiny_bench_writes_the_report_and_resumes(tmp_path):
-    from hodor_sim.bench import Profile, run_bench
+    from hodor_bench.bench import Profile, run_bench
 
     profile = Profile("tiny", tasks=("light switch",), demo_counts=(1, 2), seeds=(0,), steps=4, checkpoints=2, rollouts=1,
                       scenes=("ind", "recolored"), input_size=224, workers=2, max_steps=2, slot_features="masked-crop",
@@ -35,8 +35,8 @@ def test_tiny_bench_writes_the_report_and_resumes(tmp_path):
 def test_each_representation_reads_its_inputs_and_profiles_choose_theirs(tmp_path):
     from hodor_schemas import HodorError, open_cache, spec_from_cache
     from hodor_schemas.synthetic import make_synthetic_cache
-    from hodor_sim.bench import PROFILES, Profile
-    from hodor_sim.representations import REPRESENTATIONS, VISUAL, policy_config
+    from hodor_bench.bench import PROFILES, Profile
+    from hodor_bench.representations import REPRESENTATIONS, VISUAL, policy_config
 
     cache = make_synthetic_cache(tmp_path / "c.zarr", lengths=(3, 2), entities=("light switch", "kettle"), privileged_dim=2)
     spec = spec_from_cache(open_cache(cache))

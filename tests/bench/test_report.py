@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 from hodor_schemas import HodorError
 
-from hodor_sim.bench import Run
-from hodor_sim.evaluate import EpisodeResult, EvalResult
-from hodor_sim.report import aggregate, markdown, plot, summary_lines
+from hodor_bench.bench import Run
+from hodor_bench.evaluate import EpisodeResult, EvalResult
+from hodor_bench.report import aggregate, markdown, plot, summary_lines
 
 STARTS = list(range(100_000, 100_010))
 HALF = [1] * 5 + [0] * 5

@@ -1,9 +1,9 @@
-"""hodor_sim.stats on hand-made outcome matrices whose answers are known."""
+"""hodor_bench.stats on hand-made outcome matrices whose answers are known."""
 
 import numpy as np
 import pytest
 
-from hodor_sim.stats import (
+from hodor_bench.stats import (
     Term,
     cluster_bootstrap,
     design_effect,

@@ -39,7 +39,7 @@ def checkpoint(tmp_path_factory, cli):
 def test_the_env_follows_the_checkpoints_recording(checkpoint):
     from lerobot_env_hodor_kitchen import HodorKitchenEnv
 
-    from hodor_sim.evaluate import step_cap
+    from hodor_bench.evaluate import step_cap
 
     env = HodorKitchenEnv(checkpoint=str(checkpoint))
     assert env.task == TASK and env.max_steps == step_cap(TASK) and env.camera == "scene" and env.fps == 12
@@ -57,7 +57,7 @@ def test_rollouts_are_hodor_evals(checkpoint):
     from lerobot.scripts.lerobot_eval import rollout
     from lerobot_env_hodor_kitchen import HodorKitchenEnv
 
-    from hodor_sim.agents import load_policy
+    from hodor_bench.agents import load_policy
     from hodor_sim.kitchen import KitchenEnv
 
     config = HodorKitchenEnv(checkpoint=str(checkpoint), max_steps=STEPS)

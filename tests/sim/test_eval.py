@@ -126,8 +126,8 @@ def test_expert_chain_needs_two_tasks(cli, tmp_path):
 
 def test_a_state_only_checkpoint_runs_without_frames_or_encoder(tmp_path, monkeypatch):
     from hodor_schemas import EncoderRecord
-    from hodor_sim import agents
-    from hodor_sim.evaluate import evaluate
+    from hodor_bench import agents
+    from hodor_bench.evaluate import evaluate
     from hodor_sim.kitchen import ACTION_DIM, STATE_DIM, KitchenConfig, KitchenEnv
     from hodor_train.config import PolicyConfig
     from hodor_train.policy import HodorPolicy

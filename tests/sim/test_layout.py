@@ -115,8 +115,8 @@ def test_the_oracle_is_trained_on_the_recorded_offset_and_handed_the_episodes_ow
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     from hodor_schemas import open_cache
-    from hodor_sim.agents import load_policy
-    from hodor_sim.evaluate import evaluate
+    from hodor_bench.agents import load_policy
+    from hodor_bench.evaluate import evaluate
     from hodor_train.policy import HodorPolicy
 
     table = LeRobotDataset("r", root=random_recording).hf_dataset.select_columns(["sim.state", "sim.layout_offset", "episode_index"])
@@ -151,7 +151,7 @@ def test_the_oracle_is_trained_on_the_recorded_offset_and_handed_the_episodes_ow
 
 
 def test_every_task_object_stays_inside_the_default_frame_at_the_layouts_corners():
-    from hodor_sim.bench import KITCHEN
+    from hodor_bench.bench import KITCHEN
     from hodor_sim.kitchen import TASKS
     from hodor_sim.objects import KitchenMasks
     from hodor_sim.rendering import CameraConfig, get_state

@@ -10,7 +10,7 @@ from hodor_cli.app import HODOR_ERROR_EXIT
 from hodor_schemas import HodorError
 from hodor_schemas.synthetic import make_synthetic_cache
 from hodor_schemas.slots import field_path
-from hodor_sim.localisation import diagnose_localisation, held_out_predictions
+from hodor_bench.localisation import diagnose_localisation, held_out_predictions
 
 TOP = "observation.images.top"
 

@@ -30,7 +30,7 @@ class FrameSource:
     """The dataset frames behind a cache, checked against what the cache recorded about them."""
 
     def __init__(self, view: CacheView, slots: EpisodeSlots, dataset: str | None):
-        from .. import lerobot_io
+        from .. import lerobot_io  # lerobot only when frames are drawn from the dataset
 
         self._io = lerobot_io
         recorded = (view.attrs.get("dataset") or {}).get("root")

@@ -26,6 +26,7 @@ from typing import Any, Callable
 import numpy as np
 import torch
 
+from hodor_pre import lerobot_io
 from hodor_pre.backbone import Backbone, load_backbone
 from hodor_pre.config import resolve_config
 from hodor_pre.encoder import FrameInput
@@ -35,9 +36,9 @@ from hodor_pre.trackers import build_tracker as make_tracker
 from hodor_pre.tracking import TrackerConfig, mask_iou
 from hodor_schemas import HodorError
 
-from .kitchen import ENV_ID
-from .objects import KITCHEN_OBJECTS
-from .replay import KitchenReplay
+from hodor_sim.kitchen import ENV_ID
+from hodor_sim.objects import KITCHEN_OBJECTS
+from hodor_sim.replay import KitchenReplay
 
 FRAME_SOURCES = ("dataset", "render")
 
@@ -112,8 +113,6 @@ def load_episodes(dataset: str, record: dict, objects: list[str], frames: str = 
                   episodes: list[int] | None = None) -> list[Episode]:
     """Every selected episode's frames (`dataset`: decoded from the recording; `render`: rendered from its states)
     and the simulator's masks of `objects` on each."""
-    from hodor_pre import lerobot_io
-
     if frames not in FRAME_SOURCES:
         raise HodorError(f"frames must be one of {', '.join(FRAME_SOURCES)}, not {frames!r}")
     replay = KitchenReplay(record)

@@ -5,7 +5,7 @@ every simulator object with the `offline` preset (one backbone pass shared by al
 train each representation on the first n demonstrations for each demonstration count and seed, and
 evaluate every periodic checkpoint closed loop in each scene. The representations (`hodor`, its three
 ablations, and the state-only and no-state baselines that bracket them) are the profile's choice among
-`hodor_sim.representations.REPRESENTATIONS`.
+`hodor_bench.representations.REPRESENTATIONS`.
 
 Demonstrations are recorded in the profile's kitchen layout, and a policy is evaluated in its recording's
 (`KitchenConfig.for_recording`). All rollouts of a task start from the same seeds (EVAL_SEED + i), in every
@@ -25,11 +25,20 @@ from dataclasses import asdict, dataclass
 from multiprocessing import get_context
 from pathlib import Path
 
-from hodor_schemas import HodorError
+from hodor_pre.config import resolve_config
+from hodor_pre.precompute import run_precompute
+from hodor_schemas import HodorError, spec_from_cache
 from hodor_schemas.files import write_text_atomic
+from hodor_sim import SIM_META
+from hodor_sim.layout import DEFAULT_RANGE
+from hodor_sim.record import RecordConfig, record
+from hodor_train.checkpoint import CONFIG_NAME
+from hodor_train.config import TrainConfig
+from hodor_train.data import open_training_cache
+from hodor_train.train import train
 
-from . import SIM_META
-from .layout import DEFAULT_RANGE
+from .agents import load_policy
+from .evaluate import evaluate
 from .report import write_report
 from .representations import REPRESENTATIONS, VISUAL, policy_config
 
@@ -148,12 +157,6 @@ def _single_thread() -> None:
 
 def train_job(run: Run, cache: str, out: str, profile: Profile) -> float:
     """Train one run to `profile.steps` (resuming an interrupted one); returns seconds spent."""
-    from hodor_schemas import spec_from_cache
-    from hodor_train.checkpoint import CONFIG_NAME
-    from hodor_train.config import TrainConfig
-    from hodor_train.data import open_training_cache
-    from hodor_train.train import train
-
     start = time.perf_counter()
     folder = run.path(Path(out))
     last = folder / "checkpoints" / "last" / CONFIG_NAME
@@ -171,9 +174,6 @@ def train_job(run: Run, cache: str, out: str, profile: Profile) -> float:
 
 def eval_job(run: Run, out: str, profile: Profile) -> float:
     """Evaluate every periodic checkpoint of a run in every scene; writes the run's evaluation JSON."""
-    from .agents import load_policy
-    from .evaluate import evaluate
-
     target = run.eval_path(Path(out))
     if target.is_file():
         return 0.0
@@ -198,11 +198,6 @@ def eval_job(run: Run, out: str, profile: Profile) -> float:
 
 def prepare_task(task: str, profile: Profile, out: Path, echo) -> tuple[Path, dict[str, float]]:
     """Record the task's demonstrations and precompute its cache (both skipped when done); returns the cache."""
-    from hodor_pre.config import resolve_config
-    from hodor_pre.precompute import run_precompute
-
-    from .record import RecordConfig, record
-
     timings = {}
     data = out / "data" / slug(task)
     if data.exists():

@@ -3,10 +3,10 @@
 # random layout, precompute them with the offline preset, train state-only policies (`--levels none`, one per
 # seed), and evaluate them and the expert from starts no recording used. Resumable: finished pieces are skipped.
 #
-#   scripts/state_only_probe.sh OUT RANGE TASK...      e.g. scripts/state_only_probe.sh probe 0.08 microwave "slide cabinet"
+#   scripts/experiments/state_only_probe.sh OUT RANGE TASK...      e.g. scripts/experiments/state_only_probe.sh probe 0.08 microwave "slide cabinet"
 set -euo pipefail
 [ $# -ge 3 ] || { echo "usage: $0 OUT RANGE TASK..." >&2; exit 2; }
-H="$(cd "$(dirname "$0")/.." && pwd)/.venv/bin/hodor"
+H="$(cd "$(dirname "$0")/../.." && pwd)/.venv/bin/hodor"
 OUT=$1 RANGE=$2
 shift 2
 DEMOS=${DEMOS:-25} STEPS=${STEPS:-2000} SEEDS=${SEEDS:-"0 1"} ROLLOUTS=${ROLLOUTS:-20}

@@ -1,7 +1,7 @@
 """The bench's evaluations as outcome matrices: per (task, representation, demonstrations, scene), the
 final checkpoint's successes of each training run (rows) from each evaluation start (columns).
 
-The report's statistics resample runs and starts (hodor_sim.stats), so they need the episodes, not the
+The report's statistics resample runs and starts (hodor_bench.stats), so they need the episodes, not the
 counts, and the columns of every cell of a task and scene must be the same starts in the same order: that
 is what lets a paired difference resample a start for both policies at once.
 """

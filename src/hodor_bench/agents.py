@@ -16,8 +16,8 @@ from hodor_schemas import EncoderRecord, HodorError
 from hodor_train.policy import HodorPolicy
 
 from .evaluate import PolicyAgent
-from .kitchen import KitchenConfig
-from .objects import TASK_TEXT
+from hodor_sim.kitchen import KitchenConfig
+from hodor_sim.objects import TASK_TEXT
 
 
 @dataclass

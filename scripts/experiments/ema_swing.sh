@@ -4,10 +4,10 @@
 # the same starts, and print each run's success per checkpoint and its checkpoint-to-checkpoint swing (the mean
 # absolute change between consecutive checkpoints, as the bench report computes it). Resumable.
 #
-#   scripts/ema_swing.sh OUT CACHE TASK LEVELS      e.g. scripts/ema_swing.sh swing probe/cache-microwave.zarr microwave none
+#   scripts/experiments/ema_swing.sh OUT CACHE TASK LEVELS      e.g. scripts/experiments/ema_swing.sh swing probe/cache-microwave.zarr microwave none
 set -euo pipefail
 [ $# -eq 4 ] || { echo "usage: $0 OUT CACHE TASK LEVELS" >&2; exit 2; }
-ROOT="$(cd "$(dirname "$0")/.." && pwd)"
+ROOT="$(cd "$(dirname "$0")/../.." && pwd)"
 H="$ROOT/.venv/bin/hodor"
 OUT=$1 CACHE=$(realpath "$2") TASK=$3 LEVELS=$4
 STEPS=${STEPS:-2000} SAVE=${SAVE:-400} SEEDS=${SEEDS:-"0 1 2"} ROLLOUTS=${ROLLOUTS:-20}

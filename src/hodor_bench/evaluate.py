@@ -19,7 +19,8 @@ import numpy as np
 from hodor_pre.replay import STATE_KEY
 from hodor_pre.viewers.video import write_mp4
 
-from .kitchen import KitchenConfig, KitchenEnv, task_success
+from hodor_sim.experts import make_expert
+from hodor_sim.kitchen import KitchenConfig, KitchenEnv, task_success
 
 EXPERT_STEPS = {"microwave": 82, "slide cabinet": 57, "hinge cabinet": 93, "light switch": 41, "bottom burner": 75}
 """Mean expert episode length per task (steps, no action noise)."""
@@ -40,8 +41,6 @@ class ExpertAgent:
     """The scripted expert of `task` (default: the env's task), without action noise."""
 
     def __init__(self, env: KitchenEnv, task: str | None = None):
-        from .experts import make_expert
-
         self.expert = make_expert(task or env.task, env)
 
     def reset(self, obs, env):

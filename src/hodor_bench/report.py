@@ -7,7 +7,7 @@ most. How much the choice of checkpoint would matter is
 reported instead, as each representation's checkpoint-to-checkpoint swing.
 
 Intervals come from a bootstrap over the two clusters of the design, training runs and evaluation starts
-(hodor_sim.stats.cluster_bootstrap), not from binomial counts: all policies of a task and scene are
+(hodor_bench.stats.cluster_bootstrap), not from binomial counts: all policies of a task and scene are
 evaluated from the same starts, and episodes of one run or one start are correlated. The same starts make
 the comparisons of `hodor` with its baselines paired: each resample draws a start for both sides. The power
 statement uses the design effect estimated from the data (the correlation within runs and within starts);

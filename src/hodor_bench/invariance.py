@@ -18,18 +18,20 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from hodor_pre import lerobot_io
 from hodor_pre.config import PrecomputeConfig
 from hodor_pre.encoder import EpisodeStart
 from hodor_pre.pipeline import EntityPlan, Pipeline
 from hodor_pre.replay import STATE_KEY, find_recording
 from hodor_schemas import HodorError, SlotTree
 
-from .kitchen import ENV_ID, KitchenEnv
-from .objects import TASK_TEXT
-from .record import CAMERA_KEY
-from .rendering import CameraConfig
-from .replay import KitchenReplay
-from .scenes import SCENES
+from hodor_sim.experts import make_expert
+from hodor_sim.kitchen import ENV_ID, KitchenEnv
+from hodor_sim.objects import TASK_TEXT
+from hodor_sim.record import CAMERA_KEY
+from hodor_sim.rendering import CameraConfig
+from hodor_sim.replay import KitchenReplay
+from hodor_sim.scenes import SCENES
 
 OOD_SCENES = tuple(s for s in SCENES if s != "ind")
 
@@ -69,8 +71,6 @@ def check_ood_scenes(scenes: tuple[str, ...]) -> tuple[str, ...]:
 def expert_states(task: str, starts: int, frames: int, seed: int) -> list[np.ndarray]:
     """Physics states of `starts` expert episodes in `ind` (seeds seed, seed + 1, ...): per start (frames, S)
     float64, evenly spaced from the first state to the last (the success or the step cap)."""
-    from .experts import make_expert
-
     env = KitchenEnv(task=task, render=False)
     expert = make_expert(task, env)
     episodes = []
@@ -93,8 +93,6 @@ def expert_states(task: str, starts: int, frames: int, seed: int) -> list[np.nda
 def recording_states(dataset: str, episodes: list[int] | None, frames: int) -> tuple[dict, list[np.ndarray]]:
     """A `hodor sim record` recording's simulator record and, per episode, `frames` of its stored states
     (frames, S), evenly spaced over the episode."""
-    from hodor_pre import lerobot_io
-
     record = find_recording(dataset)
     if record is None or record.get("env") != ENV_ID:
         raise HodorError(f"{dataset} is not a kitchen recording (hodor sim record): it stores no physics states to re-render")

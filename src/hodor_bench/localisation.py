@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import zarr
 
-from hodor_schemas import HodorError
+from hodor_schemas import HodorError, open_cache, spec_from_cache
 from hodor_schemas.slots import field_path
 
 INPUTS = {
@@ -31,7 +31,7 @@ INPUTS = {
     "scene-only": ("scene",),
     "object-boxes": ("object_boxes",),
 }
-"""Representations probed, by the bench's names (hodor_sim.representations), as the levels their inputs come from."""
+"""Representations probed, by the bench's names (hodor_bench.representations), as the levels their inputs come from."""
 
 FOLDS = 5
 """Held-out folds of episodes: every episode is predicted once, by a probe fit on the other folds."""
@@ -120,8 +120,6 @@ def held_out_predictions(x: np.ndarray, y: np.ndarray, episodes: np.ndarray) -> 
 
 def diagnose_localisation(cache: str, representations: tuple[str, ...] = tuple(INPUTS), objects: tuple[str, ...] = ()) -> LocalisationReport:
     """Held-out localisation error of each representation's inputs, per camera of the cache."""
-    from hodor_schemas import open_cache, spec_from_cache
-
     root = open_cache(cache)
     spec = spec_from_cache(root)
     if not spec.privileged_dim:

@@ -1,0 +1,242 @@
+"""Where does behaviour cloning reach the kitchen's experts? The oracle and blind policies, without rendering.
+
+The bench's two brackets need no camera: the state-only policy reads the joint state, the oracle the joint
+state plus the episode's furniture offset (what vision has to find). Both are `HodorPolicy` (the bench's own
+model, `--levels none`, with `--privileged` for the oracle), trained with `hodor train`'s optimiser, schedule
+and moving average, and evaluated closed loop with `hodor eval`'s agent and step caps, from the bench's
+evaluation seeds. Only the data path differs: demonstrations are collected in-process without rendering
+(the expert's labels, the recording's action noise), so a cell costs minutes, not the hour a recording and
+its precompute would. Each finished cell is a line of OUT/cells.jsonl and is skipped on a rerun, so an
+interrupted plan resumes; demonstrations are kept in OUT/demos/.
+
+    python scripts/experiments/bc_regime.py OUT --plan scale       # run a plan (see PLANS)
+    python scripts/experiments/bc_regime.py OUT --table            # the finished cells as a markdown table
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from hodor_schemas.layout import frame_stats
+from hodor_bench.bench import EVAL_SEED
+from hodor_bench.evaluate import PolicyAgent, evaluate
+from hodor_sim.experts import ControllerConfig, make_expert
+from hodor_sim.kitchen import KitchenConfig, KitchenEnv
+from hodor_sim.record import RecordConfig
+from hodor_train.config import PolicyConfig, TrainConfig
+from hodor_train.data import action_targets
+from hodor_train.ema import EMA
+from hodor_train.policy import HodorPolicy
+from hodor_train.train import lr_at, make_optimizer, seed_everything
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One trained and evaluated policy."""
+
+    task: str = "microwave"
+    demos: int = 100
+    steps: int = 10_000
+    privileged: bool = True
+    """The oracle (joint state + furniture offset); False: the blind state-only policy."""
+    horizon: int = 8
+    temporal_ensemble_coeff: float | None = 0.01
+    n_action_steps: int = 0
+    seed: int = 0
+    batch_size: int = 64
+    lr: float = 3e-4
+    width: int = 256
+    dropout: float = 0.1
+    layout_range: float = 0.10
+    action_noise: float = RecordConfig.ACTION_NOISE
+    integral_gain: float = ControllerConfig.integral_gain
+    rollouts: int = 20
+
+    @property
+    def key(self) -> str:
+        return json.dumps(asdict(self), sort_keys=True)
+
+    @property
+    def demo_key(self) -> str:
+        return f"{self.task.replace(' ', '-')}-r{self.layout_range}-n{self.action_noise}-i{self.integral_gain}"
+
+
+def collect(cell: Cell, folder: Path, count: int) -> list[dict[str, np.ndarray]]:
+    """`count` successful expert episodes of the cell's recording settings (seeds 0, 1, ...; failures skipped),
+    as {state (T, 9), privileged (2,), action (T, 9)}; kept in folder and extended when more are asked for."""
+    path = folder / f"{cell.demo_key}.npz"
+    episodes = []
+    if path.is_file():
+        with np.load(path) as f:
+            episodes = [{k: f[f"{i}/{k}"] for k in ("state", "privileged", "action")} for i in range(int(f["count"]))]
+        next_seed = int(np.load(path)["next_seed"])
+    else:
+        next_seed = 0
+    if len(episodes) >= count:
+        return episodes[:count]
+    env = KitchenEnv(KitchenConfig(task=cell.task, render=False, layout="random", layout_range=cell.layout_range,
+                                   action_noise=cell.action_noise))
+    expert = make_expert(cell.task, env, ControllerConfig(integral_gain=cell.integral_gain))
+    while len(episodes) < count:
+        obs, states, actions = env.reset(seed=next_seed), [], []
+        next_seed += 1
+        expert.reset()
+        while True:
+            action = expert.act(obs)
+            states.append(obs["state"])
+            actions.append(action)
+            obs, _, success, info = env.step(action)
+            if success or info["truncated"]:
+                break
+        if success:
+            episodes.append({"state": np.stack(states), "privileged": env.offset.astype(np.float32), "action": np.stack(actions)})
+    env.close()
+    folder.mkdir(parents=True, exist_ok=True)
+    arrays = {f"{i}/{k}": v for i, ep in enumerate(episodes) for k, v in ep.items()}
+    scratch = path.with_suffix(f".{os.getpid()}.npz")  # plans running side by side may collect the same demonstrations
+    np.savez(scratch, count=len(episodes), next_seed=next_seed, **arrays)
+    scratch.rename(path)
+    return episodes
+
+
+def train_policy(cell: Cell, episodes: list[dict[str, np.ndarray]]) -> HodorPolicy:
+    """The cell's policy trained as `hodor train` trains one (AdamW, warm-up and cosine, clipping, EMA); returns
+    the moving average, which is what a checkpoint holds."""
+    seed_everything(cell.seed)
+    state = np.concatenate([ep["state"] for ep in episodes])  # (T, 9)
+    privileged = np.concatenate([np.repeat(ep["privileged"][None], len(ep["state"]), 0) for ep in episodes])  # (T, 2)
+    action = np.concatenate([ep["action"] for ep in episodes])  # (T, 9)
+    lengths = np.array([len(ep["state"]) for ep in episodes])
+    rows, pad = action_targets(np.concatenate([[0], np.cumsum(lengths)[:-1]]), lengths, cell.horizon)  # (T, H)
+    config = PolicyConfig(cameras=(), num_objects=0, action_dim=action.shape[1], state_dim=state.shape[1],
+                          privileged_dim=2 if cell.privileged else 0, width=cell.width, dropout=cell.dropout,
+                          horizon=cell.horizon, n_action_steps=cell.n_action_steps,
+                          temporal_ensemble_coeff=cell.temporal_ensemble_coeff)
+    policy = HodorPolicy(config)
+    policy.action_norm.set_stats(frame_stats(action), config.normalization)
+    policy.state_norm.set_stats(frame_stats(state), config.normalization)
+    if cell.privileged:
+        policy.privileged_norm.set_stats(frame_stats(privileged), config.normalization)
+    cfg = TrainConfig(cache="-", out="-", steps=cell.steps, batch_size=cell.batch_size, lr=cell.lr, seed=cell.seed)
+    optimizer = make_optimizer(policy, cfg)
+    ema = EMA(policy, cfg.ema_power, cfg.ema_max_decay)
+    data = {"state": torch.from_numpy(state), "privileged": torch.from_numpy(privileged),
+            "action": torch.from_numpy(action[rows]), "action_is_pad": torch.from_numpy(pad)}
+    order = np.random.default_rng(cell.seed)
+    policy.train()
+    for step in range(1, cell.steps + 1):
+        take = torch.from_numpy(order.integers(0, len(state), cell.batch_size))
+        batch = {"trees": {}, **{k: v[take] for k, v in data.items()}}
+        for group in optimizer.param_groups:
+            group["lr"] = lr_at(step, cfg)
+        loss, _ = policy(batch)
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(policy.parameters(), cfg.grad_clip)
+        optimizer.step()
+        ema.update(policy, step)
+    return ema.model.eval()
+
+
+def run_cell(cell: Cell, out: Path) -> dict:
+    start = time.perf_counter()
+    episodes = collect(cell, out / "demos", cell.demos)
+    trained = time.perf_counter()
+    policy = train_policy(cell, episodes)
+    evaluated = time.perf_counter()
+    env_cfg = KitchenConfig(task=cell.task, render=False, layout="random", layout_range=cell.layout_range)
+    result = evaluate(lambda _env: PolicyAgent(policy, None, ""), env_cfg, cell.rollouts, EVAL_SEED)
+    return {"cell": asdict(cell), "success_rate": result.success_rate, "successes": [e.success for e in result.per_episode],
+            "seconds": {"demos": trained - start, "train": evaluated - trained, "eval": time.perf_counter() - evaluated}}
+
+
+def expert_rate(task: str, layout_range: float, rollouts: int) -> float:
+    """The scripted expert from the same starts (no action noise), as `hodor eval --expert`."""
+    from hodor_bench.evaluate import ExpertAgent
+
+    env_cfg = KitchenConfig(task=task, render=False, layout="random", layout_range=layout_range)
+    return evaluate(lambda env: ExpertAgent(env), env_cfg, rollouts, EVAL_SEED).success_rate
+
+
+BASE = Cell()
+TASKS = ("microwave", "hinge cabinet", "bottom burner")
+PLANS: dict[str, list[Cell]] = {
+    # The starting point of the regime (100 demonstrations, 10 000 steps, chunks of 8 ensembled) with the bench's
+    # own policy, both brackets, then how far demonstrations and steps come down on the microwave.
+    "brackets": [replace(BASE, task=t, privileged=p, seed=s) for t in TASKS for s in (0, 1) for p in (True, False)],
+    "scale": [
+        *(replace(BASE, demos=n, seed=s) for n in (25, 50) for s in (0, 1)),
+        *(replace(BASE, steps=k, seed=s) for k in (3000, 6000) for s in (0, 1)),
+    ],
+    # One knob at a time against BASE on the microwave's oracle, at 100 and at 25 demonstrations.
+    "knobs": [
+        *(replace(BASE, demos=n, seed=s, **knob) for n in (100, 25) for s in (0, 1) for knob in (
+            {"lr": 1e-3, "dropout": 0.0},
+            {"horizon": 16},
+            {"horizon": 1, "temporal_ensemble_coeff": None},
+            {"lr": 1e-3},
+            {"dropout": 0.0},
+            {"integral_gain": 0.0},
+            {"action_noise": 0.1},
+        )),
+    ],
+}
+
+
+def table(out: Path) -> str:
+    rows = [json.loads(line) for line in (out / "cells.jsonl").read_text().splitlines()]
+    grouped: dict[str, list[dict]] = {}
+    for row in rows:
+        cell = dict(row["cell"], seed=None)
+        grouped.setdefault(json.dumps(cell, sort_keys=True), []).append(row)
+    lines = ["| task | demos | steps | inputs | H | ensemble | other | success per seed | minutes |", "|---|---|---|---|---|---|---|---|---|"]
+    defaults = asdict(BASE)
+    shown = {"task", "demos", "steps", "privileged", "horizon", "temporal_ensemble_coeff", "seed"}
+    for runs in grouped.values():
+        c = runs[0]["cell"]
+        other = ", ".join(f"{k} {v}" for k, v in c.items() if k not in shown and v != defaults[k]) or "-"
+        rates = " / ".join(f"{r['success_rate']:.2f}" for r in sorted(runs, key=lambda r: r["cell"]["seed"]))
+        minutes = sum(sum(r["seconds"].values()) for r in runs) / 60 / len(runs)
+        lines.append(f"| {c['task']} | {c['demos']} | {c['steps']} | {'state + offset' if c['privileged'] else 'state'} | "
+                     f"{c['horizon']} | {c['temporal_ensemble_coeff'] or '-'} | {other} | {rates} | {minutes:.1f} |")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("out", type=Path)
+    parser.add_argument("--plan", choices=PLANS, action="append", default=[])
+    parser.add_argument("--table", action="store_true", help="print the finished cells as a markdown table")
+    parser.add_argument("--experts", action="store_true", help="also evaluate the experts from the same starts")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    args.out.mkdir(parents=True, exist_ok=True)
+    log = args.out / "cells.jsonl"
+    if args.experts:
+        for task in TASKS:
+            print(json.dumps({"expert": task, "success_rate": expert_rate(task, BASE.layout_range, BASE.rollouts)}), flush=True)
+    done = {json.dumps(json.loads(line)["cell"], sort_keys=True) for line in log.read_text().splitlines()} if log.is_file() else set()
+    for name in args.plan:
+        for cell in PLANS[name]:
+            if cell.key in done:
+                continue
+            row = run_cell(cell, args.out)
+            with log.open("a") as f:
+                f.write(json.dumps(row) + "\n")
+            done.add(cell.key)
+            print(f"{name}: {cell.task} demos {cell.demos} steps {cell.steps} privileged {cell.privileged} seed {cell.seed}: "
+                  f"{row['success_rate']:.2f} ({sum(row['seconds'].values()) / 60:.1f} min)", flush=True)
+    if args.table and log.is_file():
+        print(table(args.out))
+
+
+if __name__ == "__main__":
+    main()
