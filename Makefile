@@ -1,5 +1,5 @@
 # The two entry points of a fresh machine: `make demo` (the main job, offline) and `make test`.
-# Both install what is missing first (scripts/bootstrap.sh).
+# Both install what is missing first (scripts/setup/bootstrap.sh).
 SHELL := /bin/bash
 VENV := .venv
 DEMO_OUT ?= demo-output
@@ -7,7 +7,7 @@ DEMO_OUT ?= demo-output
 .PHONY: setup demo test test-fast
 
 setup:
-	@bash scripts/bootstrap.sh
+	@bash scripts/setup/bootstrap.sh
 
 demo: setup
 	@$(VENV)/bin/python scripts/demo.py --out $(DEMO_OUT)

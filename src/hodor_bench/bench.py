@@ -114,7 +114,7 @@ PROFILES = {
     "quick": Profile("quick", tasks=("microwave", "hinge cabinet"), demo_counts=(10,), seeds=(0, 1), steps=800,
                      checkpoints=1, rollouts=10, scenes=("ind", "distractors-combined"), workers=2,
                      representations=(*VISUAL, "state-only"), **ENCODER, **KITCHEN),
-    # About two and a half hours on 2 CPU cores, sized from scripts/bench_rollouts.py's costs to answer one
+    # About two and a half hours on 2 CPU cores, sized from scripts/timing/rollouts.py's costs to answer one
     # question: does HODOR beat the scene vector with few demonstrations, in and out of distribution? Three
     # tasks, 10 and 25 demonstrations, three seeds, 10 starts per scene: 180 paired rollouts per scene and
     # representation, pooled (the report states the difference they detect, given the clustering).

@@ -3,7 +3,7 @@
 Episode i starts from seed `seed + i`, so a policy and the expert evaluated with the same seed start from
 the same initial states. No action noise is added. An episode ends at the task's first success or at its
 step cap: `CAP_FACTOR` times the expert's mean episode length on that task (measured with
-scripts/expert_check.py, seeds 5-14, no action noise), so a policy gets twice the time the expert needs.
+scripts/experiments/expert_check.py, seeds 5-14, no action noise), so a policy gets twice the time the expert needs.
 """
 
 from __future__ import annotations

@@ -15,7 +15,7 @@ points_per_object of segment-anything's grid mapped into each object's box, all 
 decoder together in batches, then the same filters and the same NMS over them all. That is K x n^2 prompts
 for K objects instead of points_per_side^2 (1024 by default), whatever the objects' sizes, and a small object
 gets as many points as a large one where the whole-frame grid gives it a few or none
-(`scripts/bench_parts.py` measures both). A mask prompted from a point outside every object's box is not
+(`scripts/timing/part_prompts.py` measures both). A mask prompted from a point outside every object's box is not
 proposed, even where most of it lies inside an object; SAM's masks usually contain their prompt point, so
 such a mask is one that reaches well outside its object's box. `points_per_object = 0` is the paper's
 whole-frame grid (and what caches recorded before this setting meant). Proposing objects (`--objects all`)

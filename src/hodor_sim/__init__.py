@@ -13,7 +13,7 @@ import os
 os.environ.setdefault("MUJOCO_GL", "osmesa")
 # OSMesa's llvmpipe rasterises in helper threads, one per core by default, which keep spinning after a frame
 # is done: every evaluation and bench process renders in turn with a single-threaded policy, so the helpers
-# only take cores from it (scripts/bench_rollouts.py: everything in a step, not only rendering, ran about a
+# only take cores from it (scripts/timing/rollouts.py: everything in a step, not only rendering, ran about a
 # third slower with them). 0 rasterises in the calling thread.
 os.environ.setdefault("LP_NUM_THREADS", "0")
 

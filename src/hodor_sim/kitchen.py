@@ -49,7 +49,7 @@ ACTION_DIM = 9  # joint velocities in [-1, 1], arm then fingers
 ACTION_LOW, ACTION_HIGH = -1.0, 1.0
 
 # Step caps per task: about 1.5 times the longest expert episode measured over 40 seeds
-# with action noise 0.1 (scripts/expert_check.py: 132, 72, 166, 54 and 103 steps), so that
+# with action noise 0.1 (scripts/experiments/expert_check.py: 132, 72, 166, 54 and 103 steps), so that
 # a policy may be somewhat slower than its demonstrations.
 DEFAULT_MAX_STEPS = {
     "microwave": 200,

@@ -27,7 +27,7 @@ LAYOUTS = ("fixed", "random")
 DEFAULT_RANGE = 0.08
 """Half-width (m) of the offset's range in the random layout. The scripted experts solved all 30 episodes of
 every task at 0.04, 0.08 and 0.10 without action noise; at 0.15 the microwave, hinge cabinet and light switch
-fail in 17-27% (the furniture leaves the arm's reach or comes too close): scripts/expert_check.py --layout
+fail in 17-27% (the furniture leaves the arm's reach or comes too close): scripts/experiments/expert_check.py --layout
 random --range 0.04 0.08 0.1 0.15. 0.08 keeps a margin below where they start to fail."""
 
 LAYOUT_SIZE = 2

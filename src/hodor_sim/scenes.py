@@ -3,7 +3,7 @@
 A policy trained in the default scene (`ind`) is evaluated in scenes that differ only in what its task
 does not need, which measures how much it relies on distractors. Every variant leaves the task object
 (`KITCHEN_OBJECTS[task]`: its joints, its geoms and what the camera sees of it) exactly as in `ind`,
-and the scripted experts still solve the task in it (scripts/expert_check.py --scene).
+and the scripted experts still solve the task in it (scripts/experiments/expert_check.py --scene).
 
   ind                   the default kitchen, as recorded for training.
   kettle-moved          the kettle starts on the back left burner instead of the front left one.

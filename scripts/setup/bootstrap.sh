@@ -3,11 +3,11 @@
 # environment in .venv, every Python dependency at the versions in constraints.txt, the simulator
 # extra, and the offline pretrained backbone. Safe to run again: it only does what is missing.
 set -euo pipefail
-cd "$(dirname "$0")/.."
+cd "$(dirname "$0")/../.."
 
 VENV=.venv
 STAMP="$VENV/.hodor-installed"
-want=$(cat pyproject.toml constraints.txt scripts/bootstrap.sh | sha256sum | cut -c1-16)
+want=$(cat pyproject.toml constraints.txt scripts/setup/bootstrap.sh | sha256sum | cut -c1-16)
 if [ -x "$VENV/bin/hodor" ] && [ "$(cat "$STAMP" 2>/dev/null)" = "$want" ]; then
     exit 0
 fi

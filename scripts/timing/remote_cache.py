@@ -1,8 +1,8 @@
 """Benchmark of a cache on object storage: training samples per second streamed from an S3 store against local disk.
 
 Builds a packed synthetic cache shaped like a real one (two cameras, DINOv2-base widths, 4 objects of up to 8
-parts, as scripts/bench_train.py does) on local disk, copies it to s3://BUCKET/bench/cache.zarr, then measures
-the loader of `hodor train --load stream` (`CacheData.train_batches`, bench_train.loader_rate) on each copy in
+parts, as scripts/timing/training.py does) on local disk, copies it to s3://BUCKET/bench/cache.zarr, then measures
+the loader of `hodor train --load stream` (`CacheData.train_batches`, training.loader_rate) on each copy in
 turn, `--rounds` times, so that both see the same load on a shared machine; prints every round, the medians
 and the ratio S3 / local.
 
@@ -11,7 +11,7 @@ server start moto's first,
 
     .venv/bin/moto_server -H 127.0.0.1 -p 5555 &
     AWS_ENDPOINT_URL=http://127.0.0.1:5555 AWS_ACCESS_KEY_ID=x AWS_SECRET_ACCESS_KEY=x AWS_DEFAULT_REGION=us-east-1 \\
-        .venv/bin/python scripts/bench_remote_cache.py [--bucket hodor-bench] [--episodes 10] [--rounds 3]
+        .venv/bin/python scripts/timing/remote_cache.py [--bucket hodor-bench] [--episodes 10] [--rounds 3]
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ from pathlib import Path
 
 import torch
 
-from bench_train import loader_rate  # scripts/ is the first entry of sys.path when a script runs
+from training import loader_rate  # scripts/ is the first entry of sys.path when a script runs
 from hodor_schemas import locate, pack_cache
 from hodor_schemas.synthetic import make_synthetic_cache
 

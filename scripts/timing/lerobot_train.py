@@ -8,7 +8,7 @@ later logging windows, the first window (model building, first batches) left out
 - `lerobot-train`: steps between its first and last log lines over the time between them, each line stamped
   when it arrives (lerobot's own `updt_s` leaves out the step's data loading).
 
-    .venv/bin/python scripts/bench_lerobot_train.py --dataset ROOT --repo-id ID --cache C [--steps 300] \
+    .venv/bin/python scripts/timing/lerobot_train.py --dataset ROOT --repo-id ID --cache C [--steps 300] \
         [--batch-size 64] [--rounds 2] [--num-workers 0] [--out results.json]
 """
 

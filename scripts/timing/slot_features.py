@@ -5,7 +5,7 @@ once per mode, alternating modes for `--repeats` rounds so that both see the sam
 round's milliseconds per frame are reported by encoder stage (mask rendering, the whole-frame backbone pass,
 parts, slot features: pooling, or the crops' backbone pass). Frames are rendered before timing.
 
-    nice .venv/bin/python scripts/bench_slot_features.py --task "slide cabinet" --input-size 224
+    nice .venv/bin/python scripts/timing/slot_features.py --task "slide cabinet" --input-size 224
 """
 
 import argparse

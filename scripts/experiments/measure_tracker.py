@@ -5,7 +5,7 @@ recording's frames and true masks once, encodes them once per input size, and sc
 on the same features. Record the datasets first (`hodor sim record`); the columns are the report's
 (see the module's docstring).
 
-    .venv/bin/python scripts/measure_tracker.py --dataset /tmp/rec/light_switch --dataset /tmp/rec/bottom_burner \\
+    .venv/bin/python scripts/experiments/measure_tracker.py --dataset /tmp/rec/light_switch --dataset /tmp/rec/bottom_burner \\
         --input-size 224 448 --variant min_area_ratio=0.1 --variant radius=6,topk=10 --json tracker.json
 """
 

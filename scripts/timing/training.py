@@ -8,7 +8,7 @@ parts) unless --cache is given, then measures
 and prints each head's headroom, loader samples/s divided by the samples/s training consumes (above 1: the
 loader is not what limits training), and the concat/cls step-rate ratio.
 
-    .venv/bin/python scripts/bench_train.py [--cache C] [--device auto] [--batch-size 64] [--steps 40] [--threads N]
+    .venv/bin/python scripts/timing/training.py [--cache C] [--device auto] [--batch-size 64] [--steps 40] [--threads N]
 """
 
 from __future__ import annotations

@@ -6,7 +6,7 @@ slot features and the policy. Model loading and the first (warm-up) episode are 
 versions of the code in one run, call it once per source tree, alternating, on the same machine:
 
     for i in 1 2 3; do for src in /tmp/before /work/main; do
-      PYTHONPATH=$src/src:$src/cli nice .venv/bin/python scripts/bench_rollouts.py --checkpoint RUN --task microwave
+      PYTHONPATH=$src/src:$src/cli nice .venv/bin/python scripts/timing/rollouts.py --checkpoint RUN --task microwave
     done; done
 
 Prints one JSON line: {"source", "steps", "ms_per_step": {stage: ms}, "rollouts_per_s", ...}.

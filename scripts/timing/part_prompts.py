@@ -10,10 +10,10 @@ machine the CPU time is the steadier figure).
 
 Only randomly initialised SAM exists offline: `--sam tiny-random` (the preset's small model) or `--sam
 random-vit_b` (ViT-B's architecture: ViT-B's timings, with the automatic-mask filters off as in
-bench_precompute.py, so every proposal is upsampled and scored, an upper bound). With random weights the masks
+timing/precompute.py, so every proposal is upsampled and scored, an upper bound). With random weights the masks
 mean nothing, so the parts found are counted only with a real checkpoint (`--sam vit_b` or a path).
 
-    nice -n 19 .venv/bin/python scripts/bench_parts.py --sam tiny-random --frames 3
+    nice -n 19 .venv/bin/python scripts/timing/part_prompts.py --sam tiny-random --frames 3
 """
 
 import argparse

@@ -6,7 +6,7 @@ the *timings* representative, not the outputs. SAM's automatic-mask filters are 
 proposal is upsampled and scored, an upper bound on the part-discovery cost (real weights filter many
 proposals out before upsampling).
 
-    .venv/bin/python scripts/bench_precompute.py --frames 4 --device cpu
+    .venv/bin/python scripts/timing/precompute.py --frames 4 --device cpu
 """
 
 import argparse

@@ -1,9 +1,9 @@
 """Measure the scripted experts: success rate, episode length and time per episode.
 
 Runs N episodes per task, scene and action-noise level without rendering, for example
-    python scripts/expert_check.py --episodes 10 --first-seed 5 --action-noise 0 0.1
-    python scripts/expert_check.py --scene kettle-moved doors-open --action-noise 0
-    python scripts/expert_check.py --layout random --range 0.04 0.08 0.15 --action-noise 0
+    python scripts/experiments/expert_check.py --episodes 10 --first-seed 5 --action-noise 0 0.1
+    python scripts/experiments/expert_check.py --scene kettle-moved doors-open --action-noise 0
+    python scripts/experiments/expert_check.py --layout random --range 0.04 0.08 0.15 --action-noise 0
 An episode ends at the first successful step or at the task's step cap. "disturbed" is
 the largest change of any other object's joints in an episode (m or rad; the kettle's
 position counts as one), i.e. how much an expert knocks the rest of the kitchen about.
