@@ -16,7 +16,8 @@ POLICY = ConfigOptions("hodor_train.config", "PolicyConfig")
 # Options that a resumed run may change; everything else is fixed by the run's config.json.
 RESUMABLE = {"cache", "out", "steps", "log_every", "val_every", "save_every", "device", "load", "read_workers", "progress", "resume", "overwrite"}
 
-ARCH = {"width", "layers", "heads", "dropout", "head", "horizon", "n_action_steps", "temporal_ensemble_coeff", "normalization"}
+ARCH = {"width", "layers", "heads", "dropout", "head", "horizon", "n_action_steps", "temporal_ensemble", "temporal_ensemble_coeff",
+        "normalization"}
 LOOP = {"steps", "batch_size", "lr", "min_lr_ratio", "warmup_steps", "weight_decay", "grad_clip", "seed", "val_fraction",
         "val_frames", "log_every", "val_every", "save_every", "device", "amp", "load", "read_workers", "ema"}
 
@@ -63,7 +64,8 @@ def train(
     dropout: float = POLICY("dropout"),
     horizon: int = POLICY("horizon"),
     n_action_steps: int = POLICY("n_action_steps"),
-    temporal_ensemble_coeff: Optional[float] = POLICY("temporal_ensemble_coeff"),
+    temporal_ensemble: bool = POLICY("temporal_ensemble", "--temporal-ensemble/--no-temporal-ensemble"),
+    temporal_ensemble_coeff: float = POLICY("temporal_ensemble_coeff"),
     normalization: str = POLICY("normalization"),
     resume: bool = typer.Option(False, "--resume", help="Continue the run in --out where it stopped (optimizer, schedule, RNG and data order included)."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Delete the run in --out and start again."),

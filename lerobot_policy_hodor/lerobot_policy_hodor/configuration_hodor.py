@@ -29,8 +29,8 @@ from hodor_train.train import ADAM_BETAS, lr_at
 
 _POLICY = {f.name: f.default for f in dataclasses.fields(PolicyConfig)}
 _TRAIN = {f.name: f.default for f in dataclasses.fields(TrainConfig)}
-ARCHITECTURE = ("width", "layers", "heads", "dropout", "head", "head_hidden", "horizon", "n_action_steps", "temporal_ensemble_coeff",
-                "normalization")
+ARCHITECTURE = ("width", "layers", "heads", "dropout", "head", "head_hidden", "horizon", "n_action_steps", "temporal_ensemble",
+                "temporal_ensemble_coeff", "normalization")
 """The PolicyConfig fields a HodorConfig sets as they are (the others come from the cache)."""
 
 
@@ -86,9 +86,11 @@ class HodorConfig(PreTrainedConfig):
     """H, actions predicted per step (action chunking)."""
     n_action_steps: int = _POLICY["n_action_steps"]
     """Predicted actions executed before predicting again; 0 means all H (1 with temporal ensembling)."""
-    temporal_ensemble_coeff: float | None = _POLICY["temporal_ensemble_coeff"]
-    """ACT's temporal ensembling: a chunk predicted every step, the overlapping predictions of a step averaged with
-    weights exp(-coeff x i), i = 0 the oldest; None: execute the chunks as they come."""
+    temporal_ensemble: bool = _POLICY["temporal_ensemble"]
+    """ACT's temporal ensembling: a chunk predicted every step, the live chunks' predictions of a step averaged;
+    off: execute each chunk's first n_action_steps actions as they come."""
+    temporal_ensemble_coeff: float = _POLICY["temporal_ensemble_coeff"]
+    """The ensemble's weights exp(-coeff x i), i = 0 the oldest chunk (ACT's 0.01)."""
     normalization: str = _POLICY["normalization"]
     """`mean_std` or `min_max`, with the cache's statistics."""
 

@@ -119,7 +119,8 @@ def train_policy(cell: Cell, episodes: list[dict[str, np.ndarray]]) -> HodorPoli
     config = PolicyConfig(cameras=(), num_objects=0, action_dim=action.shape[1], state_dim=state.shape[1],
                           privileged_dim=2 if cell.privileged else 0, width=cell.width, dropout=cell.dropout,
                           horizon=cell.horizon, n_action_steps=cell.n_action_steps,
-                          temporal_ensemble_coeff=cell.temporal_ensemble_coeff)
+                          temporal_ensemble=cell.temporal_ensemble_coeff is not None,
+                          temporal_ensemble_coeff=cell.temporal_ensemble_coeff or 0.0)
     policy = HodorPolicy(config)
     policy.action_norm.set_stats(frame_stats(action), config.normalization)
     policy.state_norm.set_stats(frame_stats(state), config.normalization)
@@ -167,27 +168,31 @@ def expert_rate(task: str, layout_range: float, rollouts: int) -> float:
 
 
 BASE = Cell()
+"""`hodor train`'s settings as they were (lr 3e-4, dropout 0.1) at the regime's starting point."""
+TUNED = replace(BASE, lr=1e-3, dropout=0.0)
+"""The optimisation the first knobs found (lr 1e-3, no dropout): the reference of the later plans."""
 TASKS = ("microwave", "hinge cabinet", "bottom burner")
 PLANS: dict[str, list[Cell]] = {
     # The starting point of the regime (100 demonstrations, 10 000 steps, chunks of 8 ensembled) with the bench's
-    # own policy, both brackets, then how far demonstrations and steps come down on the microwave.
-    "brackets": [replace(BASE, task=t, privileged=p, seed=s) for t in TASKS for s in (0, 1) for p in (True, False)],
-    "scale": [
-        *(replace(BASE, demos=n, seed=s) for n in (25, 50) for s in (0, 1)),
-        *(replace(BASE, steps=k, seed=s) for k in (3000, 6000) for s in (0, 1)),
-    ],
-    # One knob at a time against BASE on the microwave's oracle, at 100 and at 25 demonstrations.
+    # own policy: both brackets on the microwave, then the training settings one at a time.
+    "start": [replace(BASE, privileged=p, seed=s) for s in (0, 1) for p in (True, False)],
     "knobs": [
-        *(replace(BASE, demos=n, seed=s, **knob) for n in (100, 25) for s in (0, 1) for knob in (
+        *(replace(BASE, seed=0, **knob) for knob in (
             {"lr": 1e-3, "dropout": 0.0},
             {"horizon": 16},
-            {"horizon": 1, "temporal_ensemble_coeff": None},
-            {"lr": 1e-3},
-            {"dropout": 0.0},
-            {"integral_gain": 0.0},
-            {"action_noise": 0.1},
         )),
     ],
+    # With the tuned optimisation: both brackets on every headline task, then how far demonstrations and steps
+    # come down on the microwave, then what the chunks, the ensemble and the expert's hidden state add.
+    "brackets": [replace(TUNED, task=t, privileged=p, seed=s) for t in TASKS for s in (0, 1) for p in (True, False)],
+    "scale": [replace(TUNED, demos=n, seed=s) for n in (25, 50) for s in (0, 1)],
+    "tuned-knobs": [replace(TUNED, seed=0, **knob) for knob in (
+        {"horizon": 1, "temporal_ensemble_coeff": None},
+        {"integral_gain": 0.0},
+        {"dropout": 0.1},
+        {"lr": 3e-4},
+    )],
+    "steps": [replace(TUNED, steps=k, seed=s) for k in (5000,) for s in (0, 1)],
 }
 
 

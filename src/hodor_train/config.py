@@ -88,10 +88,12 @@ class PolicyConfig:
     n_action_steps: int = 0
     """Predicted actions that `select_action` executes before predicting again; 0 means all H (1 with
     temporal ensembling)."""
-    temporal_ensemble_coeff: float | None = None
+    temporal_ensemble: bool = False
     """ACT's temporal ensembling at execution: a chunk is predicted at every step and the executed action is the
-    mean of every chunk's prediction for that step, weighted exp(-coeff x i) with i = 0 the oldest chunk (ACT's
-    0.01); None executes the chunk's actions as they come (n_action_steps of them). Needs horizon > 1."""
+    mean of every live chunk's prediction for that step (weights: temporal_ensemble_coeff); off executes each
+    chunk's first n_action_steps actions as they come."""
+    temporal_ensemble_coeff: float = 0.01
+    """The ensemble's weights exp(-coeff x i), i = 0 the oldest chunk (ACT's 0.01; 0 averages them equally)."""
     normalization: str = "mean_std"
     """How actions and state are normalised with the cache's statistics: `mean_std` or `min_max` (to [-1, 1])."""
     object_slots: tuple[int, ...] = ()
@@ -104,7 +106,7 @@ class PolicyConfig:
         if not self.head_hidden:
             object.__setattr__(self, "head_hidden", HEAD_HIDDEN.get(self.head, ()))
         if not self.n_action_steps:
-            object.__setattr__(self, "n_action_steps", 1 if self.temporal_ensemble_coeff is not None else self.horizon)
+            object.__setattr__(self, "n_action_steps", 1 if self.temporal_ensemble else self.horizon)
         if not self.cameras and not self.state_dim and not self.privileged_dim:
             raise HodorError("the policy reads nothing: give it a camera's levels or the state")
         if self.head not in HEAD_HIDDEN:
@@ -119,8 +121,9 @@ class PolicyConfig:
             raise HodorError(f"head hidden widths {self.head_hidden} must be positive")
         if self.horizon < 1 or not 1 <= self.n_action_steps <= self.horizon:
             raise HodorError(f"need horizon >= 1 and 1 <= n-action-steps <= horizon (got {self.horizon}, {self.n_action_steps})")
-        if self.temporal_ensemble_coeff is not None and (self.horizon < 2 or self.n_action_steps != 1):
-            raise HodorError(f"temporal ensembling needs horizon > 1 and n-action-steps 1 (got {self.horizon}, {self.n_action_steps})")
+        if self.temporal_ensemble and self.n_action_steps != 1:
+            raise HodorError(f"temporal ensembling predicts a chunk every step: n-action-steps must be 1 (got {self.n_action_steps}); "
+                             "turn the ensemble off to execute several actions of each chunk")
         if self.normalization not in ("mean_std", "min_max"):
             raise HodorError(f"unknown normalization {self.normalization!r}: use mean_std or min_max")
         if self.num_objects < 0 or self.action_dim < 1 or self.state_dim < 0 or self.privileged_dim < 0:
@@ -145,7 +148,9 @@ class PolicyConfig:
             CameraInput(**{**c, "levels": tuple(c["levels"]), "dense_grid": tuple(c["dense_grid"]) if c.get("dense_grid") else None})
             for c in d["cameras"]
         )
-        return cls(**{**d, "cameras": cameras, "head_hidden": tuple(d.get("head_hidden", ())), "object_slots": tuple(d.get("object_slots", ()))})
+        # A config written before temporal ensembling existed executed its chunks as they came.
+        return cls(**{"temporal_ensemble": False, **d, "cameras": cameras, "head_hidden": tuple(d.get("head_hidden", ())),
+                      "object_slots": tuple(d.get("object_slots", ()))})
 
 
 def policy_config_for_cache(

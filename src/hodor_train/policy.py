@@ -286,10 +286,9 @@ class HodorPolicy(nn.Module):
         With action chunking, a chunk is predicted when the queue is empty and its first `n_action_steps`
         actions are executed one call at a time; with temporal ensembling, a chunk is predicted every call.
         """
-        coeff = self.config.temporal_ensemble_coeff
-        if coeff is not None:
+        if self.config.temporal_ensemble:
             chunk = self.predict_action_chunk(self.batch_from_trees(trees, state, privileged))[0]  # (H, A)
-            return self._ensembled(chunk.cpu().numpy(), coeff)
+            return self._ensembled(chunk.cpu().numpy(), self.config.temporal_ensemble_coeff)
         if not self._queue:
             chunk = self.predict_action_chunk(self.batch_from_trees(trees, state, privileged))[0]  # (H, A)
             self._queue.extend(chunk[: self.config.n_action_steps].cpu().numpy())

@@ -132,7 +132,7 @@ def test_the_oracle_is_trained_on_the_recorded_offset_and_handed_the_episodes_ow
     assert code == 0, err
     np.testing.assert_allclose(open_cache(cache)["frames/privileged"][:], offsets, atol=1e-7)
     code, _, err = cli("train", "--cache", cache, "--out", run, "--levels", "none", "--privileged", "--steps", "2", "--val-fraction", "0",
-                       "--horizon", "3", "--temporal-ensemble-coeff", "0.01", "--device", "cpu", "--no-progress")
+                       "--horizon", "3", "--temporal-ensemble", "--device", "cpu", "--no-progress")
     assert code == 0, err
     loaded = load_policy(run)
     assert loaded.policy.config.privileged_dim == 2 and loaded.encoder is None

@@ -236,7 +236,7 @@ def test_the_oracle_reads_its_privileged_state_and_round_trips(tmp_path):
 
 def test_temporal_ensembling_averages_the_overlapping_chunks_with_acts_weights():
     coeff, H = 0.3, 4
-    policy = _oracle(horizon=H, temporal_ensemble_coeff=coeff)
+    policy = _oracle(horizon=H, temporal_ensemble=True, temporal_ensemble_coeff=coeff)
     assert policy.config.n_action_steps == 1
     rng = np.random.default_rng(0)
     states = rng.normal(size=(7, 7)).astype(np.float32)
@@ -257,7 +257,13 @@ def test_temporal_ensembling_averages_the_overlapping_chunks_with_acts_weights()
 
 def test_temporal_ensembling_needs_a_chunk_executed_one_step_at_a_time():
     base = {"cameras": (), "num_objects": 0, "action_dim": 7, "state_dim": 7}
-    with pytest.raises(HodorError, match="temporal ensembling needs horizon > 1"):
-        PolicyConfig(**base, horizon=1, temporal_ensemble_coeff=0.01)
-    with pytest.raises(HodorError, match="temporal ensembling needs"):
-        PolicyConfig(**base, horizon=8, n_action_steps=4, temporal_ensemble_coeff=0.01)
+    assert PolicyConfig(**base, horizon=8, temporal_ensemble=True).n_action_steps == 1
+    with pytest.raises(HodorError, match="n-action-steps must be 1 .got 4.; turn the ensemble off"):
+        PolicyConfig(**base, horizon=8, n_action_steps=4, temporal_ensemble=True)
+
+
+def test_a_config_written_before_the_ensemble_executes_its_chunks_as_it_did():
+    written = PolicyConfig(cameras=(), num_objects=0, action_dim=7, state_dim=7, horizon=8, n_action_steps=8).to_dict()
+    del written["temporal_ensemble"], written["temporal_ensemble_coeff"]
+    loaded = PolicyConfig.from_dict(written)
+    assert not loaded.temporal_ensemble and loaded.n_action_steps == 8
