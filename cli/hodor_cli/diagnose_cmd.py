@@ -121,10 +121,25 @@ def localisation_cmd(
     tokens receive them) and report the error on held-out episodes, per camera, in cm."""
     from dataclasses import asdict
 
+    from tqdm import tqdm
+
     from hodor_bench.localisation import INPUTS, diagnose_localisation, format_report
 
     names = lambda text: tuple(n.strip() for n in text.split(",") if n.strip())  # noqa: E731
-    report = diagnose_localisation(cache, names(representations) if representations else tuple(INPUTS), names(objects) if objects else ())
+    chosen = names(representations) if representations else tuple(INPUTS)
+    bars = []  # opened once the cache is read, so that an error before it is one line
+
+    def progress(total: int | None = None) -> None:
+        if total is not None:
+            bars.append(tqdm(total=total, unit="fold", desc="localisation probes", dynamic_ncols=True))
+        else:
+            bars[0].update(1)
+
+    try:
+        report = diagnose_localisation(cache, chosen, names(objects) if objects else (), progress)
+    finally:
+        for bar in bars:
+            bar.close()
     typer.echo(format_report(report))
     if out is not None:
         out.write_text(json.dumps(asdict(report), indent=2))

@@ -101,7 +101,7 @@ def _folds(episodes: np.ndarray, k: int) -> np.ndarray:
     return np.array([order[e] for e in episodes])
 
 
-def held_out_predictions(x: np.ndarray, y: np.ndarray, episodes: np.ndarray) -> tuple[np.ndarray, list[float]]:
+def held_out_predictions(x: np.ndarray, y: np.ndarray, episodes: np.ndarray, progress=None) -> tuple[np.ndarray, list[float]]:
     """(T, 2) predictions of every frame by a probe fit on the other folds' episodes, and each fold's penalty,
     chosen by the error over inner folds of the training episodes."""
     folds, predictions, chosen = _folds(episodes, FOLDS), np.zeros_like(y), []
@@ -115,11 +115,15 @@ def held_out_predictions(x: np.ndarray, y: np.ndarray, episodes: np.ndarray) -> 
         alpha = ALPHAS[int(np.argmin(errors))]
         predictions[test] = _predict(_ridge_fit(x[train], y[train], (alpha,))[0], x[test])
         chosen.append(alpha)
+        if progress is not None:
+            progress()
     return predictions, chosen
 
 
-def diagnose_localisation(cache: str, representations: tuple[str, ...] = tuple(INPUTS), objects: tuple[str, ...] = ()) -> LocalisationReport:
-    """Held-out localisation error of each representation's inputs, per camera of the cache."""
+def diagnose_localisation(cache: str, representations: tuple[str, ...] = tuple(INPUTS), objects: tuple[str, ...] = (),
+                          progress=None) -> LocalisationReport:
+    """Held-out localisation error of each representation's inputs, per camera of the cache; `progress(total)` is
+    called once with the number of folds to fit (FOLDS per representation and camera), then `progress()` after each."""
     root = open_cache(cache)
     spec = spec_from_cache(root)
     if not spec.privileged_dim:
@@ -142,12 +146,14 @@ def diagnose_localisation(cache: str, representations: tuple[str, ...] = tuple(I
     report = LocalisationReport(cache=str(cache), episodes=len(spec.episodes), frames=len(y), folds=FOLDS,
                                 mean_guess_cm=float(100 * np.linalg.norm(guess - y, axis=1).mean()))
     slots = tuple(spec.entities.index(n) for n in objects) if objects else tuple(range(spec.num_objects))
+    if progress is not None:
+        progress(FOLDS * len(representations) * len(spec.cameras))
     for name in representations:
         levels = INPUTS[name]
         entry = {"levels": ",".join(levels), "objects": [spec.entities[k] for k in slots], "error_cm": {}, "rmse_cm": {}, "alpha": {}}
         for cam in spec.cameras:
             x = level_inputs(root, cam.key, levels, slots, spec.max_parts)
-            predictions, alphas = held_out_predictions(x, y, episodes)
+            predictions, alphas = held_out_predictions(x, y, episodes, progress)
             error = predictions - y
             entry["error_cm"][cam.key] = float(100 * np.linalg.norm(error, axis=1).mean())
             entry["rmse_cm"][cam.key] = [float(v) for v in 100 * np.sqrt((error ** 2).mean(0))]
