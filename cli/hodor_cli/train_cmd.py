@@ -17,7 +17,7 @@ POLICY = ConfigOptions("hodor_train.config", "PolicyConfig")
 RESUMABLE = {"cache", "out", "steps", "log_every", "val_every", "save_every", "device", "load", "read_workers", "progress", "resume", "overwrite"}
 
 ARCH = {"width", "layers", "heads", "dropout", "head", "horizon", "n_action_steps", "temporal_ensemble", "temporal_ensemble_coeff",
-        "normalization"}
+        "normalization", "box_normalization"}
 LOOP = {"steps", "batch_size", "lr", "min_lr_ratio", "warmup_steps", "weight_decay", "grad_clip", "seed", "val_fraction",
         "val_frames", "log_every", "val_every", "save_every", "device", "amp", "load", "read_workers", "ema"}
 
@@ -67,6 +67,7 @@ def train(
     temporal_ensemble: bool = POLICY("temporal_ensemble", "--temporal-ensemble/--no-temporal-ensemble"),
     temporal_ensemble_coeff: float = POLICY("temporal_ensemble_coeff"),
     normalization: str = POLICY("normalization"),
+    box_normalization: bool = POLICY("box_normalization", "--box-normalization/--no-box-normalization"),
     resume: bool = typer.Option(False, "--resume", help="Continue the run in --out where it stopped (optimizer, schedule, RNG and data order included)."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Delete the run in --out and start again."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),

@@ -30,7 +30,7 @@ from hodor_train.train import ADAM_BETAS, lr_at
 _POLICY = {f.name: f.default for f in dataclasses.fields(PolicyConfig)}
 _TRAIN = {f.name: f.default for f in dataclasses.fields(TrainConfig)}
 ARCHITECTURE = ("width", "layers", "heads", "dropout", "head", "head_hidden", "horizon", "n_action_steps", "temporal_ensemble",
-                "temporal_ensemble_coeff", "normalization")
+                "temporal_ensemble_coeff", "normalization", "box_normalization")
 """The PolicyConfig fields a HodorConfig sets as they are (the others come from the cache)."""
 
 
@@ -93,6 +93,8 @@ class HodorConfig(PreTrainedConfig):
     """The ensemble's weights exp(-coeff x i), i = 0 the oldest chunk (ACT's 0.01)."""
     normalization: str = _POLICY["normalization"]
     """`mean_std` or `min_max`, with the cache's statistics."""
+    box_normalization: bool = _POLICY["box_normalization"]
+    """Normalise the object and part boxes with the training frames' statistics before their projection."""
 
     lr: float = _TRAIN["lr"]
     """Peak learning rate of AdamW."""

@@ -96,6 +96,10 @@ class PolicyConfig:
     """The ensemble's weights exp(-coeff x i), i = 0 the oldest chunk (ACT's 0.01; 0 averages them equally)."""
     normalization: str = "mean_std"
     """How actions and state are normalised with the cache's statistics: `mean_std` or `min_max` (to [-1, 1])."""
+    box_normalization: bool = True
+    """Normalise the object and part boxes with the training frames' statistics (per camera and level, `mean_std`)
+    before their projection. Departure from the paper, which projects the raw [0, 1] box: a few cm of furniture
+    offset move a box by a few hundredths, which a raw box hands the policy as a tiny change of a large input."""
     object_slots: tuple[int, ...] = ()
     """Indices of the cache's object slots the policy reads (with their part slots); empty: all of them.
     A policy trained on a cache of every object can so read only the task's object, from the same cache."""
@@ -149,7 +153,8 @@ class PolicyConfig:
             for c in d["cameras"]
         )
         # A config written before temporal ensembling existed executed its chunks as they came.
-        return cls(**{"temporal_ensemble": False, **d, "cameras": cameras, "head_hidden": tuple(d.get("head_hidden", ())),
+        # One written before box normalisation existed projected the raw boxes.
+        return cls(**{"temporal_ensemble": False, "box_normalization": False, **d, "cameras": cameras, "head_hidden": tuple(d.get("head_hidden", ())),
                       "object_slots": tuple(d.get("object_slots", ()))})
 
 

@@ -82,6 +82,28 @@ def normalization_stats(root: zarr.Group, episodes: tuple[int, ...]) -> dict[str
     return {key: frame_stats(root[f"frames/{key}"][:][rows]) for key in keys}
 
 
+def box_stats(root: zarr.Group, policy: PolicyConfig, episodes: tuple[int, ...]) -> dict[tuple[int, str], dict[str, np.ndarray]]:
+    """(camera index, level) -> {mean, std, min, max} (4,) of the valid boxes of the object and part slots the
+    policy reads, over the frames of `episodes` (all when empty), for PolicyConfig.box_normalization."""
+    starts, lengths = root["episodes/start"][:], root["episodes/length"][:]
+    used = episode_positions(root["episodes/index"][:], episodes)
+    rows = np.concatenate([np.arange(starts[e], starts[e] + lengths[e]) for e in used])
+    stats = {}
+    for i, cam in enumerate(policy.cameras):
+        for level, prefix in (("objects", "object"), ("parts", "part")):
+            if level not in cam.levels:
+                continue
+            boxes = root[field_path(cam.key, f"{prefix}_box")][:][rows]  # (T, n, 4)
+            valid = root[field_path(cam.key, f"{prefix}_valid")][:][rows]  # (T, n)
+            if policy.object_slots:
+                m = policy.parts_per_object
+                slots = list(policy.object_slots) if level == "objects" else [k * m + j for k in policy.object_slots for j in range(m)]
+                boxes, valid = boxes[:, slots], valid[:, slots]
+            chosen = boxes[valid]  # (N, 4)
+            stats[(i, level)] = frame_stats(chosen if len(chosen) else np.zeros((1, 4), np.float32))
+    return stats
+
+
 def action_targets(starts: np.ndarray, lengths: np.ndarray, horizon: int) -> tuple[np.ndarray, np.ndarray]:
     """For every frame row t, the rows of its H target actions and which of them are padding.
 

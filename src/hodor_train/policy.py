@@ -88,6 +88,11 @@ def _features(proj_in: int, width: int) -> nn.Sequential:
     return nn.Sequential(nn.LayerNorm(proj_in), nn.Linear(proj_in, width))
 
 
+def box_norm_key(camera: int, level: str) -> str:
+    """Key of the box normaliser of camera `camera`'s (its index in PolicyConfig.cameras) object or part slots."""
+    return f"{camera}_{level}"
+
+
 def _grid_boxes(gh: int, gw: int) -> torch.Tensor:
     """(gh * gw, 4) normalised boxes of the cells of a patch grid, row-major."""
     y, x = torch.meshgrid(torch.arange(gh), torch.arange(gw), indexing="ij")
@@ -110,6 +115,12 @@ class HodorPolicy(nn.Module):
         sizes = {"scene": 1, "objects": K, "parts": K, "dense": 1}
         self.level_embed = nn.ParameterDict({level: nn.Parameter(torch.zeros(sizes[level], W)) for level in sizes if level in used})
         self.box_proj = nn.Linear(4, W) if c.cameras else None  # (a state-only policy reads no box)
+        # Object and part boxes normalised with the training frames' statistics (the scene box and the dense grid's
+        # are the same on every frame, so they stay raw).
+        self.box_norm = nn.ModuleDict({
+            box_norm_key(i, level): Normalizer(4) for i, cam in enumerate(c.cameras) for level in ("objects", "parts")
+            if level in cam.levels and c.box_normalization
+        })
         # Per camera, one projection for the scene feature (the global token, which may be of another width)
         # and one shared by object, part and dense features (the same patch features, pooled differently).
         self.scene_proj = nn.ModuleDict({str(i): _features(cam.scene_dim, W) for i, cam in enumerate(c.cameras) if "scene" in cam.levels})
@@ -187,13 +198,13 @@ class HodorPolicy(nn.Module):
                 groups.append(TokenGroup(tok + self.level_embed["dense"][0] + cam_embed, always.expand(B, feature.shape[1])))
             if "objects" in cam.levels:
                 valid = tree["object_valid"].bool()  # (B, K)
-                tok = self._slot_tokens(i, tree["object_feature"], tree["object_box"], valid)  # (B, K, W)
+                tok = self._slot_tokens(i, "objects", tree["object_feature"], tree["object_box"], valid)  # (B, K, W)
                 groups.append(TokenGroup(tok + self.level_embed["objects"] + cam_embed, valid))
             if "parts" in cam.levels:
                 parent = tree["part_parent"].long()  # (B, P)
                 valid = tree["part_valid"].bool() & (parent >= 0)  # (B, P)
                 parent = parent.clamp(min=0)
-                tok = self._slot_tokens(i, tree["part_feature"], tree["part_box"], valid)  # (B, P, W)
+                tok = self._slot_tokens(i, "parts", tree["part_feature"], tree["part_box"], valid)  # (B, P, W)
                 groups.append(TokenGroup(tok + self.level_embed["parts"][parent] + cam_embed, valid, parent))
         return groups
 
@@ -213,12 +224,13 @@ class HodorPolicy(nn.Module):
             out["part_parent"] = torch.where(tree["part_parent"][:, self.part_index] >= 0, self.part_owner, -1)  # (B, K*M)
         return out
 
-    def _slot_tokens(self, camera: int, feature: torch.Tensor, box: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    def _slot_tokens(self, camera: int, level: str, feature: torch.Tensor, box: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
         # Invalid slots are zeroed before anything reads them, so whatever they hold (even NaN) cannot reach
         # the output or the gradients; attention masking and the head then ignore them.
         keep = valid[..., None]
         feature = torch.where(keep, feature.float(), 0.0)  # (B, n, D)
-        box = torch.where(keep, box.float(), 0.0)  # (B, n, 4)
+        norm = self.box_norm[box_norm_key(camera, level)] if self.config.box_normalization else None
+        box = torch.where(keep, box.float() if norm is None else norm(box.float()), 0.0)  # (B, n, 4)
         return self.slot_proj[str(camera)](feature) + self.box_proj(box)  # (B, n, W)
 
     # ---- model --------------------------------------------------------------------------------------------

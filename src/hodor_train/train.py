@@ -27,11 +27,11 @@ from .batch import batch_to
 from .checkpoint import (CONFIG_NAME, MODEL_NAME, TRAINING_STATE, load_training_state, load_weights, save_training_state,
                          training_weights)
 from .config import PolicyConfig, TrainConfig
-from .data import CacheData, normalization_stats, open_training_cache
+from .data import CacheData, box_stats, normalization_stats, open_training_cache
 from .distributed import (Ranks, all_sum, barrier, check_batch_size, data_parallel, device_for, dropout_seed, process_group,
                           ranks_from_env, run_on_main, share_of_targets)
 from .ema import EMA
-from .policy import HodorPolicy, masked_mse
+from .policy import HodorPolicy, box_norm_key, masked_mse
 
 def lr_at(step: int, cfg: TrainConfig) -> float:
     """Learning rate of (1-based) `step`: linear warm-up, then cosine decay to lr x min_lr_ratio at cfg.steps.
@@ -75,6 +75,9 @@ def policy_for_cache(policy_cfg: PolicyConfig, root: zarr.Group, episodes: tuple
         policy.state_norm.set_stats(stats["state"], policy_cfg.normalization)
     if policy.privileged_norm is not None:
         policy.privileged_norm.set_stats(stats["privileged"], policy_cfg.normalization)
+    if policy_cfg.box_normalization:
+        for (camera, level), values in box_stats(root, policy_cfg, episodes).items():
+            policy.box_norm[box_norm_key(camera, level)].set_stats(values, "mean_std")
     return policy
 
 

@@ -267,3 +267,43 @@ def test_a_config_written_before_the_ensemble_executes_its_chunks_as_it_did():
     del written["temporal_ensemble"], written["temporal_ensemble_coeff"]
     loaded = PolicyConfig.from_dict(written)
     assert not loaded.temporal_ensemble and loaded.n_action_steps == 8
+
+
+def test_boxes_enter_the_tokens_normalised_by_their_statistics(random_batch):
+    policy = make_policy(box_normalization=True)
+    mean, std = np.array([0.3, 0.4, 0.5, 0.6]), np.array([0.05, 0.02, 0.05, 0.02])
+    for norm in policy.box_norm.values():
+        norm.set_stats({"mean": mean, "std": std, "min": mean - 1, "max": mean + 1}, "mean_std")
+    batch = random_batch(policy.config, B=2)
+    tree = batch["trees"][CAMERAS[0].key]
+    valid = tree["object_valid"].bool()
+    tokens = policy._slot_tokens(0, "objects", tree["object_feature"], tree["object_box"], valid)
+    by_hand = policy.slot_proj["0"](torch.where(valid[..., None], tree["object_feature"].float(), 0.0)) + policy.box_proj(
+        torch.where(valid[..., None], (tree["object_box"].float() - torch.tensor(mean).float()) / torch.tensor(std).float(), 0.0))
+    torch.testing.assert_close(tokens, by_hand)
+    # A box 2 cm (a hundredth of the frame) to the right moves the normalised input by a fifth of a unit, not a hundredth.
+    moved = {**tree, "object_box": tree["object_box"] + torch.tensor([0.01, 0.0, 0.01, 0.0])}
+    shift = policy._slot_tokens(0, "objects", moved["object_feature"], moved["object_box"], valid) - tokens
+    raw = make_policy(box_normalization=False)
+    raw_shift = raw._slot_tokens(0, "objects", moved["object_feature"], moved["object_box"], valid) - raw._slot_tokens(
+        0, "objects", tree["object_feature"], tree["object_box"], valid)
+    assert shift[valid].norm() > 10 * raw_shift[valid].norm()
+
+
+def test_box_statistics_come_from_the_valid_boxes_of_the_training_episodes(small_cache):
+    import zarr
+
+    from hodor_schemas import spec_from_cache
+    from hodor_schemas.slots import field_path
+    from hodor_train.config import policy_config_for_cache
+    from hodor_train.data import box_stats
+
+    root = zarr.open_group(str(small_cache), mode="r")
+    cfg = policy_config_for_cache(spec_from_cache(root), width=32, heads=2)
+    stats = box_stats(root, cfg, (1, 2))
+    rows = np.r_[12:12 + 9 + 15]  # episodes 1 and 2 of lengths (12, 9, 15, ...)
+    boxes = root[field_path(cfg.cameras[1].key, "part_box")][:][rows]
+    valid = root[field_path(cfg.cameras[1].key, "part_valid")][:][rows]
+    np.testing.assert_allclose(stats[(1, "parts")]["mean"], boxes[valid].mean(0), rtol=1e-5)
+    np.testing.assert_allclose(stats[(1, "parts")]["std"], boxes[valid].std(0), rtol=1e-4)
+    assert set(stats) == {(0, "objects"), (0, "parts"), (1, "objects"), (1, "parts")}
