@@ -185,12 +185,12 @@ PLANS: dict[str, list[Cell]] = {
     # With the tuned optimisation: both brackets on every headline task, then how far demonstrations and steps
     # come down on the microwave, then what the chunks, the ensemble and the expert's hidden state add.
     "brackets": [replace(TUNED, task=t, privileged=p, seed=s) for t in TASKS for s in (0, 1) for p in (True, False)],
-    "scale": [replace(TUNED, demos=n, seed=s) for n in (25, 50) for s in (0, 1)],
+    "scale": [replace(TUNED, demos=n, seed=s) for s, n in ((0, 25), (0, 50), (1, 50), (1, 25))],
     "tuned-knobs": [replace(TUNED, seed=0, **knob) for knob in (
-        {"horizon": 1, "temporal_ensemble_coeff": None},
-        {"integral_gain": 0.0},
         {"dropout": 0.1},
+        {"horizon": 1, "temporal_ensemble_coeff": None},
         {"lr": 3e-4},
+        {"integral_gain": 0.0},
     )],
     "steps": [replace(TUNED, steps=k, seed=s) for k in (5000,) for s in (0, 1)],
 }

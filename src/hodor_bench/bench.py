@@ -40,7 +40,7 @@ from hodor_train.train import train
 from .agents import load_policy
 from .evaluate import evaluate
 from .report import write_report
-from .representations import REPRESENTATIONS, VISUAL, policy_config
+from .representations import REPRESENTATIONS, policy_config
 
 EVAL_SEED = 100_000
 """First seed of the evaluation episodes; recordings use seeds from 0, so no evaluation start was demonstrated."""
@@ -98,29 +98,32 @@ class Profile:
             raise HodorError(f"profile {self.name}: representations {', '.join(unknown) or 'none'}: choose among {', '.join(REPRESENTATIONS)}")
 
 
-ENCODER = {"input_size": 224, "slot_features": "masked-crop", "crop_size": 112}
-"""The 2-core profiles' cache: MobileNetV2 at 224 px (a quarter of the offline preset's 448), each object and
-part from its own masked crop at 112 px, the mode whose object slots no distractor reaches (docs/results.md,
-invariance). The whole-frame pooled features of the paper let recolouring move an object's slot by up to 60 %."""
+ENCODER = {"input_size": 224, "slot_features": "pooled"}
+"""The 2-core profiles' cache: MobileNetV2 at 224 px (a quarter of the offline preset's 448), object and part
+features pooled from one backbone pass over the frame, as in the paper. The 2-core profiles evaluate in the
+training kitchen only: masked crops (`slot_features="masked-crop"`), the mode whose object slots no distractor
+reaches (docs/results.md, invariance), cost a backbone pass per slot, 3-4 times the precompute time."""
 
 KITCHEN = {"layout": "random", "layout_range": 0.10}
 """The largest furniture offset (+-10 cm) at which every scripted expert still succeeds 10 times in 10
 (docs/results.md, layout): the furthest from where a policy that sees nothing could remember the handles."""
 
+BRACKETS = ("oracle", "state-only")
+"""Every 2-core profile's brackets: the policy handed the furniture's offset and the one that sees nothing."""
+
 PROFILES = {
-    # About an hour on 2 CPU cores: two tasks, one demonstration count, two seeds, two scenes, one checkpoint,
-    # every representation of the paper and the state-only baseline (two tokens to train on, no encoder or
-    # rendering to evaluate); the no-state variants would double the visual runs.
-    "quick": Profile("quick", tasks=("microwave", "hinge cabinet"), demo_counts=(10,), seeds=(0, 1), steps=800,
-                     checkpoints=1, rollouts=10, scenes=("ind", "distractors-combined"), workers=2,
-                     representations=(*VISUAL, "state-only"), **ENCODER, **KITCHEN),
-    # About two and a half hours on 2 CPU cores, sized from scripts/timing/rollouts.py's costs to answer one
-    # question: does HODOR beat the scene vector with few demonstrations, in and out of distribution? Three
-    # tasks, 10 and 25 demonstrations, three seeds, 10 starts per scene: 180 paired rollouts per scene and
-    # representation, pooled (the report states the difference they detect, given the clustering).
-    "standard": Profile("standard", tasks=("microwave", "hinge cabinet", "bottom burner"), demo_counts=(10, 25),
-                        seeds=(0, 1, 2), steps=800, checkpoints=1, rollouts=10, scenes=("ind", "distractors-combined"),
-                        workers=2, representations=("hodor", "scene-only", "state-only"), **ENCODER, **KITCHEN),
+    # Both in the regime where a policy handed the furniture's offset reaches the experts (docs/results.md, the
+    # regime: 100 demonstrations, 10 000 steps, hodor train's defaults of chunks of 8 with ACT's ensemble and
+    # lr 1e-3), where the bracket is open: on the microwave the oracle succeeds 0.85-0.95, the blind policy 0.25-0.30.
+    # Under 90 minutes on 2 CPU cores: the microwave only, HODOR between the two brackets.
+    "quick": Profile("quick", tasks=("microwave",), demo_counts=(100,), seeds=(0, 1), steps=10_000, checkpoints=1,
+                     rollouts=20, scenes=("ind",), workers=2, representations=("hodor", *BRACKETS), **ENCODER, **KITCHEN),
+    # Up to 8 hours on 2 CPU cores: the three headline tasks, success against demonstrations, HODOR and the scene
+    # vector between the brackets, 2 seeds x 25 starts: 300 paired rollouts per representation pooled, which
+    # detect about 0.15 at the design effects measured so far (1.4-2.1).
+    "standard": Profile("standard", tasks=("microwave", "hinge cabinet", "bottom burner"), demo_counts=(25, 100),
+                        seeds=(0, 1), steps=10_000, checkpoints=1, rollouts=25, scenes=("ind",), workers=2,
+                        representations=("hodor", "scene-only", *BRACKETS), **ENCODER, **KITCHEN),
     # The paper's scale, for a machine with many cores or a GPU.
     "full": Profile("full", tasks=("slide cabinet", "microwave", "hinge cabinet", "light switch", "bottom burner"),
                     demo_counts=(5, 10, 25, 40), seeds=(0, 1, 2), steps=5000, checkpoints=5, rollouts=50,

@@ -36,7 +36,7 @@ INPUTS = {
 FOLDS = 5
 """Held-out folds of episodes: every episode is predicted once, by a probe fit on the other folds."""
 INNER_FOLDS = 4
-ALPHAS = tuple(10.0 ** np.arange(-2, 5))
+ALPHAS = tuple(10.0 ** np.arange(-5, 5))
 """Ridge penalties tried (on standardised inputs, relative to the number of training frames)."""
 
 

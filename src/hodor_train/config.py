@@ -77,18 +77,21 @@ class PolicyConfig:
     layers: int = 1
     """Self-attention layers (the paper uses one)."""
     heads: int = 8
-    dropout: float = 0.1
-    """Dropout in the attention encoder (not in the head)."""
+    dropout: float = 0.0
+    """Dropout in the attention encoder (not in the head). 0: in the kitchen's regime 0.1 cost the oracle
+    0.05-0.15 of success (docs/results.md, the regime)."""
     head: str = "concat"
     """`concat`: MLP over all output tokens (paper, simulation); `cls`: MLP over the CLS output (paper, real robot)."""
     head_hidden: tuple[int, ...] = ()
     """Hidden widths of the MLP head; empty means the paper's widths for `head` (HEAD_HIDDEN)."""
-    horizon: int = 1
-    """H, actions predicted per step (action chunking; 1 is the paper's single-step policy)."""
+    horizon: int = 8
+    """H, actions predicted per step (action chunking). Departure from the paper's single-step policy (1): chunks
+    of 8 executed with the temporal ensemble are what let the kitchen's oracle reach its experts
+    (docs/results.md, the regime)."""
     n_action_steps: int = 0
     """Predicted actions that `select_action` executes before predicting again; 0 means all H (1 with
     temporal ensembling)."""
-    temporal_ensemble: bool = False
+    temporal_ensemble: bool = True
     """ACT's temporal ensembling at execution: a chunk is predicted at every step and the executed action is the
     mean of every live chunk's prediction for that step (weights: temporal_ensemble_coeff); off executes each
     chunk's first n_action_steps actions as they come."""
@@ -226,8 +229,9 @@ class TrainConfig:
     """Total optimisation steps. With --resume, a larger value extends the run."""
     batch_size: int = 64
     """Frames per step; under torchrun the global batch, of which every process takes an equal slice."""
-    lr: float = 3e-4
-    """Peak learning rate of AdamW."""
+    lr: float = 1e-3
+    """Peak learning rate of AdamW (1e-3, with dropout 0, took the kitchen's oracle from 0.75-0.80 to 0.85-0.95;
+    docs/results.md, the regime)."""
     min_lr_ratio: float = 0.1
     """The cosine decay ends at lr x min_lr_ratio."""
     warmup_steps: int = -1

@@ -47,10 +47,14 @@ def test_each_representation_reads_its_inputs_and_profiles_choose_theirs(tmp_pat
         assert (cfg.cameras == ()) == (name in ("state-only", "oracle")), name
         assert name.removesuffix("-no-state") in VISUAL or name in ("state-only", "oracle")
         assert cfg.object_slots == ((0,) if rep["objects"] == "task" and cfg.cameras else ()), name
-    assert "state-only" in PROFILES["quick"].representations and PROFILES["full"].representations == tuple(REPRESENTATIONS)
-    assert PROFILES["quick"].cache_objects == "all"  # no-task-conditioning reads every object
+    # The 2-core profiles bracket HODOR by the blind policy and the oracle; the full one runs every representation.
+    for name in ("quick", "standard"):
+        assert {"hodor", "state-only", "oracle"} <= set(PROFILES[name].representations), name
+    assert PROFILES["full"].representations == tuple(REPRESENTATIONS) and PROFILES["full"].cache_objects == "all"
+    assert PROFILES["standard"].cache_objects is None  # each task's own object: no representation reads them all
     assert len(PROFILES["standard"].tasks) >= 3 and "hinge cabinet" in PROFILES["standard"].tasks
-    assert len(PROFILES["quick"].tasks) >= 2 and "slide cabinet" not in PROFILES["quick"].tasks + PROFILES["standard"].tasks
+    assert max(PROFILES["standard"].demo_counts) <= 100 and len(PROFILES["standard"].demo_counts) >= 2
+    assert "slide cabinet" not in PROFILES["quick"].tasks + PROFILES["standard"].tasks
     with pytest.raises(HodorError, match="representations hodr: choose among hodor"):
         Profile("typo", tasks=("light switch",), demo_counts=(1,), seeds=(0,), steps=1, checkpoints=1, rollouts=1,
                 scenes=("ind",), input_size=224, workers=1, representations=("hodr",))

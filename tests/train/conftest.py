@@ -11,8 +11,8 @@ from hodor_train.data import open_training_cache
 
 torch.set_num_threads(1)
 
-TINY = {"width": 32, "heads": 2, "head_hidden": (32,)}
-"""A policy small enough for tests that train."""
+TINY = {"width": 32, "heads": 2, "head_hidden": (32,), "horizon": 1, "temporal_ensemble": False}
+"""A policy small enough for tests that train, single-step unless a test asks for chunks."""
 
 
 @pytest.fixture(scope="session")

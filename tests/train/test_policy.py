@@ -16,6 +16,8 @@ CAMERAS = (
 
 def make_policy(head="concat", seed=0, **kw):
     torch.manual_seed(seed)
+    # A single-step policy unless a test asks for chunks (hodor train's default executes chunks of 8 ensembled).
+    kw = {"horizon": 1, "temporal_ensemble": False, **kw}
     cfg = PolicyConfig(cameras=kw.pop("cameras", CAMERAS), num_objects=3, action_dim=7, state_dim=kw.pop("state_dim", 7), width=32, heads=2,
                        head=head, head_hidden=(32,), dropout=0.0, **kw)
     policy = HodorPolicy(cfg).eval()
@@ -157,8 +159,9 @@ def test_head_widths_default_to_the_paper():
     base = {"cameras": CAMERAS, "num_objects": 3, "action_dim": 7, "state_dim": 0}
     assert PolicyConfig(**base).head_hidden == (512, 256, 128)
     assert PolicyConfig(**base, head="cls").head_hidden == (1024, 1024)
-    cfg = PolicyConfig(**base, horizon=5)
+    cfg = PolicyConfig(**base, horizon=5, temporal_ensemble=False)
     assert cfg.n_action_steps == 5 and PolicyConfig.from_dict(cfg.to_dict()) == cfg
+    assert PolicyConfig(**base).n_action_steps == 1  # chunks of 8, ensembled: a chunk every step
 
 
 def test_object_slots_read_one_object_of_a_larger_cache(random_batch):
@@ -263,7 +266,7 @@ def test_temporal_ensembling_needs_a_chunk_executed_one_step_at_a_time():
 
 
 def test_a_config_written_before_the_ensemble_executes_its_chunks_as_it_did():
-    written = PolicyConfig(cameras=(), num_objects=0, action_dim=7, state_dim=7, horizon=8, n_action_steps=8).to_dict()
+    written = PolicyConfig(cameras=(), num_objects=0, action_dim=7, state_dim=7, horizon=8, n_action_steps=8, temporal_ensemble=False).to_dict()
     del written["temporal_ensemble"], written["temporal_ensemble_coeff"]
     loaded = PolicyConfig.from_dict(written)
     assert not loaded.temporal_ensemble and loaded.n_action_steps == 8
