@@ -18,6 +18,16 @@ app.add_typer(diagnose_app, name="diagnose")
 PRECOMPUTE = ConfigOptions("hodor_pre.config", "PrecomputeConfig")
 
 
+def _show(text: str, report, out: Optional[Path]) -> None:
+    """Print a diagnostic's report and, with --out, write it (a dataclass) as JSON."""
+    from dataclasses import asdict
+
+    typer.echo(text)
+    if out is not None:
+        out.write_text(json.dumps(asdict(report), indent=2))
+        typer.echo(f"report written to {out}")
+
+
 @diagnose_app.command("invariance")
 def invariance_cmd(
     task: str = typer.Option(..., help="microwave, slide cabinet, hinge cabinet, light switch or bottom burner."),
@@ -38,8 +48,6 @@ def invariance_cmd(
 ) -> None:
     """Render the same physics states in ind and in each OoD scene, encode them, and report per slot the relative
     change of its feature (mean and max over the frames on which the slot is valid in both)."""
-    from dataclasses import asdict
-
     from hodor_pre.config import resolve_config
     from hodor_schemas import HodorError
     from hodor_bench.invariance import OOD_SCENES, check_ood_scenes, expert_record, expert_states, format_report, recording_states, run_invariance
@@ -60,10 +68,7 @@ def invariance_cmd(
         if record["task"] != task:
             raise HodorError(f"{dataset} records task {record['task']!r}, not {task!r}")
     report = run_invariance(cfg, record, states, chosen, source=dataset or "expert")
-    typer.echo(format_report(report))
-    if out is not None:
-        out.write_text(json.dumps(asdict(report), indent=2))
-        typer.echo(f"report written to {out}")
+    _show(format_report(report), report, out)
 
 
 @diagnose_app.command("tracker")
@@ -81,8 +86,6 @@ def tracker_cmd(
 ) -> None:
     """Track each episode's objects from their true first-frame masks and score every tracked mask against the
     simulator's: mean IoU, lost-frame rate, and the copied first mask as the reference."""
-    from dataclasses import asdict
-
     from tqdm import tqdm
 
     from hodor_bench.tracker_diagnosis import diagnose_tracker, format_report, parse_settings
@@ -104,10 +107,7 @@ def tracker_cmd(
     finally:
         for bar in bars:
             bar.close()
-    typer.echo(format_report(report))
-    if out is not None:
-        out.write_text(json.dumps(asdict(report), indent=2))
-        typer.echo(f"report written to {out}")
+    _show(format_report(report), report, out)
 
 
 @diagnose_app.command("localisation")
@@ -119,8 +119,6 @@ def localisation_cmd(
 ) -> None:
     """Regress the furniture offset from each representation's slot inputs (features and boxes, as the policy's
     tokens receive them) and report the error on held-out episodes, per camera, in cm."""
-    from dataclasses import asdict
-
     from tqdm import tqdm
 
     from hodor_bench.localisation import INPUTS, diagnose_localisation, format_report
@@ -140,7 +138,4 @@ def localisation_cmd(
     finally:
         for bar in bars:
             bar.close()
-    typer.echo(format_report(report))
-    if out is not None:
-        out.write_text(json.dumps(asdict(report), indent=2))
-        typer.echo(f"report written to {out}")
+    _show(format_report(report), report, out)
