@@ -108,6 +108,17 @@ class CacheSpec:
         if self.action_dim < 1:
             raise HodorError("the dataset's `action` feature has no dimensions: a behaviour-cloning cache needs actions")
 
+    @classmethod
+    def from_dict(cls, s: dict[str, Any]) -> "CacheSpec":
+        """A CacheSpec from its JSON form (`to_jsonable`); fields added since it was written take their defaults."""
+        cameras = tuple(
+            CameraSpec(**{**c, "image_size": tuple(c["image_size"]), "input_size": tuple(c["input_size"]) if c.get("input_size") else None,
+                          "dense_grid": tuple(c["dense_grid"]) if c.get("dense_grid") else None})
+            for c in s["cameras"]
+        )
+        return cls(**{**s, "episodes": tuple(s["episodes"]), "lengths": tuple(s["lengths"]), "entities": tuple(s["entities"]),
+                      "cameras": cameras, "mask_size": tuple(s["mask_size"])})
+
     @property
     def num_frames(self) -> int:
         return int(sum(self.lengths))

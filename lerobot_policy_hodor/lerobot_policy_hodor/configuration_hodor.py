@@ -22,7 +22,7 @@ from lerobot.optim import AdamWConfig, LRSchedulerConfig
 from torch.optim import Optimizer
 from torch.optim.lr_scheduler import LambdaLR
 
-from hodor_schemas import CacheSpec, CameraSpec, HodorError
+from hodor_schemas import CacheSpec, HodorError
 from hodor_train.config import NO_LEVELS, PolicyConfig, TrainConfig, parse_levels, policy_config_for_cache
 from hodor_train.policy import FORMAT, FORMAT_VERSION
 from hodor_train.train import ADAM_BETAS, lr_at
@@ -150,7 +150,7 @@ class HodorConfig(PreTrainedConfig):
             # A `hodor train` checkpoint: its cache record, and the settings that rebuild its policy on that cache.
             record, self.cache = self.cache, self.cache["path"]
             self.cache_spec = record["spec"]
-            for name, value in settings_of(PolicyConfig.from_dict(self.policy), spec_from_dict(self.cache_spec)).items():
+            for name, value in settings_of(PolicyConfig.from_dict(self.policy), CacheSpec.from_dict(self.cache_spec)).items():
                 setattr(self, name, value)
         # Settings that need no cache are checked now, before lerobot opens the dataset.
         parse_levels(self.levels)
@@ -176,7 +176,7 @@ class HodorConfig(PreTrainedConfig):
 
     def stored_spec(self) -> CacheSpec | None:
         """`cache_spec` as a CacheSpec; None before the policy was first built."""
-        return None if self.cache_spec is None else spec_from_dict(self.cache_spec)
+        return None if self.cache_spec is None else CacheSpec.from_dict(self.cache_spec)
 
     def get_optimizer_preset(self) -> AdamWConfig:
         return AdamWConfig(lr=self.lr, betas=ADAM_BETAS, weight_decay=self.weight_decay, grad_clip_norm=self.grad_clip)
@@ -203,16 +203,6 @@ class HodorConfig(PreTrainedConfig):
 
 def _names(text: str) -> tuple[str, ...]:
     return tuple(name.strip() for name in text.split(",") if name.strip())
-
-
-def spec_from_dict(s: dict[str, Any]) -> CacheSpec:
-    """A CacheSpec from its JSON form (hodor_schemas.to_jsonable)."""
-    cameras = tuple(
-        CameraSpec(**{**c, "image_size": tuple(c["image_size"]), "dense_grid": tuple(c["dense_grid"]) if c.get("dense_grid") else None})
-        for c in s["cameras"]
-    )
-    return CacheSpec(**{**s, "episodes": tuple(s["episodes"]), "lengths": tuple(s["lengths"]), "entities": tuple(s["entities"]),
-                        "cameras": cameras, "mask_size": tuple(s["mask_size"])})
 
 
 def settings_of(policy: PolicyConfig, spec: CacheSpec) -> dict[str, Any]:

@@ -20,7 +20,7 @@ import numpy as np
 import torch
 import zarr
 
-from hodor_schemas import EncoderRecord, HodorError, locate, spec_from_cache, to_jsonable
+from hodor_schemas import CacheSpec, EncoderRecord, HodorError, locate, spec_from_cache, to_jsonable
 from hodor_schemas.files import replace_dir, write_json_atomic
 
 from .batch import batch_to
@@ -249,7 +249,8 @@ def _check_resume(out: Path, cfg: TrainConfig, meta: dict[str, Any]) -> dict[str
     """The run config of the run in `out`, which --resume continues: refused for another cache or a run that
     already reached cfg.steps."""
     saved = json.loads((out / CONFIG_NAME).read_text())
-    if saved["cache"]["spec"] != meta["cache"]["spec"] or saved["encoder"]["config"] != meta["encoder"]["config"]:
+    # As specs, not as JSON: a run saved before a CacheSpec field existed holds its default.
+    if CacheSpec.from_dict(saved["cache"]["spec"]) != CacheSpec.from_dict(meta["cache"]["spec"]) or saved["encoder"]["config"] != meta["encoder"]["config"]:
         raise HodorError(f"cache {cfg.cache} is not the cache run {out} was trained on: pass --cache {saved['cache']['path']}")
     done = json.loads((out / "checkpoints" / "last" / CONFIG_NAME).read_text())["step"]
     if done >= cfg.steps:

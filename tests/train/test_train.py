@@ -170,6 +170,18 @@ def test_resume_extends_a_finished_run_and_refuses_a_finished_one(small_cache, t
     assert json.loads((tmp_path / "run" / "config.json").read_text())["resumed"][0]["from_step"] == 20
 
 
+def test_a_run_saved_before_the_privileged_state_resumes(small_cache, tmp_path, configs):
+    cfg, policy_cfg = configs(small_cache, tmp_path / "run", steps=4)
+    train(cfg, policy_cfg, **quiet)
+    path = tmp_path / "run" / "config.json"
+    saved = json.loads(path.read_text())
+    del saved["cache"]["spec"]["privileged_dim"]  # as a run written before the field existed
+    path.write_text(json.dumps(saved))
+    cfg.steps = 6
+    train(cfg, policy_cfg, resume=True, **quiet)
+    assert metrics(tmp_path / "run")[-1]["step"] == 6
+
+
 def test_lr_schedule_warms_up_then_decays_to_the_minimum(small_cache, tmp_path, configs):
     cfg, _ = configs(small_cache, tmp_path, steps=100, warmup_steps=10, lr=1e-3, min_lr_ratio=0.1)
     assert lr_at(5, cfg) == pytest.approx(5e-4) and lr_at(10, cfg) == pytest.approx(1e-3)
