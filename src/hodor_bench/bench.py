@@ -112,15 +112,15 @@ BRACKETS = ("oracle", "state-only")
 """Every 2-core profile's brackets: the policy handed the furniture's offset and the one that sees nothing."""
 
 PROFILES = {
-    # Both in the regime where a policy handed the furniture's offset reaches the experts (docs/results.md, the
-    # regime: 100 demonstrations, 10 000 steps, hodor train's defaults of chunks of 8 with ACT's ensemble and
-    # lr 1e-3), where the bracket is open: on the microwave the oracle succeeds 0.85-0.95, the blind policy 0.25-0.30.
-    # Under 90 minutes on 2 CPU cores: the microwave only, HODOR between the two brackets.
+    # Both in the regime of docs/results.md (100 demonstrations, 10 000 steps, hodor train's defaults: chunks of 8
+    # with ACT's ensemble, lr 1e-3, no dropout), where the bracket is open on the microwave (the oracle 0.85-0.95,
+    # the blind policy 0.25-0.30). Planned for under 90 minutes on 2 CPU cores from the stages' measured costs
+    # (not yet run): the microwave only, HODOR between the two brackets.
     "quick": Profile("quick", tasks=("microwave",), demo_counts=(100,), seeds=(0, 1), steps=10_000, checkpoints=1,
                      rollouts=20, scenes=("ind",), workers=2, representations=("hodor", *BRACKETS), **ENCODER, **KITCHEN),
-    # Up to 8 hours on 2 CPU cores: the three headline tasks, success against demonstrations, HODOR and the scene
-    # vector between the brackets, 2 seeds x 25 starts: 300 paired rollouts per representation pooled, which
-    # detect about 0.15 at the design effects measured so far (1.4-2.1).
+    # Planned for up to 8 hours on 2 CPU cores (not yet run): the three headline tasks, success against
+    # demonstrations, HODOR and the scene vector between the brackets, 2 seeds x 25 starts: 300 paired rollouts per
+    # representation pooled, which detect about 0.15 at the design effects measured so far (1.4-2.1).
     "standard": Profile("standard", tasks=("microwave", "hinge cabinet", "bottom burner"), demo_counts=(25, 100),
                         seeds=(0, 1), steps=10_000, checkpoints=1, rollouts=25, scenes=("ind",), workers=2,
                         representations=("hodor", "scene-only", *BRACKETS), **ENCODER, **KITCHEN),
