@@ -196,7 +196,9 @@ def test_online_encoder_computes_only_the_slots_the_policy_reads(tmp_path, cli):
     assert ref.object_valid[others].any()  # the full encoder did see other objects
     part_others = np.repeat(others, m)
     assert not got.part_valid[part_others].any() and ref.part_valid[part_others].any()
-    np.testing.assert_allclose(policy.select_action({cam: got}, obs["state"]), policy.select_action({cam: ref}, obs["state"]), atol=1e-4)
+    lean_action = policy.select_action({cam: got}, obs["state"])
+    policy.reset()  # the temporal ensemble would average the second call with the first one's chunk
+    np.testing.assert_allclose(lean_action, policy.select_action({cam: ref}, obs["state"]), atol=1e-4)
     env.close()
 
 
