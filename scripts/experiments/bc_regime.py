@@ -197,21 +197,23 @@ PLANS: dict[str, list[Cell]] = {
 
 
 def table(out: Path) -> str:
+    """The finished cells as a markdown table, one row per cell with its training seeds' rates."""
     rows = [json.loads(line) for line in (out / "cells.jsonl").read_text().splitlines()]
     grouped: dict[str, list[dict]] = {}
     for row in rows:
-        cell = dict(row["cell"], seed=None)
-        grouped.setdefault(json.dumps(cell, sort_keys=True), []).append(row)
-    lines = ["| task | demos | steps | inputs | H | ensemble | other | success per seed | minutes |", "|---|---|---|---|---|---|---|---|---|"]
+        grouped.setdefault(json.dumps(dict(row["cell"], seed=None), sort_keys=True), []).append(row)
+    lines = ["| task | demos | inputs | H | ensemble | lr | dropout | other | success per seed | minutes per cell |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     defaults = asdict(BASE)
-    shown = {"task", "demos", "steps", "privileged", "horizon", "temporal_ensemble_coeff", "seed"}
+    shown = {"task", "demos", "privileged", "horizon", "temporal_ensemble_coeff", "lr", "dropout", "seed"}
     for runs in grouped.values():
         c = runs[0]["cell"]
         other = ", ".join(f"{k} {v}" for k, v in c.items() if k not in shown and v != defaults[k]) or "-"
         rates = " / ".join(f"{r['success_rate']:.2f}" for r in sorted(runs, key=lambda r: r["cell"]["seed"]))
         minutes = sum(sum(r["seconds"].values()) for r in runs) / 60 / len(runs)
-        lines.append(f"| {c['task']} | {c['demos']} | {c['steps']} | {'state + offset' if c['privileged'] else 'state'} | "
-                     f"{c['horizon']} | {c['temporal_ensemble_coeff'] or '-'} | {other} | {rates} | {minutes:.1f} |")
+        lines.append(f"| {c['task']} | {c['demos']} | {'state + offset' if c['privileged'] else 'state'} | {c['horizon']} | "
+                     f"{'yes' if c['temporal_ensemble_coeff'] is not None else 'no'} | {c['lr']:g} | {c['dropout']:g} | {other} | "
+                     f"{rates} | {minutes:.0f} |")
     return "\n".join(lines)
 
 
