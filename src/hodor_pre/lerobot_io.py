@@ -171,6 +171,18 @@ def read_frame_table(src: LeRobotSource) -> FrameData:
     )
 
 
+def check_finite(frames: FrameData, dataset: str) -> None:
+    """A one-line HodorError naming the first frame whose action, state or privileged state is NaN or infinite:
+    such a frame would be written into the cache and its statistics, and trained on."""
+    for name, column in (("action", "action"), ("state", "observation.state"), ("privileged", PRIVILEGED_KEY)):
+        bad = ~np.isfinite(getattr(frames, name)).all(1)  # (T,)
+        if bad.any():
+            row = int(np.argmax(bad))
+            episode, frame = int(frames.episode_index[row]), int(frames.frame_index[row])
+            raise HodorError(f"{dataset}: episode {episode} frame {frame} has a non-finite {column} (NaN or inf): repair "
+                             f"the dataset, or leave the episode out with --episodes")
+
+
 def read_column(src: LeRobotSource, episode: int, column: str) -> np.ndarray:
     """One episode's values of a numeric column at its stored precision: (T, ...) (float64 stays float64)."""
     if column not in src.dataset.hf_dataset.column_names:

@@ -133,6 +133,7 @@ def run_precompute(
     plan = plan_entities(src, cfg, replay)
     boxes = BoxAnnotations.load(cfg.boxes_file) if cfg.boxes_file else None
     frames = lerobot_io.read_frame_table(src)
+    lerobot_io.check_finite(frames, dataset)
     lengths = [int(src.meta.episodes[ep]["length"]) for ep in src.episodes]
     identity = {
         "config": cfg.identity(), "dataset": src.describe(), "episodes": src.episodes, "cameras": src.cameras, "entities": plan.entities,

@@ -340,6 +340,11 @@ def _train(cfg: TrainConfig, policy_cfg: PolicyConfig, ranks: Ranks, device: tor
     # The loss since the last metrics row is summed on the device (no sync per step) and saved with checkpoints.
     # Under torchrun each rank sums its share of every step's global loss; rows and checkpoints take the total.
     loss_sum = torch.tensor(loss_sum, device=device, dtype=torch.float64)
+    # The first step whose gradient norm was not finite (0: none), kept on the device and read only where a row is
+    # logged or a checkpoint saved, so that no weights a non-finite loss touched are ever saved. Under torchrun
+    # the gradients, hence their norm, are the same on every rank, and every rank stops at the same step.
+    diverged = torch.zeros((), dtype=torch.long, device=device)
+    saved_step = step if resume else None
     window_start, window_steps = time.perf_counter(), 0
     # Ctrl-C is deferred to the end of the step in one process only: torchrun stops its processes itself (with
     # SIGTERM), and ranks that stopped at different steps would wait for each other's gradients forever.
@@ -359,6 +364,7 @@ def _train(cfg: TrainConfig, policy_cfg: PolicyConfig, ranks: Ranks, device: tor
                 optimizer.zero_grad(set_to_none=True)
                 (loss * share * ranks.world_size if ranks.parallel else loss).backward()
                 grad_norm = torch.nn.utils.clip_grad_norm_(policy.parameters(), cfg.grad_clip if cfg.grad_clip else math.inf)
+                diverged = torch.where((diverged == 0) & ~torch.isfinite(grad_norm), step + 1, diverged)
                 optimizer.step()
                 step += 1
                 if ema:
@@ -370,7 +376,12 @@ def _train(cfg: TrainConfig, policy_cfg: PolicyConfig, ranks: Ranks, device: tor
                 is_val = step % cfg.val_every == 0 or step == cfg.steps
                 is_save = step % cfg.save_every == 0 or step == cfg.steps or interrupted.is_set()
                 row = None
-                if step == 1 or step % cfg.log_every == 0 or is_val:
+                is_row = step == 1 or step % cfg.log_every == 0 or is_val
+                if (is_row or is_save) and int(diverged):
+                    kept = f"checkpoints/last is step {saved_step}" if saved_step is not None else "no checkpoint was saved"
+                    raise HodorError(f"the training loss is not finite from step {int(diverged)} (NaN or inf): {kept}; "
+                                     "check the cache's actions and state (`hodor inspect-cache`) or lower --lr")
+                if is_row:
                     elapsed = time.perf_counter() - window_start
                     row = {"step": step, "loss": all_sum(ranks, [float(loss_sum)], device)[0] / loss_count, "lr": lr,
                            "grad_norm": float(grad_norm), "steps_per_s": window_steps / max(elapsed, 1e-9)}
@@ -389,6 +400,8 @@ def _train(cfg: TrainConfig, policy_cfg: PolicyConfig, ranks: Ranks, device: tor
                 if is_save and ranks.is_main:
                     _save(out, step, evaluated, policy if ema else None, optimizer, metadata,
                           {"loss_sum": float(loss_sum), "loss_count": loss_count}, keep_step=step % cfg.save_every == 0 or step == cfg.steps)
+                if is_save:
+                    saved_step = step
                 if interrupted.is_set():
                     log(f"interrupted at step {step}: continue with `hodor train --out {out} --resume`")
                     raise KeyboardInterrupt

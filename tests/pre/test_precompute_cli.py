@@ -307,3 +307,25 @@ def test_decoded_frames_equal_lerobots_items_in_later_episodes(small_dataset, ep
             theirs = np.stack([(ds[int(i)][cam].permute(1, 2, 0).numpy() * 255).round() for i in rows]).astype(np.uint8)
             assert ours.shape == theirs.shape == (len(rows), 48, 48, 3), cam
             np.testing.assert_array_equal(ours, theirs, err_msg=f"{cam}, episode {ep}")
+
+
+def test_a_non_finite_state_is_refused_by_episode_and_frame(cli, tmp_path, small_dataset):
+    import pyarrow
+    import pyarrow.parquet as pq
+
+    broken = tmp_path / "ds"
+    shutil.copytree(small_dataset, broken)
+    (data,) = sorted(broken.glob("data/*/*.parquet"))
+    table = pq.read_table(data).to_pandas()
+    row = int(np.flatnonzero((table["episode_index"] == 1) & (table["frame_index"] == 2))[0])
+    state = np.stack(table["observation.state"].to_numpy()).copy()
+    state[row, 2] = np.nan
+    table["observation.state"] = list(state)
+    pq.write_table(pyarrow.Table.from_pandas(table, schema=pq.read_schema(data)), data)
+    out = tmp_path / "c.zarr"
+    code, _, err = cli("precompute", "--dataset", broken, "--out", out, *ARGS)
+    assert code == HODOR_ERROR_EXIT and len(err.strip().splitlines()) == 1
+    assert "episode 1 frame 2 has a non-finite observation.state" in err and "--episodes" in err
+    assert not out.exists()
+    # The way out it names works: without that episode the rest is precomputed.
+    assert cli("precompute", "--dataset", broken, "--out", out, "--episodes", "0,2", *ARGS)[0] == 0

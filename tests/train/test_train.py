@@ -312,3 +312,17 @@ def test_levels_none_needs_the_state(tmp_path, configs):
     # A camera with levels none is left out; the others are read.
     _, policy_cfg = configs(cache, tmp_path / "run", levels="none", policy={"camera_levels": {"wrist": "scene"}})
     assert [(c.key, c.levels) for c in policy_cfg.cameras] == [("observation.images.wrist", ("scene",))]
+
+
+def test_a_non_finite_loss_stops_training_and_keeps_the_last_good_checkpoint(tmp_path, configs):
+    cache = make_synthetic_cache(tmp_path / "c.zarr", lengths=(12, 9, 15))
+    cfg, policy_cfg = configs(cache, tmp_path / "run", steps=4, save_every=4, log_every=2, val_fraction=0.0)
+    train(cfg, policy_cfg, **quiet)
+    good = weights(tmp_path / "run")
+    root = zarr.open_group(str(cache), mode="r+")
+    root["frames/action"][:] = np.nan  # the data goes bad after the first checkpoint
+    cfg.steps = 8
+    with pytest.raises(HodorError, match=r"not finite from step 5 \(NaN or inf\): checkpoints/last is step 4"):
+        train(cfg, policy_cfg, resume=True, **quiet)
+    assert_same_weights(weights(tmp_path / "run"), good)
+    assert max(row["step"] for row in metrics(tmp_path / "run")) == 4
