@@ -78,8 +78,8 @@ class PolicyConfig:
     """Self-attention layers (the paper uses one)."""
     heads: int = 8
     dropout: float = 0.0
-    """Dropout in the attention encoder (not in the head). 0: in the kitchen's regime 0.1 cost the oracle
-    0.05-0.15 of success (docs/results.md, the regime)."""
+    """Dropout in the attention encoder (not in the head). 0: in the kitchen's regime 0.1 cost the oracle 0.15-0.4
+    of success (docs/results.md, the regime)."""
     head: str = "concat"
     """`concat`: MLP over all output tokens (paper, simulation); `cls`: MLP over the CLS output (paper, real robot)."""
     head_hidden: tuple[int, ...] = ()
@@ -230,8 +230,8 @@ class TrainConfig:
     batch_size: int = 64
     """Frames per step; under torchrun the global batch, of which every process takes an equal slice."""
     lr: float = 1e-3
-    """Peak learning rate of AdamW (1e-3, with dropout 0, took the kitchen's oracle from 0.75-0.80 to 0.85-0.95;
-    docs/results.md, the regime)."""
+    """Peak learning rate of AdamW: the kitchen's regime was measured with 1e-3 on every task (at dropout 0 the
+    microwave's oracle did as well with 3e-4; docs/results.md, the regime)."""
     min_lr_ratio: float = 0.1
     """The cosine decay ends at lr x min_lr_ratio."""
     warmup_steps: int = -1
