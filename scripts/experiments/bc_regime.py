@@ -206,7 +206,9 @@ def table(out: Path) -> str:
              "|---|---|---|---|---|---|---|---|---|---|"]
     defaults = asdict(BASE)
     shown = {"task", "demos", "privileged", "horizon", "temporal_ensemble_coeff", "lr", "dropout", "seed"}
-    for runs in grouped.values():
+    order = lambda runs: (TASKS.index(runs[0]["cell"]["task"]), not runs[0]["cell"]["privileged"], -runs[0]["cell"]["demos"],  # noqa: E731
+                          -runs[0]["cell"]["horizon"], runs[0]["cell"]["dropout"], -runs[0]["cell"]["lr"])
+    for runs in sorted(grouped.values(), key=order):
         c = runs[0]["cell"]
         other = ", ".join(f"{k} {v}" for k, v in c.items() if k not in shown and v != defaults[k]) or "-"
         rates = " / ".join(f"{r['success_rate']:.2f}" for r in sorted(runs, key=lambda r: r["cell"]["seed"]))
