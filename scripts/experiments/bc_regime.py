@@ -174,26 +174,23 @@ TUNED = replace(BASE, lr=1e-3, dropout=0.0)
 TASKS = ("microwave", "hinge cabinet", "bottom burner")
 PLANS: dict[str, list[Cell]] = {
     # The starting point of the regime (100 demonstrations, 10 000 steps, chunks of 8 ensembled) with the bench's
-    # own policy: both brackets on the microwave, then the training settings one at a time.
-    "start": [replace(BASE, privileged=p, seed=s) for s in (0, 1) for p in (True, False)],
-    "knobs": [
-        *(replace(BASE, seed=0, **knob) for knob in (
-            {"lr": 1e-3, "dropout": 0.0},
-            {"horizon": 16},
-        )),
-    ],
-    # With the tuned optimisation: both brackets on every headline task, then how far demonstrations and steps
-    # come down on the microwave, then what the chunks, the ensemble and the expert's hidden state add.
+    # own policy as hodor train then trained it: both brackets on the microwave, and the oracle at 25.
+    "start": [*(replace(BASE, privileged=p, seed=s) for s in (0, 1) for p in (True, False)), replace(BASE, demos=25)],
+    # The optimisation an MLP probe had used (lr 1e-3, no dropout).
+    "knobs": [TUNED],
+    # With it: both brackets on every headline task, how far demonstrations come down on the microwave, and what
+    # dropout, the chunks with their ensemble, the learning rate and the expert's hidden integral term each do.
     "brackets": [replace(TUNED, task=t, privileged=p, seed=s) for t in TASKS for s in (0, 1) for p in (True, False)],
     "scale": [replace(TUNED, demos=n, seed=s) for s, n in ((0, 25), (0, 50), (1, 50), (1, 25))],
-    "tuned-knobs": [replace(TUNED, seed=0, **knob) for knob in (
+    "tuned-knobs": [replace(TUNED, **knob) for knob in (
         {"dropout": 0.1},
         {"horizon": 1, "temporal_ensemble_coeff": None},
         {"lr": 3e-4},
         {"integral_gain": 0.0},
     )],
-    "steps": [replace(TUNED, steps=k, seed=s) for k in (5000,) for s in (0, 1)],
 }
+"""Every cell of docs/results.md's regime table is in one of these (the runs went in the order the table's
+questions came up, several plans side by side)."""
 
 
 def table(out: Path) -> str:
