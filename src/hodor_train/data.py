@@ -76,18 +76,21 @@ def normalization_stats(root: zarr.Group, episodes: tuple[int, ...]) -> dict[str
     keys = [key for key in ("action", "state", "privileged") if f"frames/{key}" in root]
     if not episodes:
         return {key: {stat: root[f"stats/{key}/{stat}"][:] for stat in ("mean", "std", "min", "max")} for key in keys}
+    rows = episode_frame_rows(root, episodes)
+    return {key: frame_stats(root[f"frames/{key}"][:][rows]) for key in keys}
+
+
+def episode_frame_rows(root: zarr.Group, episodes: tuple[int, ...]) -> np.ndarray:
+    """Rows of frames/* and cameras/* of the dataset episodes `episodes` (all when empty), in cache order."""
     starts, lengths = root["episodes/start"][:], root["episodes/length"][:]
     used = episode_positions(root["episodes/index"][:], episodes)
-    rows = np.concatenate([np.arange(starts[e], starts[e] + lengths[e]) for e in used])
-    return {key: frame_stats(root[f"frames/{key}"][:][rows]) for key in keys}
+    return np.concatenate([np.arange(starts[e], starts[e] + lengths[e]) for e in used])
 
 
 def box_stats(root: zarr.Group, policy: PolicyConfig, episodes: tuple[int, ...]) -> dict[tuple[int, str], dict[str, np.ndarray]]:
     """(camera index, level) -> {mean, std, min, max} (4,) of the valid boxes of the object and part slots the
     policy reads, over the frames of `episodes` (all when empty), for PolicyConfig.box_normalization."""
-    starts, lengths = root["episodes/start"][:], root["episodes/length"][:]
-    used = episode_positions(root["episodes/index"][:], episodes)
-    rows = np.concatenate([np.arange(starts[e], starts[e] + lengths[e]) for e in used])
+    rows = episode_frame_rows(root, episodes)
     stats = {}
     for i, cam in enumerate(policy.cameras):
         for level, prefix in (("objects", "object"), ("parts", "part")):

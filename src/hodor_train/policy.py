@@ -3,9 +3,9 @@
 Every valid slot becomes one token: a projection of its feature plus a projection of its box, plus learned
 embeddings for its level (the scene; object i; the parts of object i) and its camera. The proprioceptive state
 is one more token (and, for the oracle, the simulator's privileged state another), and a learned CLS token is
-prepended. A self-attention encoder runs over the token set,
-with invalid and padded slots masked out, and an MLP head maps the result to H future actions. A policy
-with no camera reads the CLS and state tokens only: the state-only baseline, trained by the same code.
+prepended. A self-attention encoder runs over the token set, with invalid and padded slots masked out, and an
+MLP head maps the result to H future actions. A policy with no camera reads the CLS and state tokens only: the
+state-only baseline, trained by the same code.
 
 `forward` and `predict` read a `Batch` of B frames (its fields: see batch.py).
 """
