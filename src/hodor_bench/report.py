@@ -30,10 +30,10 @@ from .stats import (
     Term,
     cluster_bootstrap,
     design_effect,
-    ratio_bootstrap,
     detectable_difference,
     estimate,
     intra_cluster_correlations,
+    ratio_bootstrap,
     wilson_interval,
 )
 
@@ -100,15 +100,17 @@ def _comparisons(cells: dict[tuple, Cell], profile) -> list[dict]:
     """hodor minus each baseline per task and scene and, with several tasks, pooled over tasks; always pooled
     over demonstration counts, on the (task, demos) cells both have; equal weight per cell."""
     present = {key[1] for key in cells}
-    out = []
-    for baseline in (b for b in BASELINES if "hodor" in present and b in present):
-        for scene in profile.scenes:
-            pairs = [(t, n) for t in profile.tasks for n in profile.demo_counts
-                     if (t, "hodor", n, scene) in cells and (t, baseline, n, scene) in cells]
-            tasks = list(dict.fromkeys(t for t, _ in pairs))
-            for task in tasks + [POOLED] * (len(tasks) > 1):
-                out.append(_comparison(cells, task, scene, baseline, [(t, n) for t, n in pairs if task in (t, POOLED)]))
-    return out
+    return [_comparison(cells, task, scene, baseline, pairs)
+            for baseline in BASELINES if "hodor" in present and baseline in present
+            for scene in profile.scenes for task, pairs in _pooling(cells, profile, scene, ("hodor", baseline))]
+
+
+def _pooling(cells: dict[tuple, Cell], profile, scene: str, reps: tuple[str, ...]) -> list[tuple[str, list[tuple]]]:
+    """(task, its (task, demos) pairs) for each task on which every one of `reps` has cells in `scene`, then, with
+    several such tasks, (POOLED, all of those pairs)."""
+    pairs = [(t, n) for t in profile.tasks for n in profile.demo_counts if all((t, r, n, scene) in cells for r in reps)]
+    tasks = list(dict.fromkeys(t for t, _ in pairs))
+    return [(task, [(t, n) for t, n in pairs if task in (t, POOLED)]) for task in tasks + [POOLED] * (len(tasks) > 1)]
 
 
 def _comparison(cells: dict[tuple, Cell], task: str, scene: str, baseline: str, pairs: list[tuple]) -> dict:
@@ -145,17 +147,10 @@ def _gap_closures(cells: dict[tuple, Cell], profile) -> list[dict]:
     """Every representation's gap closure per task and scene and, with several tasks, pooled over tasks;
     pooled over demonstration counts, on the (task, demos) cells where the brackets were run."""
     present = {key[1] for key in cells}
-    out = []
-    for rep in (r for r in REPRESENTATIONS if r in present and r not in (LOW, HIGH)):
-        for scene in profile.scenes:
-            pairs = [(t, n) for t in profile.tasks for n in profile.demo_counts
-                     if all((t, r, n, scene) in cells for r in (rep, LOW, HIGH))]
-            tasks = list(dict.fromkeys(t for t, _ in pairs))
-            for task in tasks + [POOLED] * (len(tasks) > 1):
-                chosen = [(t, n) for t, n in pairs if task in (t, POOLED)]
-                out.append({"task": task, "scene": scene, "representation": rep, "demos": sorted({n for _, n in chosen}),
-                            **_gap_closure(cells, rep, scene, chosen)})
-    return out
+    return [{"task": task, "scene": scene, "representation": rep, "demos": sorted({n for _, n in pairs}),
+             **_gap_closure(cells, rep, scene, pairs)}
+            for rep in REPRESENTATIONS if rep in present and rep not in (LOW, HIGH)
+            for scene in profile.scenes for task, pairs in _pooling(cells, profile, scene, (rep, LOW, HIGH))]
 
 
 def _stability(cells: dict[tuple, Cell]) -> list[dict]:
