@@ -29,6 +29,7 @@ def eval_cmd(
     layout_range: Optional[float] = typer.Option(None, help="Random layout: furniture offset half-width in x and y, m (default: the recording's, or 0.08)."),
     video: Optional[Path] = typer.Option(None, help="Folder for one rollout video per episode."),
     max_steps: Optional[int] = typer.Option(None, help="Step cap (default: twice the expert's mean episode length)."),
+    num_envs: int = typer.Option(1, help="Environments stepped in lockstep, with one batched encoder and policy call per step; the outcomes do not depend on it (up to floating-point batching effects)."),
     device: str = typer.Option("auto", help="cpu, cuda, or auto."),
 ) -> None:
     """Run episodes in the simulator and report the success rate (or, with --chain, how far chains get)."""
@@ -52,6 +53,10 @@ def eval_cmd(
         check_task(name)
     if episodes < 1:
         raise HodorError("--episodes must be at least 1")
+    if num_envs < 1:
+        raise HodorError("--num-envs must be at least 1")
+    if chain and num_envs > 1:
+        raise HodorError("a chain runs one environment: drop --num-envs")
     from tqdm import tqdm
 
     from hodor_bench.evaluate import ExpertAgent, evaluate, evaluate_chain
@@ -59,7 +64,7 @@ def eval_cmd(
     if chain:
         if expert:
             env_config = _kitchen_config(tasks[0], scene, layout, layout_range, render=False)
-            make_agents = lambda env: [ExpertAgent(env, t) for t in tasks]  # noqa: E731
+            make_agents = lambda _env: [ExpertAgent(t) for t in tasks]  # noqa: E731
             stamps = None
         else:
             policies = [_load_policy(c, device) for c in checkpoints]
@@ -86,7 +91,7 @@ def eval_cmd(
     stamp: dict = {"checkpoint": None, "for_results": True, "not_a_result": None}
     if expert:
         env_config = _kitchen_config(task, scene, layout, layout_range, render=video is not None)
-        make_agent = ExpertAgent
+        make_agent = lambda _env: ExpertAgent()  # noqa: E731
     else:
         loaded = _load_policy(checkpoints[0], device, task)
         env_config = _kitchen_config(task, scene, layout, layout_range, policy=loaded["policy"])
@@ -100,7 +105,8 @@ def eval_cmd(
             bar.update(1)
             bar.set_postfix(success=f"{result.successes}/{len(result.per_episode)}")
 
-        result = evaluate(make_agent, env_config, episodes, seed, max_steps=max_steps, video_dir=video, progress=progress)
+        result = evaluate(make_agent, env_config, episodes, seed, max_steps=max_steps, video_dir=video, progress=progress,
+                          num_envs=num_envs)
     report = {**result.as_dict(), "agent": "expert" if expert else "policy", **stamp}
     _write(out, report)
     typer.echo(f"{task} ({scene}, {env_config.layout} layout): success {result.successes}/{episodes} = {result.success_rate:.2f}, "

@@ -118,28 +118,29 @@ class HodorPolicy(PreTrainedPolicy):
         return loss, {}
 
     def _observation(self, batch: dict[str, Any]) -> tuple[dict | None, Any]:
-        """(trees, state) of one raw observation; each call is the episode's next frame. A policy that reads no
-        camera (the state-only baseline) gets no encoder and no trees."""
+        """(trees, state) of B raw observations, one per environment; each call is their episodes' next frame.
+        A policy that reads no camera (the state-only baseline) gets no encoder and no trees."""
         c = self.model.config
         if self.observations is None and c.cameras:
             record = EncoderRecord.from_dict(self.config.encoder)
             self.observations = ObservationEncoder(record, tuple(cam.key for cam in c.cameras), str(self.device),
                                                    c.object_slots_read(len(record.entities)))
-        trees = self.observations.encode(batch) if c.cameras else None
-        state = batch[OBS_STATE][0].cpu().numpy() if c.state_dim else None  # (S,)
+        trees = self.observations.encode(batch) if c.cameras else None  # fields (B, ...)
+        state = batch[OBS_STATE].cpu().numpy() if c.state_dim else None  # (B, S)
         return trees, state
 
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict[str, Any], **kwargs: Any) -> torch.Tensor:
-        """The (1, H, A) actions, in the dataset's units, of one raw observation."""
+        """The (B, H, A) actions, in the dataset's units, of B raw observations."""
         trees, state = self._observation(batch)
         hodor_batch: Batch = self.model.batch_from_trees(trees, state)
-        return self.model.predict_action_chunk(hodor_batch)  # (1, H, A)
+        return self.model.predict_action_chunk(hodor_batch)  # (B, H, A)
 
     @torch.no_grad()
     def select_action(self, batch: dict[str, Any], **kwargs: Any) -> torch.Tensor:
-        """The (1, A) action, in the dataset's units, of one raw observation: `observation.images.<camera>`
-        (1, 3, H, W) float in [0, 1] for each camera the model reads, `observation.state` (1, S), `task`."""
+        """The (B, A) actions, in the dataset's units, of B raw observations (B environments, lerobot-eval's
+        `--eval.batch_size`, each with its own action queue): `observation.images.<camera>` (B, 3, H, W) float in
+        [0, 1] for each camera the model reads, `observation.state` (B, S), `task` (B texts)."""
         trees, state = self._observation(batch)
-        action = self.model.select_action(trees, state)  # (A,) numpy, from the model's action queue
-        return torch.from_numpy(action)[None].to(self.device)  # (1, A)
+        actions = self.model.select_action(trees, state)  # (B, A) numpy, from the environments' action queues
+        return torch.from_numpy(actions).to(self.device)  # (B, A)

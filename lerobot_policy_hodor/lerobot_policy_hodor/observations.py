@@ -17,7 +17,7 @@ from hodor_schemas import EncoderRecord, HodorError, SlotTree
 
 
 class ObservationEncoder:
-    """The cameras of one episode's observations, frame after frame, as slot trees."""
+    """The cameras of B environments' observations, frame after frame, as slot trees."""
 
     def __init__(self, record: EncoderRecord, cameras: tuple[str, ...], device: str, read_objects: tuple[bool, ...]) -> None:
         """cameras: the keys the policy reads; read_objects: PolicyConfig.object_slots_read (the slots to encode)."""
@@ -30,31 +30,33 @@ class ObservationEncoder:
         self._started = False
 
     def reset(self) -> None:
-        """The next observation is an episode's first frame."""
+        """The next observations are their episodes' first frames."""
         self._started = False
 
     def encode(self, batch: dict) -> dict[str, SlotTree]:
-        """{camera: tree} of one observation: `batch[camera]` (1, 3, H, W) float in [0, 1], `batch["task"]` its text."""
+        """{camera: tree} of B environments' observations, the trees' fields with a leading B: `batch[camera]`
+        (B, 3, H, W) float in [0, 1], `batch["task"]` their texts. Each environment keeps its own tracks."""
         trees = {}
         for cam, encoder in self.encoders.items():
-            frame = to_frame(batch[cam], cam)
-            trees.update(encoder.step(frame) if self._started else encoder.reset(frame, task_of(batch)))
+            frames = to_frames(batch[cam], cam)  # (B, H, W, 3)
+            tasks = [None] * len(frames) if self._started else tasks_of(batch, len(frames))
+            trees[cam] = SlotTree.stack([tree[cam] for tree in encoder.encode(frames, tasks)])
         self._started = True
         return trees
 
 
-def to_frame(image: torch.Tensor, camera: str) -> np.ndarray:
-    """(1, 3, H, W) float in [0, 1] -> (H, W, 3) uint8, the frames precompute decoded (LeRobot's float frames are
-    the uint8 ones divided by 255, so this is exact)."""
-    if image.ndim != 4 or image.shape[0] != 1 or image.shape[1] != 3:
-        raise HodorError(
-            f"{camera}: expected one (1, 3, H, W) frame, got shape {tuple(image.shape)}; "
-            "the online encoder follows one episode: run one environment per policy"
-        )
-    return (image[0].clamp(0, 1) * 255).round().to(torch.uint8).permute(1, 2, 0).cpu().numpy()  # (H, W, 3)
+def to_frames(images: torch.Tensor, camera: str) -> np.ndarray:
+    """(B, 3, H, W) float in [0, 1] -> (B, H, W, 3) uint8, the frames precompute decoded (LeRobot's float frames
+    are the uint8 ones divided by 255, so this is exact)."""
+    if images.ndim != 4 or images.shape[1] != 3:
+        raise HodorError(f"{camera}: expected (B, 3, H, W) frames, got shape {tuple(images.shape)}")
+    return (images.clamp(0, 1) * 255).round().to(torch.uint8).permute(0, 2, 3, 1).cpu().numpy()  # (B, H, W, 3)
 
 
-def task_of(batch: dict) -> str:
-    """The observation's task text (LeRobot's batch gives a list of one)."""
+def tasks_of(batch: dict, count: int) -> list[str]:
+    """The task text of each of the batch's `count` observations (LeRobot gives a list, one per environment)."""
     task = batch.get("task", "")
-    return task[0] if isinstance(task, (list, tuple)) else task
+    tasks = [task] * count if isinstance(task, str) else list(task)
+    if len(tasks) != count:
+        raise HodorError(f"the batch has {count} observations but {len(tasks)} task texts: give one task per environment")
+    return tasks

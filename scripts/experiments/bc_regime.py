@@ -27,7 +27,7 @@ import torch
 
 from hodor_schemas.layout import frame_stats
 from hodor_bench.bench import EVAL_SEED
-from hodor_bench.evaluate import PolicyAgent, evaluate
+from hodor_bench.evaluate import ExpertAgent, PolicyAgent, evaluate
 from hodor_sim.experts import ControllerConfig, make_expert
 from hodor_sim.kitchen import KitchenConfig, KitchenEnv
 from hodor_sim.record import RecordConfig
@@ -161,10 +161,8 @@ def run_cell(cell: Cell, out: Path) -> dict:
 
 def expert_rate(task: str, layout_range: float, rollouts: int) -> float:
     """The scripted expert from the same starts (no action noise), as `hodor eval --expert`."""
-    from hodor_bench.evaluate import ExpertAgent
-
     env_cfg = KitchenConfig(task=task, render=False, layout="random", layout_range=layout_range)
-    return evaluate(lambda env: ExpertAgent(env), env_cfg, rollouts, EVAL_SEED).success_rate
+    return evaluate(lambda _env: ExpertAgent(), env_cfg, rollouts, EVAL_SEED).success_rate
 
 
 BASE = Cell()
@@ -188,6 +186,10 @@ PLANS: dict[str, list[Cell]] = {
         {"lr": 3e-4},
         {"integral_gain": 0.0},
     )],
+    # The oracle's seed-to-seed spread on the hinge cabinet and the burner (0.70 / 0.95, 0.90 / 0.60): does it
+    # come from too few updates, or from noisy ones?
+    "longer": [replace(TUNED, task=t, seed=s, steps=20_000) for t in TASKS[1:] for s in (0, 1)],
+    "bigger-batch": [replace(TUNED, task=t, seed=s, batch_size=256) for t in TASKS[1:] for s in (0, 1)],
 }
 """Every cell of docs/results.md's regime table is in one of these (the runs went in the order the table's
 questions came up, several plans side by side)."""

@@ -9,7 +9,8 @@ versions of the code in one run, call it once per source tree, alternating, on t
       PYTHONPATH=$src/src:$src/cli nice .venv/bin/python scripts/timing/rollouts.py --checkpoint RUN --task microwave
     done; done
 
-Prints one JSON line: {"source", "steps", "ms_per_step": {stage: ms}, "rollouts_per_s", ...}.
+Prints one JSON line per --num-envs: {"source", "num_envs", "steps", "ms_per_step": {stage: ms}, "steps_per_s",
+"rollouts_per_s", ...}; the stages of environments stepped in lockstep add up over the environments.
 """
 
 import argparse
@@ -44,6 +45,7 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=4)
     parser.add_argument("--seed", type=int, default=100_000)
     parser.add_argument("--max-steps", type=int, default=None, help="step cap (default: the evaluation's)")
+    parser.add_argument("--num-envs", type=int, nargs="+", default=[1], help="environments stepped in lockstep; several: one run each, alternating")
     args = parser.parse_args()
 
     loaded = load_policy(args.checkpoint)
@@ -67,23 +69,25 @@ def main() -> None:
     evaluation.KitchenEnv = TimedEnv
     config = loaded.env_config(task, args.scene)
     evaluation.evaluate(lambda _env: loaded.agent(task), config, 1, args.seed - 1, max_steps=args.max_steps)  # warm-up
-    seconds.clear()
     encoder_timer = loaded.encoder.pipeline.timer.seconds if loaded.encoder else {}
-    encoder_timer.clear()
-    start = time.perf_counter()
-    result = evaluation.evaluate(lambda _env: loaded.agent(task), config, args.episodes, args.seed, max_steps=args.max_steps)
-    wall = time.perf_counter() - start
-    steps = sum(e.steps for e in result.per_episode)
-    stages = {**seconds, **encoder_timer}
-    stages["other"] = wall - sum(stages.values())
-    print(json.dumps({
-        "source": str(Path(hodor_pre.__file__).parents[2]),
-        "task": task, "episodes": args.episodes, "steps": steps, "successes": result.successes,
-        "ms_per_step": {k: round(1000 * v / steps, 1) for k, v in stages.items()},
-        "ms_per_step_total": round(1000 * wall / steps, 1),
-        "rollouts_per_s": round(args.episodes / wall, 4),
-    }))
-
+    for num_envs in args.num_envs:
+        seconds.clear()
+        encoder_timer.clear()
+        start = time.perf_counter()
+        result = evaluation.evaluate(lambda _env: loaded.agent(task), config, args.episodes, args.seed, max_steps=args.max_steps,
+                                     num_envs=num_envs)
+        wall = time.perf_counter() - start
+        steps = sum(e.steps for e in result.per_episode)
+        stages = {**seconds, **encoder_timer}
+        stages["other"] = wall - sum(stages.values())
+        print(json.dumps({
+            "source": str(Path(hodor_pre.__file__).parents[2]),
+            "task": task, "episodes": args.episodes, "num_envs": num_envs, "steps": steps, "successes": result.successes,
+            "ms_per_step": {k: round(1000 * v / steps, 1) for k, v in stages.items()},
+            "ms_per_step_total": round(1000 * wall / steps, 1),
+            "steps_per_s": round(steps / wall, 1),
+            "rollouts_per_s": round(args.episodes / wall, 4),
+        }), flush=True)
 
 if __name__ == "__main__":
     main()

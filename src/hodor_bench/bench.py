@@ -80,6 +80,9 @@ class Profile:
     out of its slot (`hodor diagnose invariance`), `pooled` is the paper's."""
     crop_size: int | None = None
     """Side of the square the backbone sees each masked crop at (`PrecomputeConfig.crop_size`; None: input_size)."""
+    eval_envs: int = 8
+    """Environments each evaluation steps in lockstep (`hodor eval --num-envs`): one batched encoder and policy
+    call per step for all of them."""
 
     @property
     def cache_objects(self) -> str | None:
@@ -191,7 +194,7 @@ def eval_job(run: Run, out: str, profile: Profile) -> float:
         results[str(step)] = {}
         for scene in profile.scenes:
             result = evaluate(lambda _env: loaded.agent(run.task), loaded.env_config(run.task, scene), profile.rollouts,
-                              EVAL_SEED, max_steps=profile.max_steps)
+                              EVAL_SEED, max_steps=profile.max_steps, num_envs=profile.eval_envs)
             results[str(step)][scene] = result.as_dict()
     write_text_atomic(target, json.dumps({"run": asdict(run), "checkpoints": results}, indent=1))
     return time.perf_counter() - start

@@ -18,6 +18,7 @@ import numpy as np
 
 from hodor_pre.replay import STATE_KEY
 from hodor_pre.viewers.video import write_mp4
+from hodor_schemas import SlotTree
 
 from hodor_sim.experts import make_expert
 from hodor_sim.kitchen import KitchenConfig, KitchenEnv, task_success
@@ -32,48 +33,55 @@ def step_cap(task: str) -> int:
 
 
 class Agent(Protocol):
-    def reset(self, obs: dict, env: KitchenEnv) -> None: ...
+    """Acts in one or more environments stepped in lockstep, each named by its slot."""
 
-    def act(self, obs: dict, env: KitchenEnv) -> np.ndarray: ...
+    def reset(self, slot: int, obs: dict, env: KitchenEnv) -> None:
+        """Environment `slot` starts an episode at `obs`."""
+
+    def act(self, slots: list[int], obs: list[dict], envs: list[KitchenEnv]) -> np.ndarray:
+        """(B, A): the actions of the B environments `slots`, given their observations."""
 
 
 class ExpertAgent:
-    """The scripted expert of `task` (default: the env's task), without action noise."""
+    """The scripted expert of `task` (default: each env's task), without action noise; one per environment."""
 
-    def __init__(self, env: KitchenEnv, task: str | None = None):
-        self.expert = make_expert(task or env.task, env)
+    def __init__(self, task: str | None = None):
+        self.task = task
+        self.experts: dict[int, object] = {}
 
-    def reset(self, obs, env):
-        self.expert.reset()
+    def reset(self, slot, obs, env):
+        if slot not in self.experts:
+            self.experts[slot] = make_expert(self.task or env.task, env)
+        self.experts[slot].reset()
 
-    def act(self, obs, env):
-        return self.expert.act(obs)
+    def act(self, slots, obs, envs):
+        return np.stack([self.experts[slot].act(o) for slot, o in zip(slots, obs)])
 
 
 class PolicyAgent:
     """A HodorPolicy reading the slot trees the online encoder builds from each rendered frame, and the joint
     state; without an encoder (a policy that reads no camera) it reads the joint state alone. An oracle is also
-    handed the episode's furniture offset, the privileged state its recording stored."""
+    handed the episode's furniture offset, the privileged state its recording stored. The environments stepped
+    together share one encoder call and one policy call per step."""
 
     def __init__(self, policy, encoder, task_text: str):
         self.policy, self.encoder, self.task_text = policy, encoder, task_text
-        self.trees = None
+        self._starting: set[int] = set()  # slots whose next frame is their episode's first
 
-    def _extras(self, env: KitchenEnv) -> dict:
-        return {STATE_KEY: env.sim_state()}
+    def reset(self, slot, obs, env):
+        self.policy.reset([slot])
+        self._starting.add(slot)
 
-    def reset(self, obs, env):
-        self.policy.reset()
+    def act(self, slots, obs, envs):
+        trees = None
         if self.encoder is not None:
-            self.trees = self.encoder.reset(obs["image"], self.task_text, self._extras(env))
-
-    def act(self, obs, env):
-        if self.trees is None and self.encoder is not None:
-            self.trees = self.encoder.step(obs["image"], self._extras(env))
-        privileged = env.offset if self.policy.config.privileged_dim else None
-        action = self.policy.select_action(self.trees, obs["state"], privileged)
-        self.trees = None  # the next call encodes the next frame
-        return action
+            tasks = [self.task_text if slot in self._starting else None for slot in slots]
+            per_env = self.encoder.encode(np.stack([o["image"] for o in obs]), tasks, [{STATE_KEY: env.sim_state()} for env in envs], slots)
+            trees = {cam: SlotTree.stack([t[cam] for t in per_env]) for cam in per_env[0]}  # fields (B, ...)
+        self._starting.difference_update(slots)
+        state = np.stack([o["state"] for o in obs])  # (B, S)
+        privileged = np.stack([env.offset for env in envs]) if self.policy.config.privileged_dim else None  # (B, 2)
+        return self.policy.select_action(trees, state, privileged, envs=slots)  # (B, A)
 
 
 @dataclass
@@ -105,39 +113,70 @@ class EvalResult:
 
 def evaluate(
     make_agent, env_config: KitchenConfig, episodes: int, seed: int, max_steps: int | None = None,
-    video_dir: str | Path | None = None, progress=None,
+    video_dir: str | Path | None = None, progress=None, num_envs: int = 1,
 ) -> EvalResult:
-    """Run `episodes` episodes; `make_agent(env)` builds the agent once the env exists. A video renders the
-    frames even where the agent needs none."""
+    """Run `episodes` episodes, `num_envs` environments at a time in lockstep (one agent call per step for all
+    of them; an environment whose episode ends starts the next one at once); `make_agent(env)` builds the agent
+    once the first env exists. Episode i starts from seed + i whatever environment runs it, so the outcomes do
+    not depend on num_envs, up to floating-point batching effects in the models. A video renders the frames
+    even where the agent needs none. `progress(result)` after each episode, in the order they end."""
     cap = max_steps or step_cap(env_config.task)
-    env = KitchenEnv(replace(env_config, render=True) if video_dir else env_config)
-    agent = make_agent(env)
+    config = replace(env_config, render=True) if video_dir else env_config
+    envs = [KitchenEnv(config) for _ in range(max(1, min(num_envs, episodes)))]
     result = EvalResult(task=env_config.task, scene=env_config.scene, layout=env_config.layout,
                         layout_range=env_config.layout_range, seed=seed, episodes=episodes, successes=0,
                         success_rate=0.0, max_steps=cap)
     start = time.perf_counter()
     try:
-        for i in range(episodes):
-            obs = env.reset(seed=seed + i)
-            agent.reset(obs, env)
-            frames = [obs["image"]] if video_dir else None
-            success, steps = False, 0
-            while not success and steps < cap:
-                obs, _, success, _ = env.step(agent.act(obs, env))
-                steps += 1
-                if frames is not None:
-                    frames.append(obs["image"])
-            result.per_episode.append(EpisodeResult(seed=seed + i, success=bool(success), steps=steps))
-            result.successes += int(success)
-            if frames is not None:
-                write_mp4(Path(video_dir) / f"episode-{i:03d}-seed-{seed + i}-{'success' if success else 'failure'}.mp4", frames, fps=12)
-            if progress is not None:
-                progress(result)
+        agent = make_agent(envs[0])
+        obs: dict[int, dict] = {}
+        running: dict[int, _Running] = {}  # slot -> its episode
+
+        def begin(slot: int) -> None:
+            i = len(result.per_episode) + len(running)
+            obs[slot] = envs[slot].reset(seed=seed + i)
+            agent.reset(slot, obs[slot], envs[slot])
+            running[slot] = _Running(i, [obs[slot]["image"]] if video_dir else None)
+
+        for slot in range(min(len(envs), episodes)):
+            begin(slot)
+        while running:
+            slots = sorted(running)
+            actions = agent.act(slots, [obs[slot] for slot in slots], [envs[slot] for slot in slots])
+            for slot, action in zip(slots, actions):
+                episode = running[slot]
+                obs[slot], _, success, _ = envs[slot].step(action)
+                episode.steps += 1
+                if episode.frames is not None:
+                    episode.frames.append(obs[slot]["image"])
+                if not success and episode.steps < cap:
+                    continue
+                del running[slot]
+                i = episode.index
+                result.per_episode.append(EpisodeResult(seed=seed + i, success=bool(success), steps=episode.steps))
+                result.successes += int(success)
+                if episode.frames is not None:
+                    write_mp4(Path(video_dir) / f"episode-{i:03d}-seed-{seed + i}-{'success' if success else 'failure'}.mp4", episode.frames, fps=12)
+                if progress is not None:
+                    progress(result)
+                if len(result.per_episode) + len(running) < episodes:
+                    begin(slot)
     finally:
-        env.close()
+        for env in envs:
+            env.close()
+    result.per_episode.sort(key=lambda e: e.seed)
     result.success_rate = result.successes / episodes
     result.wall_time_s = time.perf_counter() - start
     return result
+
+
+@dataclass
+class _Running:
+    """An episode under way in one of `evaluate`'s environments."""
+
+    index: int
+    frames: list | None
+    steps: int = 0
 
 
 @dataclass
@@ -171,10 +210,10 @@ def evaluate_chain(make_agents, tasks: list[str], env_config: KitchenConfig, epi
             obs = env.reset(seed=seed + i)
             done = 0
             for task, agent in zip(tasks, agents):
-                agent.reset(obs, env)
+                agent.reset(0, obs, env)
                 success, steps = task_success(task, env.data), 0
                 while not success and steps < step_cap(task):
-                    obs, *_ = env.step(agent.act(obs, env))
+                    obs, *_ = env.step(agent.act([0], [obs], [env])[0])
                     success, steps = task_success(task, env.data), steps + 1
                 if not success:
                     break

@@ -66,6 +66,10 @@ class ObjectSource(Protocol):
         """(N, H, W) bool masks from which the parts of this frame's objects are chosen; called after `start` or
         `follow` with what it returned, the objects' (K, H, W) bool masks and (K,) bool validity."""
 
+    def fork(self) -> "ObjectSource":
+        """A source over the same models whose episode state is its own: another environment's, stepped in
+        lockstep with this one (each frame's `prepare`, `start` or `follow` and `part_candidates` run together)."""
+
 
 class StageTimer:
     """Wall time per pipeline stage, for the end-of-run summary and the benchmark."""
@@ -127,10 +131,16 @@ class SlotTreeEncoder:
 
     def step(self, frame: np.ndarray, extras: dict | None = None) -> SlotTree:
         """The next frame's tree; call after `reset`."""
-        if not self._started:
-            raise RuntimeError("call reset(first_frame, episode) before step(frame)")
         (tree,) = self._encode_batch(frame[None], [extras or {}], None)
         return tree
+
+    def fork(self) -> "SlotTreeEncoder":
+        """An encoder over the same models (backbone, detector, SAM, tracker weights) for another episode
+        encoded alongside this one (`encode_lockstep`): its source's episode state is its own."""
+        return SlotTreeEncoder(
+            self.backbone, self.source.fork(), self.num_objects, self.parts, self.mask_size, self.store_dense, self.timer,
+            self.slot_features, self.crop_size, None if self.read_objects is None else tuple(self.read_objects.tolist()),
+        )
 
     # -- offline --------------------------------------------------------------------------------------
     def encode_episode(
@@ -150,6 +160,13 @@ class SlotTreeEncoder:
     def _encode_batch(self, frames: np.ndarray, extras: list[dict], episode: EpisodeStart | None) -> list[SlotTree]:
         with self.timer("backbone"):
             feats: BackboneOutput = self.backbone(frames)
+        return self._encode_features(frames, feats, extras, episode)
+
+    def _encode_features(self, frames: np.ndarray, feats: BackboneOutput, extras: list[dict], episode: EpisodeStart | None) -> list[SlotTree]:
+        """The trees of consecutive frames (T, H, W, 3) of this encoder's episode, given their backbone output;
+        `episode` starts the episode on the first of them (None: they continue it)."""
+        if episode is None and not self._started:
+            raise RuntimeError("call reset(first_frame, episode) before step(frame)")
         if self.asks_source:
             self.source.prepare(frames)
         trees = []
@@ -201,3 +218,18 @@ class SlotTreeEncoder:
             part_mask=resize_masks(part.masks & part_valid[:, None, None], self.mask_size).numpy(),
             dense_feature=patches.numpy() if self.store_dense else None,
         )
+
+
+def encode_lockstep(encoders: list[SlotTreeEncoder], frames: np.ndarray, extras: list[dict],
+                    episodes: list[EpisodeStart | None]) -> list[SlotTree]:
+    """One frame of each of B episodes stepped together (B environments): frames (B, H, W, 3) uint8, encoders[i]
+    the encoder of episode i (forks of one encoder, sharing its backbone), episodes[i] its start on its first
+    frame (None: a later frame). The backbone sees all B frames in one call; sources and slots go per episode
+    (a masked-crop encoder's crops too), so each tree is the one its encoder alone gives, up to floating-point
+    batching effects."""
+    with encoders[0].timer("backbone"):
+        feats: BackboneOutput = encoders[0].backbone(frames)
+    return [
+        encoder._encode_features(frames[i : i + 1], BackboneOutput(feats.scene[i : i + 1], feats.patches[i : i + 1]), [extras[i]], episodes[i])[0]
+        for i, encoder in enumerate(encoders)
+    ]

@@ -13,7 +13,7 @@ import numpy as np
 from hodor_schemas import EncoderRecord, HodorError, SlotTree
 
 from .config import PrecomputeConfig
-from .encoder import EpisodeStart
+from .encoder import EpisodeStart, encode_lockstep
 from .entities import slot_validity
 from .pipeline import EntityPlan, Pipeline, make_extractor
 from .replay import open_replay
@@ -54,6 +54,7 @@ class OnlineEncoder:
         self.pipeline = Pipeline(cfg, EntityPlan(self.entities, {}, record.objects_mode), replay, read_objects)
         self._named: dict[str, list[str]] = {task: list(names) for task, names in (record.task_entities or {}).items()}
         self._extract = None  # built for the first task precompute never saw
+        self._encoders = {0: self.pipeline.encoder}  # per environment slot (forks share the models)
 
     def active_for(self, task: str) -> np.ndarray:
         """(K,) bool: the slots a task involves. A task of the dataset gets the entities precompute named for it;
@@ -67,8 +68,24 @@ class OnlineEncoder:
 
     def reset(self, frame: np.ndarray, task: str, extras: dict | None = None) -> dict[str, SlotTree]:
         """First frame (H, W, 3) uint8 of an episode -> {camera: tree}."""
-        tree = self.pipeline.encoder.reset(frame, EpisodeStart(task=task, active=self.active_for(task)), extras)
-        return {self.camera: tree}
+        (trees,) = self.encode(frame[None], [task], [extras or {}])
+        return trees
 
     def step(self, frame: np.ndarray, extras: dict | None = None) -> dict[str, SlotTree]:
-        return {self.camera: self.pipeline.encoder.step(frame, extras)}
+        (trees,) = self.encode(frame[None], [None], [extras or {}])
+        return trees
+
+    def encode(self, frames: np.ndarray, tasks: list[str | None], extras: list[dict] | None = None,
+               envs: list[int] | None = None) -> list[dict[str, SlotTree]]:
+        """One frame of each of B environments stepped in lockstep: frames (B, H, W, 3) uint8 -> per environment
+        {camera: tree}. tasks[i]: the task text where frame i is its episode's first, None where it continues
+        one; envs: the environments' slots (default 0..B-1), each with its own tracks (an encoder forked from
+        the first, on the same models); one backbone call covers the B frames."""
+        envs = list(range(len(frames))) if envs is None else list(envs)
+        extras = extras or [{} for _ in envs]
+        for slot in envs:
+            if slot not in self._encoders:
+                self._encoders[slot] = self.pipeline.encoder.fork()
+        starts = [None if task is None else EpisodeStart(task=task, active=self.active_for(task)) for task in tasks]
+        trees = encode_lockstep([self._encoders[slot] for slot in envs], frames, extras, starts)
+        return [{self.camera: tree} for tree in trees]

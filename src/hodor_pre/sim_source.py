@@ -29,6 +29,10 @@ class SimulatorSource:
     def prepare(self, frames: np.ndarray) -> None:
         pass
 
+    def fork(self) -> "SimulatorSource":
+        # The renderer sets each frame's state before it renders, so episodes in lockstep can share it.
+        return SimulatorSource(self.masks, self.timer)
+
     def start(self, frame: FrameInput, episode: EpisodeStart):
         self._active = torch.as_tensor(episode.active, dtype=torch.bool)
         masks, valid = self.follow(frame)

@@ -72,6 +72,12 @@ class SamTrackSource:
         self._t = 0
 
     # -- ObjectSource ---------------------------------------------------------------------------------
+    def fork(self) -> "SamTrackSource":
+        # The segmenter's selected embedding is set again at every frame's start, so episodes in lockstep (whose
+        # frames are encoded one after the other) can share it; the tracks are the fork's own.
+        return SamTrackSource(self.segmenter, self.tracker.fork(), self.entities, self.detector, self.propose,
+                              self.redetect_every, self.proposal_inside, self.timer)
+
     def prepare(self, frames: np.ndarray) -> None:
         with self.timer("sam_encoder"):
             self._embeddings = self.segmenter.embed(frames)

@@ -62,6 +62,9 @@ class Tracker(Protocol):
         (K,) bool: a valid object is tracked on from its mask, an invalid one is not on this frame. To keep a track
         the correction does not change, pass the mask `step` returned."""
 
+    def fork(self) -> "Tracker":
+        """A tracker over the same model with no track: another episode's, tracked alongside this one's."""
+
 
 def build_tracker(
     name: str, device: str = "cpu", *, propagation: TrackerConfig | None = None, sam2_model: str = SAM2_BASE_PLUS,
@@ -148,6 +151,9 @@ class Sam2Tracker:
         # The memory bank reads the last num_maskmem - 1 frames, object pointers the last
         # max_object_pointers_in_encoder - 1: outputs older than both are never read again.
         self.horizon = max(model.config.num_maskmem, model.config.max_object_pointers_in_encoder)
+
+    def fork(self) -> "Sam2Tracker":
+        return Sam2Tracker(self.model, self.processor, str(self.device), self.precision)
 
     def reset(self, frame: FrameInput, masks: torch.Tensor, valid: torch.Tensor) -> None:
         if masks.ndim != 3 or valid.shape != masks.shape[:1]:

@@ -133,6 +133,9 @@ class LabelPropagationTracker:
     def __init__(self, config: TrackerConfig | None = None):
         self.config = config or TrackerConfig()
 
+    def fork(self) -> "LabelPropagationTracker":
+        return LabelPropagationTracker(self.config)
+
     def reset(self, frame: FrameInput, masks: torch.Tensor, valid: torch.Tensor) -> None:
         """Start an episode: the first frame, its masks (K, H, W) bool and valid (K,) bool."""
         if masks.ndim != 3 or valid.shape != masks.shape[:1]:

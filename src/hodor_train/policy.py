@@ -15,7 +15,7 @@ from __future__ import annotations
 from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 import torch
@@ -99,6 +99,21 @@ def _grid_boxes(gh: int, gw: int) -> torch.Tensor:
     return torch.stack([x / gw, y / gh, (x + 1) / gw, (y + 1) / gh], -1).reshape(-1, 4).float()
 
 
+def _single_frame(trees: dict[str, SlotTree] | None, state: np.ndarray | None) -> bool:
+    """Whether select_action's inputs are one environment's frame (no leading batch dimension)."""
+    if trees:
+        return np.ndim(next(iter(trees.values())).scene_feature) == 1  # (Ds,) against (B, Ds)
+    return state is None or np.ndim(state) == 1
+
+
+def batch_rows(batch: Batch) -> int:
+    """The number of frames (environments) of a batch made by `batch_from_trees`."""
+    for value in (batch.get("state"), batch.get("privileged"), *(f for t in batch["trees"].values() for f in t.values())):
+        if value is not None:
+            return len(value)
+    return 1  # a policy reading neither camera nor state acts on nothing but its CLS token
+
+
 class HodorPolicy(nn.Module):
     """The slot-token policy. Training: `forward(batch) -> (loss, info)`. Online: `reset()`, then
     `select_action(trees, state)` every step. Files: `save_pretrained(dir)`, `from_pretrained(dir)`."""
@@ -149,8 +164,8 @@ class HodorPolicy(nn.Module):
         self.apply(self._init_weights)
         for p in (self.cls_token, self.camera_embed, *self.level_embed.values()):
             nn.init.normal_(p, std=0.02)
-        self._queue: deque[np.ndarray] = deque()
-        self._chunks: deque[np.ndarray] = deque()  # temporal ensembling: the live chunks, oldest first, each (H, A)
+        self._queues: dict[int, deque[np.ndarray]] = {}  # per environment slot: the actions left of its last chunk, each (A,)
+        self._chunks: dict[int, deque[np.ndarray]] = {}  # temporal ensembling, per slot: its live chunks, oldest first, each (H, A)
         self.metadata: dict[str, Any] = {}
         """What `from_pretrained` read from config.json besides the policy config."""
 
@@ -281,46 +296,73 @@ class HodorPolicy(nn.Module):
         return self.action_norm.unnormalize(self.predict(batch).float())
 
     # ---- online interface ---------------------------------------------------------------------------------
+    # Acting keeps, per environment, the actions queued from its last chunk and its live chunks (temporal
+    # ensembling), so B environments stepped in lockstep share one model call per step; an environment is
+    # named by its slot, the index its caller gives it (`envs`), and a slot whose episode ends is reset alone.
 
-    def reset(self) -> None:
-        """Forget queued actions and ensembled chunks; call at the start of every episode."""
-        self._queue.clear()
-        self._chunks.clear()
+    def reset(self, envs: Sequence[int] | None = None) -> None:
+        """Forget queued actions and ensembled chunks: of every environment (None), or of the listed slots only
+        (the others' episodes go on); call at the start of every episode."""
+        if envs is None:
+            self._queues.clear()
+            self._chunks.clear()
+        for slot in envs or ():
+            self._queues.pop(slot, None)
+            self._chunks.pop(slot, None)
 
     @torch.no_grad()
     def select_action(self, trees: dict[str, SlotTree] | None = None, state: np.ndarray | None = None,
-                      privileged: np.ndarray | None = None) -> np.ndarray:
-        """One unnormalised action (A,) for the current frame.
+                      privileged: np.ndarray | None = None, envs: Sequence[int] | None = None) -> np.ndarray:
+        """Unnormalised actions for the current frame of one environment, (A,), or of B environments, (B, A).
 
         `trees` maps each of the policy's cameras to that frame's slot tree, as the online encoder produces it
-        (no leading time dimension; None for a policy without cameras); `state` is the (S,) proprioceptive
-        state, needed when the policy has a state token, `privileged` the (E,) privileged state of the oracle.
-        With action chunking, a chunk is predicted when the queue is empty and its first `n_action_steps`
-        actions are executed one call at a time; with temporal ensembling, a chunk is predicted every call.
+        (None for a policy without cameras); `state` is the proprioceptive state, needed when the policy has a
+        state token, `privileged` the privileged state of the oracle. One environment's inputs have no leading
+        dimension (a tree of one frame, state (S,), privileged (E,)); B environments' have a leading B (their
+        trees `SlotTree.stack`ed, state (B, S), privileged (B, E)), and `envs` names their slots (default
+        0..B-1). With action chunking, a slot's chunk is predicted when its queue is empty and its first
+        `n_action_steps` actions are executed one call at a time; with temporal ensembling, a chunk is predicted
+        every call.
         """
+        single = _single_frame(trees, state)
+        if single:
+            trees = {cam: SlotTree.stack([tree]) for cam, tree in (trees or {}).items()}
+            state = None if state is None else np.asarray(state)[None]
+            privileged = None if privileged is None else np.asarray(privileged)[None]
+        batch = self.batch_from_trees(trees, state, privileged)
+        slots = list(range(batch_rows(batch))) if envs is None else list(envs)
+        if len(slots) != batch_rows(batch):
+            raise HodorError(f"select_action got {batch_rows(batch)} frames for {len(slots)} environment slots: pass one slot per frame")
         if self.config.temporal_ensemble:
-            chunk = self.predict_action_chunk(self.batch_from_trees(trees, state, privileged))[0]  # (H, A)
-            return self._ensembled(chunk.cpu().numpy(), self.config.temporal_ensemble_coeff)
-        if not self._queue:
-            chunk = self.predict_action_chunk(self.batch_from_trees(trees, state, privileged))[0]  # (H, A)
-            self._queue.extend(chunk[: self.config.n_action_steps].cpu().numpy())
-        return self._queue.popleft()
+            chunks = self.predict_action_chunk(batch).cpu().numpy()  # (B, H, A)
+            actions = np.stack([self._ensembled(self._chunks.setdefault(s, deque()), chunk) for s, chunk in zip(slots, chunks)])
+        else:
+            queues = [self._queues.setdefault(s, deque()) for s in slots]
+            if not all(queues):
+                chunks = self.predict_action_chunk(batch).cpu().numpy()  # (B, H, A)
+                for queue, chunk in zip(queues, chunks):
+                    if not queue:
+                        queue.extend(chunk[: self.config.n_action_steps])
+            actions = np.stack([queue.popleft() for queue in queues])  # (B, A)
+        return actions[0] if single else actions
 
-    def _ensembled(self, chunk: np.ndarray, coeff: float) -> np.ndarray:
-        """ACT's temporal ensemble: the live chunks' predictions for this step (chunk i, predicted i steps ago
-        counted from the oldest, gives its action at its own age), weighted exp(-coeff x i), oldest first."""
-        self._chunks.append(chunk)  # (H, A)
-        if len(self._chunks) > self.config.horizon:
-            self._chunks.popleft()  # its predictions end before this step
-        n = len(self._chunks)
-        actions = np.stack([c[n - 1 - i] for i, c in enumerate(self._chunks)])  # (n, A), oldest chunk first
-        weights = np.exp(-coeff * np.arange(n))  # (n,)
+    def _ensembled(self, live: deque, chunk: np.ndarray) -> np.ndarray:
+        """ACT's temporal ensemble of one environment: its live chunks' predictions for this step (chunk i,
+        predicted i steps ago counted from the oldest, gives its action at its own age), weighted
+        exp(-coeff x i), oldest first. live: that environment's chunks, oldest first, each (H, A)."""
+        live.append(chunk)  # (H, A)
+        if len(live) > self.config.horizon:
+            live.popleft()  # its predictions end before this step
+        n = len(live)
+        actions = np.stack([c[n - 1 - i] for i, c in enumerate(live)])  # (n, A), oldest chunk first
+        weights = np.exp(-self.config.temporal_ensemble_coeff * np.arange(n))  # (n,)
         return (weights @ actions / weights.sum()).astype(np.float32)  # (A,)
 
     def batch_from_trees(self, trees: dict[str, SlotTree] | None, state: np.ndarray | None = None,
                          privileged: np.ndarray | None = None) -> Batch:
-        """A batch of one frame from single-frame trees, with the dtypes the cache stores (so online features
-        are rounded exactly as training features were)."""
+        """A batch of B frames (one per environment) from trees whose fields have a leading B, state (B, S) and
+        privileged (B, E), with the dtypes the cache stores (so online features are rounded exactly as training
+        features were)."""
         c, device = self.config, self.cls_token.device
         trees = trees or {}
         batch: Batch = {"trees": {}}
@@ -329,8 +371,9 @@ class HodorPolicy(nn.Module):
                 raise HodorError(f"select_action got no tree for camera {cam.key}; the policy reads {', '.join(x.key for x in c.cameras)}")
             tree = trees[cam.key]
             expected = max(c.object_slots) + 1 if c.object_slots else c.num_objects
-            if "objects" in cam.levels and (tree.object_valid.shape[0] < expected or not c.object_slots and tree.object_valid.shape != (expected,)):
-                raise HodorError(f"camera {cam.key}: tree has object slots {tree.object_valid.shape}, the policy expects ({expected},)")
+            slots = tree.object_valid.shape[1:]
+            if "objects" in cam.levels and (slots[0] < expected or not c.object_slots and slots != (expected,)):
+                raise HodorError(f"camera {cam.key}: tree has object slots {slots}, the policy expects ({expected},)")
             if "dense" in cam.levels and tree.dense_feature is None:
                 raise HodorError(f"camera {cam.key}: the policy reads dense features but the tree carries none (encoder without store_dense)")
             fields = {}
@@ -339,16 +382,19 @@ class HodorPolicy(nn.Module):
                 stored = SLOT_FIELDS[name].dtype
                 if np.issubdtype(stored, np.floating):  # features and boxes; flags and parent indices are exact as given
                     value = value.astype(stored)
-                fields[name] = torch.from_numpy(np.ascontiguousarray(value)[None]).to(device)
+                fields[name] = torch.from_numpy(np.ascontiguousarray(value)).to(device)
             batch["trees"][cam.key] = fields
         if c.state_dim:
             if state is None:
                 raise HodorError(f"this policy reads a {c.state_dim}-d state: pass state to select_action")
-            batch["state"] = torch.as_tensor(np.asarray(state, np.float32).reshape(1, c.state_dim), device=device)
+            batch["state"] = torch.as_tensor(np.asarray(state, np.float32).reshape(-1, c.state_dim), device=device)
         if c.privileged_dim:
             if privileged is None:
                 raise HodorError(f"this policy (an oracle) reads a {c.privileged_dim}-d privileged state: pass privileged to select_action")
-            batch["privileged"] = torch.as_tensor(np.asarray(privileged, np.float32).reshape(1, c.privileged_dim), device=device)
+            batch["privileged"] = torch.as_tensor(np.asarray(privileged, np.float32).reshape(-1, c.privileged_dim), device=device)
+        rows = {len(v) for v in (*(f for t in batch["trees"].values() for f in t.values()), batch.get("state"), batch.get("privileged")) if v is not None}
+        if len(rows) > 1:
+            raise HodorError(f"select_action got inputs of different batch sizes {sorted(rows)}: pass one frame per environment in each")
         return batch
 
     # ---- files --------------------------------------------------------------------------------------------

@@ -72,10 +72,10 @@ def test_rollouts_are_hodor_evals(checkpoint):
     for seed in (SEED, SEED + 1):
         got = rollout(envs, policy, env_pre, env_post, pre, post, seeds=[seed])["action"][0].numpy()  # (T, A)
         obs = env.reset(seed=seed)
-        agent.reset(obs, env)
+        agent.reset(0, obs, env)
         expected = []
         while len(expected) < STEPS:
-            expected.append(agent.act(obs, env))
+            expected.append(agent.act([0], [obs], [env])[0])
             obs, *_ = env.step(expected[-1])
         assert got.shape == (STEPS, ACTION_DIM)
         np.testing.assert_allclose(got, np.stack(expected), rtol=1e-5, atol=1e-6, err_msg=f"seed {seed}")
@@ -88,23 +88,46 @@ def test_rollouts_are_hodor_evals(checkpoint):
     env.close()
 
 
+@pytest.fixture(scope="module")
+def skilled(tmp_path_factory, cli):
+    """A state-only microwave policy trained on the fixed layout (600 steps on 10 recorded demonstrations, 32 px
+    frames, offline cache): it opens the microwave from most starts there, and with the furniture moved by up to
+    5 cm (which it cannot see) from some starts and not others."""
+    folder = tmp_path_factory.mktemp("skilled")
+    code, _, err = cli("sim", "record", "--task", TASK, "--episodes", "10", "--seed", "0", "--out", folder / "ds", "--image-size", "32")
+    assert code == 0, err
+    code, _, err = cli("precompute", "--dataset", folder / "ds", "--out", folder / "c.zarr", "--preset", "offline", "--input-size", "32",
+                       "--mask-size", "8")
+    assert code == 0, err
+    code, _, err = cli("train", "--cache", folder / "c.zarr", "--out", folder / "run", "--levels", "none", "--steps", "600",
+                       "--width", "64", "--val-fraction", "0", "--device", "cpu", "--no-progress")
+    assert code == 0, err
+    return folder / "run" / "checkpoints" / "last"
+
+
 @pytest.mark.slow
-def test_lerobot_eval_reports_hodor_evals_outcomes(checkpoint, cli, tmp_path, monkeypatch):
+def test_lerobot_eval_in_batches_reports_hodor_evals_outcomes(skilled, cli, tmp_path, monkeypatch):
+    """lerobot-eval stepping 4 kitchens at once (each with its own action queue) reports, episode by episode,
+    the outcomes hodor eval gives one episode at a time from the same starts (furniture moved by up to 5 cm)."""
     from lerobot.scripts import lerobot_eval
 
     ours = tmp_path / "hodor.json"
-    code, _, err = cli("eval", "--checkpoint", checkpoint, "--task", TASK, "--episodes", "2", "--seed", SEED,
-                       "--max-steps", STEPS, "--out", ours, "--device", "cpu")
+    code, _, err = cli("eval", "--checkpoint", skilled, "--task", TASK, "--episodes", "8", "--seed", "0", "--out", ours, "--device", "cpu",
+                       "--layout", "random", "--layout-range", "0.05")
     assert code == 0, err
     report = json.loads(ours.read_text())
+    outcomes = [e["success"] for e in report["per_episode"]]
+    assert 0 < sum(outcomes) < 8, outcomes  # a lerobot-eval reporting all failures (or all successes) would not pass
     monkeypatch.setattr(sys, "argv", [
-        "lerobot-eval", f"--policy.path={checkpoint}", "--env.type=hodor_kitchen", f"--env.task={TASK}", "--eval.n_episodes=2",
-        "--eval.batch_size=1", f"--seed={SEED}", f"--env.max_steps={STEPS}", "--policy.device=cpu", f"--output_dir={tmp_path / 'lerobot'}",
+        "lerobot-eval", f"--policy.path={skilled}", "--env.type=hodor_kitchen", "--eval.n_episodes=8", "--eval.batch_size=4",
+        "--env.layout=random", "--env.layout_range=0.05", "--seed=0", "--policy.device=cpu", f"--output_dir={tmp_path / 'lerobot'}",
     ])
     lerobot_eval.main()  # lerobot-eval's entry point: it discovers the installed plugins, as on the command line
     info = json.loads((tmp_path / "lerobot" / "eval_info.json").read_text())
     episodes = info["per_task"][0]["metrics"]
-    assert [e["seed"] for e in report["per_episode"]] == [SEED, SEED + 1]
-    assert episodes["successes"] == [e["success"] for e in report["per_episode"]]
+    assert episodes["successes"] == outcomes
     assert info["overall"]["pc_success"] == pytest.approx(100 * report["success_rate"])
-    assert info["overall"]["n_episodes"] == 2
+    assert info["overall"]["n_episodes"] == 8
+
+
+

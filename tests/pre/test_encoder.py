@@ -5,7 +5,7 @@ import pytest
 
 from hodor_pre.backbone import load_backbone
 from hodor_pre.detection import load_detector
-from hodor_pre.encoder import EpisodeStart, SlotTreeEncoder
+from hodor_pre.encoder import EpisodeStart, SlotTreeEncoder, encode_lockstep
 from hodor_pre.parts import PartRules
 from hodor_pre.segmentation import AutoMaskConfig, FrameSegmenter, load_sam
 from hodor_pre.sources import SamTrackSource
@@ -50,6 +50,36 @@ def test_online_equals_batched(slot_features):
         np.testing.assert_allclose(tree.object_feature, ref.object_feature, atol=1e-4)
         np.testing.assert_allclose(tree.part_feature, ref.part_feature, atol=1e-4)
         np.testing.assert_allclose(tree.object_box, ref.object_box, atol=1e-6)
+
+
+def test_episodes_encoded_in_lockstep_keep_their_own_tracks():
+    """Two episodes (objects moving apart in opposite directions) encoded together by forks of one encoder, the
+    second starting two frames after the first, give the trees each gives alone."""
+    episode = EpisodeStart(task="put the red block in the blue bowl", active=np.array([True, True]))
+    left_to_right, right_to_left = _frames(), _frames()[::-1]
+    alone = []
+    for frames in (left_to_right, right_to_left[:4]):
+        enc = _encoder()
+        alone.append([enc.reset(frames[0], episode)] + [enc.step(f) for f in frames[1:]])
+    first = _encoder()
+    encoders = [first, first.fork()]
+    assert encoders[1].backbone is first.backbone and encoders[1].source.tracker is not first.source.tracker
+    together = [[], []]
+    for t in range(len(left_to_right)):
+        if t < 2:  # the second episode has not started yet
+            together[0] += encode_lockstep(encoders[:1], left_to_right[t : t + 1], [{}], [episode if t == 0 else None])
+            continue
+        a, b = encode_lockstep(encoders, np.stack([left_to_right[t], right_to_left[t - 2]]), [{}, {}], [None, episode if t == 2 else None])
+        together[0].append(a)
+        together[1].append(b)
+    for got, expected in zip(together, alone):
+        assert len(got) == len(expected)
+        for tree, ref in zip(got, expected):
+            np.testing.assert_array_equal(tree.object_mask, ref.object_mask)
+            np.testing.assert_array_equal(tree.part_valid, ref.part_valid)
+            np.testing.assert_allclose(tree.object_feature, ref.object_feature, atol=1e-4)
+            np.testing.assert_allclose(tree.scene_feature, ref.scene_feature, atol=1e-4)
+    assert not np.array_equal(together[0][3].object_mask, together[1][1].object_mask)  # the two episodes' tracks differ
 
 
 def test_tree_shapes_and_invalid_entities():

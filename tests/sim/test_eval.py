@@ -58,6 +58,62 @@ def test_expert_eval_json(cli, tmp_path):
     assert all(0 < e["steps"] <= report["max_steps"] for e in report["per_episode"])
 
 
+def _logged_actions(monkeypatch):
+    """{episode seed: [action, ...]} of every KitchenEnv stepped from now on."""
+    from hodor_sim.kitchen import KitchenEnv
+
+    log, reset, step = {}, KitchenEnv.reset, KitchenEnv.step
+
+    def logged_reset(self, seed=None):
+        self._logged = log.setdefault(seed, [])
+        return reset(self, seed)
+
+    def logged_step(self, action):
+        self._logged.append(np.array(action))
+        return step(self, action)
+
+    monkeypatch.setattr(KitchenEnv, "reset", logged_reset)
+    monkeypatch.setattr(KitchenEnv, "step", logged_step)
+    return log
+
+
+def test_episodes_in_lockstep_are_the_episodes_run_one_by_one(monkeypatch):
+    """Three environments stepped together, each starting the next episode when its own ends, give every
+    episode (seed 5 + i) the steps and outcome it gets alone; the report lists them by seed."""
+    from hodor_bench.evaluate import ExpertAgent, evaluate
+    from hodor_sim.kitchen import KitchenConfig
+
+    config = KitchenConfig(task="microwave", render=False, layout="random", layout_range=0.1)
+    alone = evaluate(lambda _env: ExpertAgent(), config, episodes=5, seed=5)
+    together = evaluate(lambda _env: ExpertAgent(), config, episodes=5, seed=5, num_envs=3)
+    assert together.as_dict()["per_episode"] == alone.as_dict()["per_episode"]
+    assert len({e.steps for e in alone.per_episode}) > 1  # episodes of different lengths: the slots go out of step
+    assert together.successes == alone.successes == 5
+
+
+def test_a_policy_acts_in_lockstep_as_alone(offline_recording, tmp_path, cli, monkeypatch):
+    """A camera policy's actions in each episode (its own tracks, its own chunks) do not depend on how many
+    environments it acts in at once."""
+    from hodor_bench.agents import load_policy
+    from hodor_bench.evaluate import evaluate
+
+    _, cache, _ = offline_recording(TASK)
+    run = tmp_path / "run"
+    code, _, err = cli("train", "--cache", cache, "--out", run, "--steps", "3", "--val-fraction", "0", "--no-progress")
+    assert code == 0, err
+    loaded = load_policy(run)
+    assert loaded.policy.config.temporal_ensemble and loaded.encoder is not None
+    runs = []
+    for num_envs in (1, 2):
+        with monkeypatch.context() as patch:
+            runs.append(_logged_actions(patch))
+            evaluate(lambda _env: loaded.agent(), loaded.env_config(), episodes=3, seed=40, max_steps=4, num_envs=num_envs)
+    assert sorted(runs[0]) == sorted(runs[1]) == [40, 41, 42]
+    for seed in runs[0]:
+        np.testing.assert_allclose(np.stack(runs[1][seed]), np.stack(runs[0][seed]), rtol=1e-4, atol=1e-5, err_msg=f"seed {seed}")
+    assert not np.allclose(runs[0][40], runs[0][41])  # the starts differ, and so do the actions
+
+
 def test_eval_needs_one_agent(cli, tmp_path):
     code, _, err = cli("eval", "--task", TASK, "--out", tmp_path / "e.json")
     assert code == HODOR_ERROR_EXIT and len(err.strip().splitlines()) == 1 and "Traceback" not in err, err

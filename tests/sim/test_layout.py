@@ -138,7 +138,7 @@ def test_the_oracle_is_trained_on_the_recorded_offset_and_handed_the_episodes_ow
     assert loaded.policy.config.privileged_dim == 2 and loaded.encoder is None
     seen = []
     act = HodorPolicy.select_action
-    monkeypatch.setattr(HodorPolicy, "select_action", lambda self, trees, state, privileged=None: seen.append(privileged) or act(self, trees, state, privileged))
+    monkeypatch.setattr(HodorPolicy, "select_action", lambda self, trees, state, privileged=None, envs=None: seen.append(privileged[0]) or act(self, trees, state, privileged, envs))
     env_cfg = loaded.env_config(TASK)
     evaluate(lambda _env: loaded.agent(), env_cfg, episodes=2, seed=11, max_steps=2)
     expected = []

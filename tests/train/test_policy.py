@@ -258,6 +258,40 @@ def test_temporal_ensembling_averages_the_overlapping_chunks_with_acts_weights()
     np.testing.assert_allclose(policy.select_action(state=states[3], privileged=offset), chunks[3][0], rtol=1e-6)
 
 
+@pytest.mark.parametrize("chunking", [{"horizon": 4, "temporal_ensemble": True, "temporal_ensemble_coeff": 0.3},
+                                      {"horizon": 4, "n_action_steps": 3}])
+def test_environments_acted_for_together_act_as_each_alone(chunking, random_batch):
+    """B environments in one select_action call get the actions each would get alone, queue and ensemble kept per
+    slot; resetting one slot starts its episode again and leaves the others' going on."""
+    together, alone = make_policy(**chunking), make_policy(**chunking)
+    frames = [random_batch(together.config, B=3) for _ in range(5)]  # 5 steps of 3 environments
+    got, expected = [], []
+    for t, batch in enumerate(frames):
+        if t == 3:
+            together.reset([1])  # environment 1 starts a new episode at step 3
+        trees = {cam: SlotTree(**{k: v.numpy() for k, v in tree.items()}) for cam, tree in batch["trees"].items()}
+        got.append(together.select_action(trees, batch["state"].numpy(), envs=[0, 1, 2]))  # (3, A)
+        step = []
+        for env in range(3):
+            alone.reset()
+            for s in range(3 if env == 1 and t >= 3 else 0, t + 1):  # replays env's episode so far, one environment
+                action = alone.select_action(_frame_trees(frames[s], env), frames[s]["state"][env].numpy())
+            step.append(action)
+        expected.append(np.stack(step))
+    assert got[0].shape == (3, 7)
+    np.testing.assert_allclose(np.stack(got), np.stack(expected), rtol=1e-5, atol=1e-6)
+    # Slots need not be 0..B-1: the rows of a call are the slots it names.
+    together.reset()
+    one = together.select_action(_frame_trees(frames[0], 2), frames[0]["state"][2].numpy())
+    together.reset()
+    trees = {cam: SlotTree(**{k: v[2:].numpy() for k, v in tree.items()}) for cam, tree in frames[0]["trees"].items()}
+    np.testing.assert_allclose(together.select_action(trees, frames[0]["state"][2:].numpy(), envs=[7])[0], one, rtol=1e-5, atol=1e-6)
+    with pytest.raises(HodorError, match="different batch sizes"):
+        together.select_action(trees, frames[0]["state"][1:].numpy(), envs=[7])
+    with pytest.raises(HodorError, match="3 frames for 1 environment slots"):
+        together.select_action({cam: SlotTree.stack([t] * 3) for cam, t in _frame_trees(frames[0]).items()}, frames[0]["state"].numpy(), envs=[7])
+
+
 def test_temporal_ensembling_needs_a_chunk_executed_one_step_at_a_time():
     base = {"cameras": (), "num_objects": 0, "action_dim": 7, "state_dim": 7}
     assert PolicyConfig(**base, horizon=8, temporal_ensemble=True).n_action_steps == 1
