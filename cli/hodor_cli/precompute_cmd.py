@@ -19,9 +19,9 @@ EXECUTOR = ConfigOptions("hodor_pre.config", "ExecutorConfig")
 
 @app.command("precompute")
 def precompute(
-    dataset: str = typer.Option(..., help="LeRobot dataset folder (format v3.0), or a hub repo id with --root."),
-    out: str = typer.Option(..., help="Zarr cache to write (resumed if it exists with the same settings): a local path or an fsspec URL such as s3://bucket/prefix/cache.zarr, with credentials and endpoint from the environment (AWS_ACCESS_KEY_ID, AWS_ENDPOINT_URL, ...)."),
-    root: Optional[Path] = typer.Option(None, help="Local folder of a hub dataset given by repo id."),
+    dataset: str = typer.Option(..., help="LeRobot dataset folder (format v3.0), or a hub repo id."),
+    out: Optional[str] = typer.Option(None, help="Zarr cache to write (resumed if it exists with the same settings): a local path or an fsspec URL such as s3://bucket/prefix/cache.zarr, with credentials and endpoint from the environment (AWS_ACCESS_KEY_ID, AWS_ENDPOINT_URL, ...). Default: DATASET_ROOT/hodor/PRESET.zarr, where lerobot-train --policy.type=hodor finds it."),
+    root: Optional[Path] = typer.Option(None, help="Local folder of a hub dataset given by repo id (default: LeRobot's, HF_LEROBOT_HOME/REPO_ID)."),
     preset: str = PRECOMPUTE("preset", help="paper (the paper's models), tiny-random (random tiny models, plumbing only), offline (simulator datasets)."),
     episodes: Optional[str] = typer.Option(None, help="Episodes to cache, like 0,2,5-7 (default: all)."),
     cameras: Optional[str] = typer.Option(None, help="Comma-separated camera keys (default: every observation.images.*)."),
@@ -78,6 +78,11 @@ def precompute(
             "parts": {"max_parts": max_parts, "inside": part_inside},
         },
     )
+    if out is None:
+        from hodor_pre.lerobot_io import dataset_root
+        from hodor_schemas.storage import dataset_cache
+
+        out = str(dataset_cache(dataset_root(dataset, root), preset))
     summary = run_precompute(
         dataset, out, cfg, root=str(root) if root else None, episodes=parse_episodes(episodes),
         cameras=[c.strip() for c in cameras.split(",")] if cameras else None, overwrite=overwrite, echo=typer.echo,

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import atexit
 import posixpath
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -151,3 +152,28 @@ def locate(cache: str | Path | Location) -> Location:
     if protocol not in LOCAL_PROTOCOLS and not path.split("/", 1)[0]:
         raise HodorError(f"{url} names no bucket: give one, like {protocol}://bucket/cache.zarr")
     return Location(url, fs, path, protocol)
+
+
+HUB_ID = re.compile(r"[A-Za-z0-9][\w.-]*/[\w.-]+")
+"""A Hugging Face hub id, `user/name`, of a model or a dataset: what a path that is no local folder is read as."""
+
+DATASET_CACHES = "hodor"
+"""A dataset's own folder of caches, beside its meta/ and data/: `hodor precompute` writes ROOT/hodor/<preset>.zarr
+unless told another place, and the LeRobot policy trains from the one cache there unless told another."""
+
+
+def dataset_cache(root: Path, preset: str) -> Path:
+    """Where the cache of the dataset at `root` made with `preset` goes by default."""
+    return root / DATASET_CACHES / f"{preset}.zarr"
+
+
+def find_dataset_cache(root: Path) -> Path:
+    """The one cache in the dataset's own folder of caches (ROOT/hodor/*.zarr); none or several is a HodorError."""
+    found = sorted((root / DATASET_CACHES).glob("*.zarr"))
+    if not found:
+        raise HodorError(f"the dataset {root} has no cache in {root / DATASET_CACHES}: make one with `hodor precompute --dataset {root}`, "
+                         "or name a cache made elsewhere (cache)")
+    if len(found) > 1:
+        raise HodorError(f"the dataset {root} has {len(found)} caches ({', '.join(p.name for p in found)}): name the one to train on (cache)")
+    return found[0]
+

@@ -22,6 +22,7 @@ from lerobot.utils.constants import ACTION, OBS_STATE
 from safetensors.torch import save_file
 
 from hodor_schemas import CacheSpec, EncoderRecord, HodorError, spec_from_cache
+from hodor_schemas.storage import find_dataset_cache
 from hodor_train import policy as hodor_policy
 from hodor_train.batch import Batch, batch_to
 from hodor_train.checkpoint import MODEL_NAME, load_weights
@@ -32,8 +33,8 @@ from .cache_frames import CacheFrames, skip_video_decoding
 from .configuration_hodor import HodorConfig
 from .observations import ObservationEncoder
 
-NEEDS_CACHE = ("--policy.cache is required to train: pass --policy.cache=CACHE, the dataset's slot trees made by "
-               "`hodor precompute --dataset DATASET_ROOT --out CACHE`")
+NEEDS_CACHE = ("this policy has no cache to build from: train it on a dataset (its cache, made by `hodor precompute --dataset "
+               "DATASET`, is found beside it) or name the cache (--policy.cache=CACHE)")
 
 
 class HodorPolicy(PreTrainedPolicy):
@@ -48,8 +49,11 @@ class HodorPolicy(PreTrainedPolicy):
         spec = config.stored_spec()
         root = None
         if spec is None or dataset_meta is not None:
-            if not config.cache:
+            if not config.cache and dataset_meta is None:
                 raise HodorError(NEEDS_CACHE)
+            if not config.cache:
+                # The cache `hodor precompute --dataset` wrote beside the dataset by default.
+                config.cache = str(find_dataset_cache(Path(dataset_meta.root)))
             root = open_training_cache(config.cache)
         if spec is None:
             # First build: the inputs, the encoder record, the provenance and the normalisation come from the

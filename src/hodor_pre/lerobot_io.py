@@ -17,6 +17,7 @@ import numpy as np
 
 from hodor_schemas import FrameData, HodorError
 from hodor_schemas.errors import describe
+from hodor_schemas.storage import HUB_ID
 
 from .replay import PRIVILEGED_KEY
 
@@ -91,23 +92,36 @@ def _check_local(root: Path) -> None:
         )
 
 
+def dataset_root(dataset: str, root: str | Path | None) -> Path:
+    """The local folder of `dataset`: the folder itself, or for a hub repo id `root`, by default LeRobot's own
+    place for it (HF_LEROBOT_HOME/<repo_id>, where lerobot's dataset classes fetch it to)."""
+    path = Path(dataset)
+    if path.exists():
+        return path
+    if not HUB_ID.fullmatch(dataset):
+        raise HodorError(f"dataset {dataset!r} does not exist: pass a LeRobot dataset folder, or a hub repo id user/name")
+    if root is not None:
+        return Path(root)
+    from lerobot.utils.constants import HF_LEROBOT_HOME
+
+    return Path(HF_LEROBOT_HOME) / dataset
+
+
 def open_lerobot(dataset: str, root: str | Path | None, episodes: list[int] | None, cameras: list[str] | None) -> LeRobotSource:
     """Open a local dataset folder, or a hub repo id whose files are (or can be fetched) under `root`."""
     quiet_video_logs()
     from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
 
-    path = Path(dataset)
-    if path.exists():
-        if not path.is_dir():
-            raise HodorError(f"{path} is a file, not a LeRobot dataset folder")
-        _check_local(path)
-        root_path, repo_id = path, f"local/{path.resolve().name}"
-    elif root is not None and "/" in dataset:
-        root_path, repo_id = Path(root), dataset
+    root_path = dataset_root(dataset, root)
+    if Path(dataset).exists():
+        if not root_path.is_dir():
+            raise HodorError(f"{root_path} is a file, not a LeRobot dataset folder")
+        _check_local(root_path)
+        repo_id = f"local/{root_path.resolve().name}"
+    else:
+        repo_id = dataset
         if (root_path / "meta" / "info.json").exists():
             _check_local(root_path)
-    else:
-        raise HodorError(f"dataset {dataset!r} does not exist: pass a LeRobot dataset folder, or a hub repo id with --root DIR")
     meta = _lerobot(dataset, lambda: LeRobotDatasetMetadata(repo_id, root=root_path))
 
     available = list(range(meta.total_episodes))

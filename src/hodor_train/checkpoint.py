@@ -33,6 +33,7 @@ from safetensors.torch import load_file, save_file
 from hodor_schemas import HodorError
 from hodor_schemas.errors import describe
 from hodor_schemas.files import read_json, write_json_atomic
+from hodor_schemas.storage import HUB_ID
 
 MODEL_NAME = "model.safetensors"
 CONFIG_NAME = "config.json"
@@ -43,14 +44,34 @@ DAMAGED = "the checkpoint is damaged; pass another one of the run (checkpoints/s
 
 
 def resolve_checkpoint(path: str | Path) -> Path:
-    """A checkpoint folder, given either itself or a run folder (meaning the run's last checkpoint)."""
+    """A checkpoint folder, given either itself, a run folder (meaning the run's last checkpoint) or, where no
+    such folder exists, a Hugging Face hub model id (`user/repo`, as lerobot's --policy.path takes it), resolved
+    through huggingface_hub's cache (downloaded unless HF_HUB_OFFLINE=1)."""
     path = Path(path)
     for candidate in (path, path / "checkpoints" / "last"):
         if (candidate / MODEL_NAME).is_file() and (candidate / CONFIG_NAME).is_file():
             return candidate
+    if not path.exists() and HUB_ID.fullmatch(str(path)):
+        return _from_hub(str(path))
     if not path.exists():
-        raise HodorError(f"checkpoint {path} does not exist: pass a run folder (hodor train --out) or one of its checkpoints/*")
+        raise HodorError(f"checkpoint {path} does not exist: pass a run folder (hodor train --out), one of its checkpoints/*, "
+                         "or a hub model id user/repo")
     raise HodorError(f"{path} holds no {MODEL_NAME} + {CONFIG_NAME}, nor checkpoints/last/: pass a run folder or a checkpoint folder")
+
+
+def _from_hub(repo_id: str) -> Path:
+    """The local snapshot of hub model `repo_id`'s policy files (LeRobot's and a hodor checkpoint's are the same)."""
+    from huggingface_hub import snapshot_download  # the hub client only where a hub id is given
+    from huggingface_hub.errors import HfHubHTTPError, LocalEntryNotFoundError, RepositoryNotFoundError
+
+    try:
+        folder = Path(snapshot_download(repo_id, allow_patterns=["*.json", "*.safetensors"]))
+    except (LocalEntryNotFoundError, RepositoryNotFoundError, HfHubHTTPError, OSError) as exc:
+        raise HodorError(f"checkpoint {repo_id} is no local folder and cannot be had from the hub ({describe(exc, 100)}): "
+                         "pass a local run or checkpoint folder, or a hub model id you can reach") from None
+    if not ((folder / MODEL_NAME).is_file() and (folder / CONFIG_NAME).is_file()):
+        raise HodorError(f"hub model {repo_id} holds no {MODEL_NAME} + {CONFIG_NAME}: pass a model pushed by lerobot-train or hodor train")
+    return folder
 
 
 def read_tensors(path: Path) -> dict[str, torch.Tensor]:

@@ -10,8 +10,25 @@ torch.set_num_threads(1)
 
 
 def test_training_without_a_cache(toy, plugin_policy):
-    with pytest.raises(HodorError, match="--policy.cache is required"):
+    with pytest.raises(HodorError, match="has no cache in .*hodor: make one with `hodor precompute --dataset"):
         plugin_policy(toy.dataset, None)
+
+
+def test_the_cache_beside_the_dataset_is_found(toy, plugin_policy, cli, tmp_path):
+    """`hodor precompute --dataset ROOT` without --out writes ROOT/hodor/<preset>.zarr, where the policy finds it
+    when no cache is named; a second cache there makes it ask which."""
+    import shutil
+
+    root = tmp_path / "ds"
+    shutil.copytree(toy.dataset, root)
+    code, out, err = cli("precompute", "--dataset", root, "--preset", "tiny-random", "--objects", "red block,blue bowl", "--input-size", "56")
+    assert code == 0, err
+    assert (root / "hodor" / "tiny-random.zarr").is_dir() and str(root / "hodor" / "tiny-random.zarr") in out
+    policy = plugin_policy(root, None)
+    assert policy.config.cache == str(root / "hodor" / "tiny-random.zarr")
+    shutil.copytree(root / "hodor" / "tiny-random.zarr", root / "hodor" / "other.zarr")
+    with pytest.raises(HodorError, match=r"has 2 caches \(other.zarr, tiny-random.zarr\): name the one"):
+        plugin_policy(root, None)
 
 
 def test_a_cache_that_does_not_exist(toy, plugin_policy, tmp_path):
@@ -53,4 +70,4 @@ def test_lerobot_train_prints_one_line(toy, lerobot_train, tmp_path):
     result = lerobot_train(*args)
     assert result.returncode == 1
     assert "Traceback" not in result.stderr
-    assert result.stderr.strip().splitlines()[-1].startswith("error: --policy.cache is required to train")
+    assert result.stderr.strip().splitlines()[-1].startswith(f"error: the dataset {toy.dataset} has no cache in")

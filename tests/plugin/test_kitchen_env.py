@@ -131,3 +131,40 @@ def test_lerobot_eval_in_batches_reports_hodor_evals_outcomes(skilled, cli, tmp_
 
 
 
+
+def _hub_cache(checkpoint, root, repo_id):
+    """`root` laid out as huggingface_hub's cache holding `checkpoint`'s files as hub model `repo_id`."""
+    import shutil
+
+    revision = "0" * 40
+    repo = root / f"models--{repo_id.replace('/', '--')}"
+    (repo / "refs").mkdir(parents=True)
+    (repo / "refs" / "main").write_text(revision)
+    shutil.copytree(checkpoint, repo / "snapshots" / revision)
+
+
+@pytest.mark.slow
+def test_lerobot_eval_and_hodor_eval_take_a_hub_model_id(checkpoint, tmp_path):
+    """--policy.path=user/repo (no such local folder) is resolved through huggingface_hub's cache, offline here, by
+    lerobot-eval with the kitchen env (which reads the recording from it) and by hodor eval alike."""
+    import os
+    import subprocess
+
+    _hub_cache(checkpoint, tmp_path / "hub", "alice/kitchen-policy")
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "HF_HUB_CACHE": str(tmp_path / "hub"), "OMP_NUM_THREADS": "1"}
+    bin_dir = os.path.dirname(sys.executable)
+    result = subprocess.run([f"{bin_dir}/lerobot-eval", "--policy.path=alice/kitchen-policy", "--env.type=hodor_kitchen",
+                             "--eval.n_episodes=1", "--eval.batch_size=1", f"--seed={SEED}", f"--env.max_steps={STEPS}",
+                             "--policy.device=cpu", f"--output_dir={tmp_path / 'lerobot'}"], cwd=tmp_path, env=env,
+                            capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert json.loads((tmp_path / "lerobot" / "eval_info.json").read_text())["overall"]["n_episodes"] == 1
+    result = subprocess.run([f"{bin_dir}/hodor", "eval", "--checkpoint", "alice/kitchen-policy", "--task", TASK, "--episodes", "1", "--seed", str(SEED),
+                             "--max-steps", str(STEPS), "--out", str(tmp_path / "e.json"), "--device", "cpu"], cwd=tmp_path, env=env,
+                            capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert json.loads((tmp_path / "e.json").read_text())["per_episode"][0]["steps"] == STEPS
+    # A hub id the cache does not hold is one line naming it.
+    result = subprocess.run([f"{bin_dir}/hodor", "eval", "--checkpoint", "alice/other", "--task", TASK, "--out", str(tmp_path / "f.json")],
+                            cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    assert result.returncode != 0 and len(result.stderr.strip().splitlines()) == 1 and "alice/other" in result.stderr, result.stderr

@@ -190,6 +190,20 @@ def test_missing_path(cli, tmp_path):
     assert not (tmp_path / "c.zarr").exists()
 
 
+def test_a_repo_id_is_read_from_lerobots_home_and_cached_beside_it(tmp_path, small_dataset):
+    """`--dataset user/name` without --root is the dataset at HF_LEROBOT_HOME/user/name, as lerobot reads it, and
+    without --out its cache goes to the dataset's own folder, ROOT/hodor/<preset>.zarr."""
+    home = tmp_path / "lerobot-home"
+    shutil.copytree(small_dataset, home / "alice" / "blocks")
+    env = {**os.environ, "HF_LEROBOT_HOME": str(home), "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1"}
+    result = subprocess.run([HODOR, "precompute", "--dataset", "alice/blocks", *ARGS], env=env, cwd=tmp_path,
+                            capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr[-2000:]
+    cache = open_cache(home / "alice" / "blocks" / "hodor" / "tiny-random.zarr")
+    assert cache["frames/action"].shape[0] == 6 + 4 + 5
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["lerobot-home"]  # nothing written where it ran
+
+
 def test_not_a_dataset(cli, tmp_path):
     (tmp_path / "folder").mkdir()
     code, _, err = cli("precompute", "--dataset", tmp_path / "folder", "--out", tmp_path / "c.zarr", *ARGS)
