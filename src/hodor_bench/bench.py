@@ -80,9 +80,10 @@ class Profile:
     out of its slot (`hodor diagnose invariance`), `pooled` is the paper's."""
     crop_size: int | None = None
     """Side of the square the backbone sees each masked crop at (`PrecomputeConfig.crop_size`; None: input_size)."""
-    eval_envs: int = 8
+    eval_envs: int = 4
     """Environments each evaluation steps in lockstep (`hodor eval --num-envs`): one batched encoder and policy
-    call per step for all of them."""
+    call per step for all of them. 4 was the fastest of 1, 4 and 8 on 2 CPU cores (README, the kitchen in
+    lerobot-eval); more pay off where the backbone's batch is cheap (a GPU)."""
 
     @property
     def cache_objects(self) -> str | None:
