@@ -14,6 +14,7 @@ from .layout import (
     camera_array_shapes,
     create_cache,
     episode_rows,
+    is_cache,
     open_cache,
     spec_from_cache,
     to_jsonable,
@@ -26,7 +27,7 @@ from .tree import SlotTree, read_tree, write_tree
 __all__ = [
     "SCHEMA_VERSION", "SLOT_ARRAYS", "CacheError", "HodorError", "InterruptedCacheError", "CacheSpec", "CameraSpec", "EncoderRecord",
     "FrameData", "Location", "SlotArray", "SlotTree",
-    "array_path", "atomic_path", "camera_array_shapes", "create_cache", "episode_rows", "field_path", "locate", "open_cache", "pack_cache",
+    "array_path", "atomic_path", "camera_array_shapes", "create_cache", "episode_rows", "field_path", "is_cache", "locate", "open_cache", "pack_cache",
     "read_tree", "replace_dir", "resolve_device", "spec_from_cache", "to_jsonable", "write_json_atomic", "write_text_atomic",
     "write_tree",
 ]

@@ -223,6 +223,8 @@ def create_cache(path: str | Path | Location, spec: CacheSpec, frames: FrameData
                 f"counts {T} frames: the dataset is inconsistent; re-record or re-convert it"
             )
     root = zarr.open_group(locate(path).store(), mode="w", zarr_format=3)
+    # The attributes first, so that even a cache whose creation was interrupted says it is one (`is_cache`).
+    root.attrs.update({**attrs, **spec.layout_attrs()})
 
     def put(name: str, data: np.ndarray, chunks: tuple[int, ...] | None = None) -> None:
         arr = root.create_array(name, shape=data.shape, dtype=data.dtype, chunks=chunks or _frame_chunk(data.shape))
@@ -253,9 +255,20 @@ def create_cache(path: str | Path | Location, spec: CacheSpec, frames: FrameData
                 chunks=_per_frame_chunk(shape), fill_value=a.fill_value,
             )
 
-    root.attrs.update({**attrs, **spec.layout_attrs()})
     root.attrs["layout_complete"] = True
     return root
+
+
+def is_cache(path: str | Path | Location) -> bool:
+    """Whether `path` holds a hodor cache of any schema version, finished or not, or nothing at all (an empty
+    folder): what `hodor precompute --overwrite` may replace. Anything else is someone's files."""
+    location = locate(path)
+    if not location.exists() or (location.fs.isdir(location.path) and not location.fs.ls(location.path)):
+        return True
+    try:
+        return "schema_version" in zarr.open_group(location.store(read_only=True), mode="r").attrs
+    except Exception:  # zarr raises several types for what is not a group
+        return False
 
 
 def open_cache(path: str | Path | Location, mode: str = "r", require_complete: bool = True) -> zarr.Group:

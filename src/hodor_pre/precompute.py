@@ -19,7 +19,7 @@ import zarr
 
 from hodor_schemas import (
     CacheError, CacheSpec, CameraSpec, EncoderRecord, HodorError, InterruptedCacheError, Location, create_cache, field_path,
-    locate, open_cache, pack_cache,
+    is_cache, locate, open_cache, pack_cache,
 )
 
 from . import lerobot_io
@@ -102,8 +102,10 @@ def _simulator_record(src: lerobot_io.LeRobotSource, required: bool) -> dict | N
 
 def _resumable(out: Location, fingerprint: str, overwrite: bool) -> bool:
     """Whether `out` holds this very cache, unfinished or finished, to resume. Refuses (untouched) a cache made
-    otherwise and anything that is not a cache, unless --overwrite; touches nothing either way. Asking whether
+    otherwise, unless --overwrite, and anything that is not a cache even with it; touches nothing either way. Asking whether
     `out` exists also checks that its store can be reached (bucket, credentials), before any model loads."""
+    if out.exists() and overwrite and not is_cache(out):
+        raise HodorError(f"{out} holds files that are not a hodor cache: --overwrite replaces caches only, so choose another --out")
     if not out.exists() or overwrite:
         return False
     try:

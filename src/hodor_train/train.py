@@ -246,8 +246,8 @@ def _truncate_metrics(out: Path, step: int) -> None:
 
 
 def _check_resume(out: Path, cfg: TrainConfig, meta: dict[str, Any]) -> dict[str, Any]:
-    """The run config of the run in `out`, which --resume continues: refused for another cache or a run that
-    already reached cfg.steps."""
+    """The run config of the run in `out`, which --resume continues: refused for another cache, a run that
+    already reached cfg.steps, or fewer steps than the run was planned for."""
     saved = json.loads((out / CONFIG_NAME).read_text())
     # As specs, not as JSON: a run saved before a CacheSpec field existed holds its default.
     if CacheSpec.from_dict(saved["cache"]["spec"]) != CacheSpec.from_dict(meta["cache"]["spec"]) or saved["encoder"]["config"] != meta["encoder"]["config"]:
@@ -255,6 +255,10 @@ def _check_resume(out: Path, cfg: TrainConfig, meta: dict[str, Any]) -> dict[str
     done = json.loads((out / "checkpoints" / "last" / CONFIG_NAME).read_text())["step"]
     if done >= cfg.steps:
         raise HodorError(f"run {out} already reached step {done}: pass a larger --steps to extend it")
+    planned = saved["train"]["steps"]
+    if cfg.steps < planned:
+        # The learning rate follows a schedule over the planned steps: a smaller total would silently cut it short.
+        raise HodorError(f"run {out} was planned for {planned} steps: resume it with --steps {planned}, or a larger --steps to extend it")
     return saved
 
 
@@ -272,9 +276,22 @@ def train(cfg: TrainConfig, policy_cfg: PolicyConfig, *, resume: bool = False, o
     ranks = ranks_from_env()
     check_batch_size(cfg.batch_size, ranks)
     device = device_for(cfg.device, ranks)
-    with process_group(ranks, device):
+    with process_group(ranks, device), _removed_if_left_empty(Path(cfg.out)):
         return _train(cfg, policy_cfg, ranks, device, resume=resume, overwrite=overwrite, progress=progress and ranks.is_main,
                       command=command, log=log if ranks.is_main else lambda message: None)
+
+
+@contextlib.contextmanager
+def _removed_if_left_empty(out: Path) -> Iterator[None]:
+    """A run folder this call creates and that an error leaves empty (bad --episodes, a cache that cannot be
+    read) is removed again: a failed start leaves nothing behind. A folder that existed is never touched."""
+    existed = out.exists()
+    try:
+        yield
+    except BaseException:
+        if not existed and out.is_dir() and not any(out.iterdir()):
+            out.rmdir()
+        raise
 
 
 def _train(cfg: TrainConfig, policy_cfg: PolicyConfig, ranks: Ranks, device: torch.device, *, resume: bool, overwrite: bool,
@@ -316,7 +333,9 @@ def _train(cfg: TrainConfig, policy_cfg: PolicyConfig, ranks: Ranks, device: tor
         step, loop = load_training_state(last / TRAINING_STATE, optimizer)
         # The saved loss sum is the global one: rank 0 carries it on, the others start from nothing.
         loss_sum, loss_count = loop["loss_sum"] if ranks.is_main else 0.0, loop["loss_count"]
-        log(f"resuming {out} at step {step} of {cfg.steps}")
+        planned = saved["train"]["steps"]
+        log(f"resuming {out} at step {step} of {cfg.steps}"
+            + (f" (extended from {planned}: the learning-rate schedule now runs to step {cfg.steps})" if cfg.steps != planned else ""))
     writer = None
     if ranks.is_main:
         if resume:

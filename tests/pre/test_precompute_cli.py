@@ -252,6 +252,24 @@ def test_existing_cache_with_other_settings_is_left_byte_identical(cli, tmp_path
     assert before == after
 
 
+def test_overwrite_replaces_a_cache_and_never_a_folder_of_other_files(cli, tmp_path, clean_cache, small_dataset):
+    """--overwrite replaces a cache made with other settings; a folder of the user's own files is refused with it
+    as without it, and left as it was."""
+    mine = tmp_path / "mine"
+    (mine / "sub").mkdir(parents=True)
+    (mine / "thesis.txt").write_text("chapter 1")
+    (mine / "sub" / "data.csv").write_text("a,b\n1,2\n")
+    for flags in ([], ["--overwrite"]):
+        code, _, err = cli("precompute", "--dataset", small_dataset, "--out", mine, *ARGS, *flags)
+        _one_line_error(code, err, "not a", "--out")
+    assert (mine / "thesis.txt").read_text() == "chapter 1" and (mine / "sub" / "data.csv").read_text() == "a,b\n1,2\n"
+    other = tmp_path / "other.zarr"
+    shutil.copytree(clean_cache, other)
+    code, _, err = cli("precompute", "--dataset", small_dataset, "--out", other, "--preset", "tiny-random", "--objects", "cup", "--overwrite")
+    assert code == 0, err
+    assert open_cache(other).attrs["entities"] == ["cup"]
+
+
 def test_entity_not_found_is_a_warning_not_a_crash(cli, tmp_path, small_dataset):
     code, out, err = cli(
         "precompute", "--dataset", small_dataset, "--out", tmp_path / "c.zarr", "--preset", "tiny-random",

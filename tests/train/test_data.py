@@ -9,6 +9,7 @@ from hodor_schemas import CacheError
 from hodor_schemas.synthetic import make_synthetic_cache
 from hodor_train.data import BatchOrder, CacheData, action_targets, open_training_cache, split_episodes
 from hodor_train.normalize import Normalizer
+from hodor_train.train import train
 
 
 def test_split_is_by_episode_and_seeded():
@@ -114,3 +115,11 @@ def test_unknown_episode_in_subset(small_cache, configs, tmp_path):
     train_cfg, policy_cfg = configs(small_cache, tmp_path / "r", episodes=(1, 99))
     with pytest.raises(CacheError, match="99"):
         CacheData(open_training_cache(small_cache), policy_cfg, train_cfg)
+    # Training on it stops before its first step and leaves no run folder behind; a folder that was there stays.
+    with pytest.raises(CacheError, match="99"):
+        train(train_cfg, policy_cfg, progress=False, log=lambda message: None)
+    assert not (tmp_path / "r").exists()
+    (tmp_path / "r").mkdir()
+    with pytest.raises(CacheError, match="99"):
+        train(train_cfg, policy_cfg, progress=False, log=lambda message: None)
+    assert (tmp_path / "r").is_dir()

@@ -4,6 +4,7 @@ import json
 import os
 import shutil
 import signal
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -75,6 +76,9 @@ def test_same_seed_same_weights_and_resume_matches_an_uninterrupted_run(small_ca
         with pytest.raises(KeyboardInterrupt):
             train(cfg, policy_cfg, **quiet)
     assert metrics(tmp_path / "split")[-1]["step"] == 10 and json.loads((tmp_path / "split" / "checkpoints" / "last" / "config.json").read_text())["step"] == 13
+    # Fewer steps than planned would cut the learning-rate schedule short: refused, the run untouched.
+    with pytest.raises(HodorError, match="planned for 20 steps: resume it with --steps 20"):
+        train(replace(cfg, steps=16), policy_cfg, resume=True, **quiet)
     train(cfg, policy_cfg, resume=True, **quiet)
     assert_same_weights(weights(full), weights(tmp_path / "split"))  # the moving averages
     assert_same_weights(raw_weights(full), raw_weights(tmp_path / "split"))
