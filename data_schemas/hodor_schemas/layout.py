@@ -301,6 +301,9 @@ def open_cache(path: str | Path | Location, mode: str = "r", require_complete: b
                 f"{path} is incomplete ({int(done.sum())} of {done.size} episodes done): "
                 "re-run the same hodor precompute command to finish it"
             )
+        if root.attrs.get("packed") is False:  # precompute's caches say so until packed; others (synthetic) never
+            raise CacheError(f"{path} is still being written (its episodes are encoded, their packing is not finished): "
+                             "wait for hodor precompute to end, or re-run the same command to finish it")
     return root
 
 

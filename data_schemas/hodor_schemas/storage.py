@@ -13,11 +13,13 @@ S3-compatible store other than AWS), which s3fs passes on; gcsfs reads GOOGLE_AP
 from __future__ import annotations
 
 import atexit
+import contextlib
+import fcntl
 import posixpath
 import re
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
 
 import fsspec
 from fsspec.core import split_protocol
@@ -176,4 +178,25 @@ def find_dataset_cache(root: Path) -> Path:
     if len(found) > 1:
         raise HodorError(f"the dataset {root} has {len(found)} caches ({', '.join(p.name for p in found)}): name the one to train on (cache)")
     return found[0]
+
+
+@contextlib.contextmanager
+def writer_lock(location: Location) -> Iterator[None]:
+    """Hold the one writer's lock of a local cache (an exclusive flock on the hidden file .<name>.lock beside it,
+    which stays there; the kernel drops the lock when the process ends, however it ends); a second writer stops
+    with a one-line HodorError. An object store has no such lock: two writers of one prefix are not kept apart."""
+    if not location.is_local:
+        yield
+        return
+    path = Path(location.path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path.parent / f".{path.name}.lock", "a+") as handle:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise HodorError(f"another hodor precompute is writing {path}: wait for it to end, or choose another --out") from None
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
 

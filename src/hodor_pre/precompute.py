@@ -21,6 +21,7 @@ from hodor_schemas import (
     CacheError, CacheSpec, CameraSpec, EncoderRecord, HodorError, InterruptedCacheError, Location, create_cache, field_path,
     is_cache, locate, open_cache, pack_cache,
 )
+from hodor_schemas.storage import writer_lock
 
 from . import lerobot_io
 from .boxes import BoxAnnotations
@@ -141,43 +142,45 @@ def run_precompute(
         "config": cfg.identity(), "dataset": src.describe(), "episodes": src.episodes, "cameras": src.cameras, "entities": plan.entities,
     }
     fingerprint = fingerprint_of(identity)
-    resume = _resumable(out, fingerprint, overwrite)
-    # Models load before anything is written, so a model that cannot load leaves the output as it was.
-    pipeline = Pipeline(cfg, plan, replay)
-    if resume:
-        root_group = zarr.open_group(out.store(), mode="r+")
-    else:
-        out.remove()
-        spec = CacheSpec(
-            episodes=tuple(src.episodes), lengths=tuple(lengths), entities=tuple(plan.entities), max_parts=cfg.parts.max_parts,
-            cameras=tuple(_camera_spec(pipeline.backbone, cam, _frame_size(src, cam), cfg.store_dense) for cam in src.cameras),
-            action_dim=frames.action.shape[1], state_dim=frames.state.shape[1],
-            privileged_dim=frames.privileged.shape[1], mask_size=tuple(cfg.mask_size),
-        )
-        # The simulator record tells evaluation how to render exactly the frames and masks training saw.
-        record = EncoderRecord(
-            **spec.layout_attrs(), config=cfg.to_dict(), models=pipeline.models, objects_mode=plan.mode, preset=cfg.preset,
-            for_results=cfg.for_results, dataset=src.describe(), simulator=sim_record, task_entities=plan.per_task,
-        )
-        attrs = {
-            **record.to_dict(), "fingerprint": fingerprint,
-            "episode_tasks": [lerobot_io.episode_task(src, ep) for ep in src.episodes],
-            "episode_active": {str(ep): plan.active[ep].tolist() for ep in src.episodes},
-            "created_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-        }
-        if not cfg.for_results:
-            attrs["not_for_results"] = "made with randomly initialised models (tiny-random): plumbing only, not a result"
-        root_group = create_cache(out, spec, frames, attrs)
+    with writer_lock(out):  # one writer per cache: a second precompute on it stops before it reads or removes anything
+        resume = _resumable(out, fingerprint, overwrite)
+        # Models load before anything is written, so a model that cannot load leaves the output as it was.
+        pipeline = Pipeline(cfg, plan, replay)
+        if resume:
+            root_group = zarr.open_group(out.store(), mode="r+")
+        else:
+            out.remove()
+            spec = CacheSpec(
+                episodes=tuple(src.episodes), lengths=tuple(lengths), entities=tuple(plan.entities), max_parts=cfg.parts.max_parts,
+                cameras=tuple(_camera_spec(pipeline.backbone, cam, _frame_size(src, cam), cfg.store_dense) for cam in src.cameras),
+                action_dim=frames.action.shape[1], state_dim=frames.state.shape[1],
+                privileged_dim=frames.privileged.shape[1], mask_size=tuple(cfg.mask_size),
+            )
+            # The simulator record tells evaluation how to render exactly the frames and masks training saw.
+            record = EncoderRecord(
+                **spec.layout_attrs(), config=cfg.to_dict(), models=pipeline.models, objects_mode=plan.mode, preset=cfg.preset,
+                for_results=cfg.for_results, dataset=src.describe(), simulator=sim_record, task_entities=plan.per_task,
+            )
+            attrs = {
+                **record.to_dict(), "fingerprint": fingerprint,
+                "episode_tasks": [lerobot_io.episode_task(src, ep) for ep in src.episodes],
+                "episode_active": {str(ep): plan.active[ep].tolist() for ep in src.episodes},
+                "created_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                "packed": False,  # until pack_cache ends: readers refuse the cache before (layout.open_cache)
+            }
+            if not cfg.for_results:
+                attrs["not_for_results"] = "made with randomly initialised models (tiny-random): plumbing only, not a result"
+            root_group = create_cache(out, spec, frames, attrs)
 
-    # The dataset by repo id and folder and the cache by its absolute place, which open in any working directory (a
-    # local folder and a hub dataset alike).
-    job = EncodeJob(src.repo_id, str(src.root.resolve()), out.absolute, src.episodes, src.cameras, cfg, plan, boxes, sim_record)
-    summary = _encode_all(EpisodeEncoder(job, src, root_group, pipeline, replay), executor or ExecutorConfig(), echo)
-    with pipeline.timer("pack"):
-        pack_cache(out)  # every episode is done: rechunk for fast reading
-    summary.seconds = time.perf_counter() - start_time
-    summary.stages = dict(pipeline.timer.seconds)
-    return summary
+        # The dataset by repo id and folder and the cache by its absolute place, which open in any working directory (a
+        # local folder and a hub dataset alike).
+        job = EncodeJob(src.repo_id, str(src.root.resolve()), out.absolute, src.episodes, src.cameras, cfg, plan, boxes, sim_record)
+        summary = _encode_all(EpisodeEncoder(job, src, root_group, pipeline, replay), executor or ExecutorConfig(), echo)
+        with pipeline.timer("pack"):
+            pack_cache(out)  # every episode is done: rechunk for fast reading
+        summary.seconds = time.perf_counter() - start_time
+        summary.stages = dict(pipeline.timer.seconds)
+        return summary
 
 
 def _encode_all(encoder: EpisodeEncoder, executor: ExecutorConfig, echo) -> Summary:

@@ -270,6 +270,33 @@ def test_overwrite_replaces_a_cache_and_never_a_folder_of_other_files(cli, tmp_p
     assert open_cache(other).attrs["entities"] == ["cup"]
 
 
+def test_a_second_writer_of_a_cache_stops_before_touching_it(cli, tmp_path, clean_cache, small_dataset):
+    from hodor_schemas import locate
+    from hodor_schemas.storage import writer_lock
+
+    copy = tmp_path / "c.zarr"
+    shutil.copytree(clean_cache, copy)
+    before = {p: p.read_bytes() for p in copy.rglob("*") if p.is_file()}
+    with writer_lock(locate(copy)):  # a precompute writing it
+        code, _, err = cli("precompute", "--dataset", small_dataset, "--out", copy, *ARGS, "--overwrite")
+    _one_line_error(code, err, "another hodor precompute is writing", "--out")
+    assert {p: p.read_bytes() for p in copy.rglob("*") if p.is_file()} == before
+
+
+def test_a_cache_not_yet_packed_is_refused_to_readers_and_finished_by_a_rerun(cli, tmp_path, clean_cache, small_dataset):
+    """Every episode encoded but packing not finished (a precompute still at work, or killed while packing):
+    training refuses to read it; the same command again finishes it."""
+    copy = tmp_path / "c.zarr"
+    shutil.copytree(clean_cache, copy)
+    zarr.open_group(str(copy), mode="r+").attrs["packed"] = False
+    code, _, err = cli("train", "--cache", copy, "--out", tmp_path / "run", "--steps", "1", "--device", "cpu", "--no-progress")
+    _one_line_error(code, err, "still being written", "re-run the same command")
+    assert not (tmp_path / "run").exists()
+    code, out, err = cli("precompute", "--dataset", small_dataset, "--out", copy, *ARGS)
+    assert code == 0 and "3 already done" in out, err
+    assert open_cache(copy).attrs["packed"] is True
+
+
 def test_entity_not_found_is_a_warning_not_a_crash(cli, tmp_path, small_dataset):
     code, out, err = cli(
         "precompute", "--dataset", small_dataset, "--out", tmp_path / "c.zarr", "--preset", "tiny-random",
