@@ -57,7 +57,8 @@ class HodorSchedulerConfig(LRSchedulerConfig):
 class HodorConfig(PreTrainedConfig):
     cache: dict[str, Any] | str | None = None
     """The slot-tree cache of the training dataset, made by `hodor precompute`, a local path or an fsspec URL (as
-    `hodor train --cache`): training reads its trees and statistics; a trained policy acts without it. (A
+    `hodor train --cache`); default: the one cache in the dataset's own folder of caches, DATASET_ROOT/hodor/,
+    where precompute writes by default. Training reads its trees and statistics; a trained policy acts without it. (A
     `hodor train` checkpoint records {"path", "spec"} here: read as the path and `cache_spec`. The dict comes
     first in the type: draccus takes the first type a value decodes to, and any value decodes to a str.)"""
     levels: str = "scene,objects,parts"
