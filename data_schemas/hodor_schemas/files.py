@@ -68,6 +68,15 @@ def replace_dir(tmp: str | Path, dest: str | Path) -> None:
         shutil.rmtree(old)
 
 
+def settle_dir(dest: str | Path) -> None:
+    """Undo what a kill between `replace_dir`'s two renames leaves: `dest` gone and `dest.old`, the complete
+    folder it was replacing, still there; that folder goes back in place (the new one was never in place)."""
+    dest = Path(dest)
+    old = dest.with_name(dest.name + ".old")
+    if not dest.exists() and old.is_dir():
+        old.rename(dest)
+
+
 def read_json(path: str | Path, fix: str) -> Any:
     """The JSON value in `path`; a file that is missing or not JSON (damaged, truncated, hand-edited) is a
     one-line HodorError that ends in `fix`."""

@@ -21,7 +21,7 @@ import torch
 import zarr
 
 from hodor_schemas import CacheSpec, EncoderRecord, HodorError, locate, spec_from_cache, to_jsonable
-from hodor_schemas.files import replace_dir, write_json_atomic
+from hodor_schemas.files import replace_dir, settle_dir, write_json_atomic
 
 from .batch import batch_to
 from .checkpoint import (CONFIG_NAME, MODEL_NAME, TRAINING_STATE, load_training_state, load_weights, save_training_state,
@@ -118,6 +118,7 @@ def _prepare_run_folder(out: Path, resume: bool, overwrite: bool) -> None:
         raise HodorError("--resume and --overwrite exclude each other: --resume continues the run, --overwrite deletes it")
     exists = out.exists() and any(out.iterdir())
     if resume:
+        settle_dir(out / "checkpoints" / "last")  # a save killed between its renames
         if not (out / "checkpoints" / "last" / MODEL_NAME).is_file():
             raise HodorError(f"{out} has no checkpoints/last/ to resume from: start the run again with --overwrite")
         return

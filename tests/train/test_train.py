@@ -174,6 +174,21 @@ def test_resume_extends_a_finished_run_and_refuses_a_finished_one(small_cache, t
     assert json.loads((tmp_path / "run" / "config.json").read_text())["resumed"][0]["from_step"] == 20
 
 
+def test_a_save_killed_between_its_renames_still_resumes(small_cache, tmp_path, configs):
+    """A kill after checkpoints/last went to last.old and before .last.tmp took its place leaves no `last`:
+    --resume puts last.old back and continues from it, to the weights of a resume after a clean save."""
+    for run in ("clean", "killed"):
+        cfg, policy_cfg = configs(small_cache, tmp_path / run)
+        train(cfg, policy_cfg, **quiet)  # 20 steps
+        folder = tmp_path / run / "checkpoints"
+        if run == "killed":
+            shutil.copytree(folder / "last", folder / ".last.tmp")
+            (folder / "last").rename(folder / "last.old")
+        train(replace(cfg, steps=25), policy_cfg, resume=True, **quiet)
+    assert not (folder / "last.old").exists() and not (folder / ".last.tmp").exists()
+    assert_same_weights(weights(tmp_path / "clean"), weights(tmp_path / "killed"))
+
+
 def test_a_run_saved_before_the_privileged_state_resumes(small_cache, tmp_path, configs):
     cfg, policy_cfg = configs(small_cache, tmp_path / "run", steps=4)
     train(cfg, policy_cfg, **quiet)
