@@ -2,7 +2,7 @@
 
 Training (`forward`) reads the slot trees of the batch's frames from the cache by dataset index, as `hodor
 train` reads them, and the training dataset decodes no video; acting (`select_action`) encodes the raw camera
-frames online with the cache's encoder and hands the trees to the model. The model normalises actions and
+frames online with the cache's encoder, built when the policy is loaded, and hands the trees to the model. The model normalises actions and
 state itself with the cache's statistics, so the processors add none (see processor_hodor).
 
 Its files are a `hodor train` checkpoint's: model.safetensors holds the model's tensors as hodor_train names them
@@ -74,7 +74,9 @@ class HodorPolicy(PreTrainedPolicy):
             # Training: the trees come from the cache, looked up by the frames of LeRobot's batches.
             self.frames = CacheFrames(root, spec, self.model.config, config.train_config(), dataset_meta)
             skip_video_decoding(dataset_meta)
-        self.observations: ObservationEncoder | None = None  # built on the first select_action
+        # Acting (lerobot-eval, lerobot-rollout): the encoder's models load with the policy, not on the first
+        # control tick, which would stall by their load time. A policy built to train builds it if it is asked to act.
+        self.observations = self._observation_encoder() if dataset_meta is None and self.model.config.cameras else None
         config.input_features = self._input_features(spec)
         config.output_features = {ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(spec.action_dim,))}
 
@@ -126,12 +128,17 @@ class HodorPolicy(PreTrainedPolicy):
         A policy that reads no camera (the state-only baseline) gets no encoder and no trees."""
         c = self.model.config
         if self.observations is None and c.cameras:
-            record = EncoderRecord.from_dict(self.config.encoder)
-            self.observations = ObservationEncoder(record, tuple(cam.key for cam in c.cameras), str(self.device),
-                                                   c.object_slots_read(len(record.entities)))
+            self.observations = self._observation_encoder()
         trees = self.observations.encode(batch) if c.cameras else None  # fields (B, ...)
         state = batch[OBS_STATE].cpu().numpy() if c.state_dim else None  # (B, S)
         return trees, state
+
+    def _observation_encoder(self) -> ObservationEncoder:
+        """The cache's encoder, rebuilt from the checkpoint's record, for the cameras the model reads."""
+        c = self.model.config
+        record = EncoderRecord.from_dict(self.config.encoder)
+        return ObservationEncoder(record, tuple(cam.key for cam in c.cameras), str(self.config.device or "cpu"),
+                                  c.object_slots_read(len(record.entities)))
 
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict[str, Any], **kwargs: Any) -> torch.Tensor:

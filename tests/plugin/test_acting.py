@@ -32,6 +32,8 @@ def dataset(toy):
 def test_select_action_on_a_raw_dataset_item(trained, toy):
     policy, pre, post = load(trained)
     assert isinstance(policy.model, hodor_policy.HodorPolicy)
+    # The encoder's models are loaded with the policy: the first control tick does not wait for them.
+    assert set(policy.observations.encoders) == {"observation.images.top", "observation.images.wrist"}
     item = dataset(toy)[0]
     assert item["observation.images.top"].shape == (3, 40, 40) and item["observation.images.wrist"].shape == (3, 32, 32)
     policy.reset()
