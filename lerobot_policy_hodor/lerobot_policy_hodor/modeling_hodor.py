@@ -2,8 +2,9 @@
 
 Training (`forward`) reads the slot trees of the batch's frames from the cache by dataset index, as `hodor
 train` reads them, and the training dataset decodes no video; acting (`select_action`) encodes the raw camera
-frames online with the cache's encoder, built when the policy is loaded, and hands the trees to the model. The model normalises actions and
-state itself with the cache's statistics, so the processors add none (see processor_hodor).
+frames online with the cache's encoder, built when the policy is loaded, and hands the trees to the model. The
+model normalises actions and state itself with the cache's statistics, so the processors add none (see
+processor_hodor).
 
 Its files are a `hodor train` checkpoint's: model.safetensors holds the model's tensors as hodor_train names them
 (no `model.` prefix), and config.json the keys of a hodor one beside LeRobot's (configuration_hodor), so that
