@@ -334,7 +334,7 @@ def _train(cfg: TrainConfig, policy_cfg: PolicyConfig, ranks: Ranks, device: tor
         step, loop = load_training_state(last / TRAINING_STATE, optimizer)
         # The saved loss sum is the global one: rank 0 carries it on, the others start from nothing.
         loss_sum, loss_count = loop["loss_sum"] if ranks.is_main else 0.0, loop["loss_count"]
-        planned = saved["train"]["steps"]
+        planned = saved["train"]["steps"] if saved else cfg.steps  # the run config is read by rank 0, which alone logs
         log(f"resuming {out} at step {step} of {cfg.steps}"
             + (f" (extended from {planned}: the learning-rate schedule now runs to step {cfg.steps})" if cfg.steps != planned else ""))
     writer = None
