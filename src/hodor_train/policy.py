@@ -330,9 +330,10 @@ class HodorPolicy(nn.Module):
             state = None if state is None else np.asarray(state)[None]
             privileged = None if privileged is None else np.asarray(privileged)[None]
         batch = self.batch_from_trees(trees, state, privileged)
-        slots = list(range(batch_rows(batch))) if envs is None else list(envs)
-        if len(slots) != batch_rows(batch):
-            raise HodorError(f"select_action got {batch_rows(batch)} frames for {len(slots)} environment slots: pass one slot per frame")
+        rows = batch_rows(batch)
+        slots = list(range(rows)) if envs is None else list(envs)
+        if len(slots) != rows:
+            raise HodorError(f"select_action got {rows} frames for {len(slots)} environment slots: pass one slot per frame")
         if self.config.temporal_ensemble:
             chunks = self.predict_action_chunk(batch).cpu().numpy()  # (B, H, A)
             actions = np.stack([self._ensembled(self._chunks.setdefault(s, deque()), chunk) for s, chunk in zip(slots, chunks)])
