@@ -20,6 +20,7 @@ from hodor_schemas.errors import describe
 from hodor_schemas.storage import HUB_ID
 
 from .replay import PRIVILEGED_KEY
+from .scheduling import run_without_realtime
 
 CONVERTER = "python -m lerobot.scripts.convert_dataset_v21_to_v30"
 
@@ -61,20 +62,9 @@ def quiet_video_logs() -> None:
 
 
 def save_episode(dataset) -> None:
-    """`dataset.save_episode()`, leaving this thread's CPU scheduling as it was.
-
-    lerobot encodes video with SVT-AV1, which, run as root, switches the calling thread to the real-time
-    policy `SCHED_FIFO` at priority 99 and leaves it there ("Svt[warn]: Failed to set thread priority" is the
-    only sign). Everything the process does afterwards, and every process it starts, would then run real-time:
-    two such processes at full load on a 2-core machine leave the rest of the system about 5 % of the CPU, and
-    `nice` cannot help. Every recording path saves its episodes through this function.
-    """
-    policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
-    try:
-        dataset.save_episode()
-    finally:
-        if (os.sched_getscheduler(0), os.sched_getparam(0)) != (policy, param):
-            os.sched_setscheduler(0, policy, param)
+    """`dataset.save_episode()`, its video encode never real-time (hodor_pre.scheduling: run as root, lerobot's
+    AV1 encoder would make the encoding threads SCHED_FIFO). Every recording path saves its episodes here."""
+    run_without_realtime(dataset.save_episode)
 
 
 def _check_local(root: Path) -> None:
