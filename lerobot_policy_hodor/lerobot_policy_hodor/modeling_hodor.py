@@ -28,7 +28,7 @@ from hodor_train import policy as hodor_policy
 from hodor_train.batch import Batch, batch_to
 from hodor_train.checkpoint import MODEL_NAME, load_weights
 from hodor_train.data import open_training_cache
-from hodor_train.train import param_groups, policy_for_cache, provenance
+from hodor_train.train import param_groups, policy_for_cache, provenance, set_cache_stats
 
 from .cache_frames import CacheFrames, skip_video_decoding
 from .configuration_hodor import HodorConfig
@@ -47,7 +47,7 @@ class HodorPolicy(PreTrainedPolicy):
         trains from `config.cache`. Without it (a saved policy loaded to act) no cache is opened. dataset_stats
         are not used: the model normalises with the cache's statistics."""
         super().__init__(config)
-        spec = config.stored_spec()
+        spec = config.stored_spec()  # None before the policy was first built
         root = None
         if spec is None or dataset_meta is not None:
             if not config.cache and dataset_meta is None:
@@ -56,19 +56,23 @@ class HodorPolicy(PreTrainedPolicy):
                 # The cache `hodor precompute --dataset` wrote beside the dataset by default.
                 config.cache = str(find_dataset_cache(Path(dataset_meta.root)))
             root = open_training_cache(config.cache)
-        if spec is None:
-            # First build: the inputs, the encoder record, the provenance and the normalisation come from the
-            # cache, recorded as `hodor train` records them.
-            spec = spec_from_cache(root)
+        if root is not None:
+            # Built to train (a first build, a resumed run, or a checkpoint fine-tuned on another dataset's cache):
+            # the inputs, the encoder record, the provenance and the normalisation are the training cache's,
+            # recorded as `hodor train` records them. A checkpoint's weights are loaded next (from_pretrained,
+            # `_load_as_safetensor`, which then puts this cache's statistics back).
+            cache_spec = spec_from_cache(root)
+            if spec is not None:
+                _check_same_inputs(config, spec, cache_spec)
             meta = provenance(root, config.cache)
             config.cache_spec, config.encoder = meta["cache"]["spec"], meta["encoder"]
             config.for_results, config.not_a_result = meta["for_results"], meta["not_a_result"]
+            spec = cache_spec
             self.model = policy_for_cache(config.policy_config(spec), root)
         else:
-            # A saved policy: the weights and normalisation buffers are loaded next (from_pretrained).
+            # A saved policy loaded to act: the weights and normalisation buffers are loaded next (from_pretrained).
             self.model = hodor_policy.HodorPolicy(config.policy_config(spec))
-            if root is not None and config.policy_config(spec_from_cache(root)) != self.model.config:
-                raise HodorError(f"cache {config.cache} does not give the inputs this policy was trained on: pass the cache it was trained on")
+        self._root = root
         config.policy = self.model.config.to_dict()  # what `hodor eval` rebuilds the model from
         self.frames = None
         if dataset_meta is not None:
@@ -105,6 +109,8 @@ class HodorPolicy(PreTrainedPolicy):
         # Always strict: weights that do not fit the config (settings the checkpoint was not trained with) are a
         # one-line HodorError instead of a logged list of missing keys and a half-initialised model.
         load_weights(model.model, Path(model_file))
+        if model._root is not None:
+            set_cache_stats(model.model, model._root)  # training normalises with its own cache's statistics
         return model
 
     def get_optim_params(self) -> list[dict[str, Any]]:
@@ -156,3 +162,16 @@ class HodorPolicy(PreTrainedPolicy):
         trees, state = self._observation(batch)
         actions = self.model.select_action(trees, state)  # (B, A) numpy, from the environments' action queues
         return torch.from_numpy(actions).to(self.device)  # (B, A)
+
+
+def _check_same_inputs(config: HodorConfig, spec: CacheSpec, cache_spec: CacheSpec) -> None:
+    """A one-line HodorError unless the training cache gives the model the inputs of the checkpoint's cache (the
+    same cameras, feature widths, slots, state and action widths), which its weights need; the statistics and
+    the frames may differ (fine-tuning on another dataset)."""
+    have, want = config.policy_config(cache_spec).to_dict(), config.policy_config(spec).to_dict()
+    differ = [name for name in want if have.get(name) != want[name]]
+    if differ:
+        raise HodorError(
+            f"cache {config.cache} gives the policy other inputs than the cache it was trained on ({', '.join(differ)} differ): "
+            "fine-tune on a cache precomputed with the checkpoint's preset, cameras and objects (its config.json's `encoder`)"
+        )

@@ -36,6 +36,12 @@ class ObservationEncoder:
     def encode(self, batch: dict) -> dict[str, SlotTree]:
         """{camera: tree} of B environments' observations, the trees' fields with a leading B: `batch[camera]`
         (B, 3, H, W) float in [0, 1], `batch["task"]` their texts. Each environment keeps its own tracks."""
+        missing = [cam for cam in self.encoders if cam not in batch]
+        if missing:
+            have = sorted(k for k in batch if k.startswith("observation.images.")) or ["none"]
+            raise HodorError(f"the observation has no {', '.join(missing)} (its cameras: {', '.join(have)}), which this policy "
+                             "reads: give the cameras the policy was trained on, renamed to its keys where they differ "
+                             "(lerobot-eval's --rename_map)")
         trees = {}
         for cam, encoder in self.encoders.items():
             frames = to_frames(batch[cam], cam)  # (B, H, W, 3)

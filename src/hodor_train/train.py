@@ -69,16 +69,23 @@ def make_optimizer(policy: HodorPolicy, cfg: TrainConfig) -> torch.optim.AdamW:
 def policy_for_cache(policy_cfg: PolicyConfig, root: zarr.Group, episodes: tuple[int, ...] = ()) -> HodorPolicy:
     """A new policy whose normalisers hold the statistics of the cache's `episodes` (all when empty)."""
     policy = HodorPolicy(policy_cfg)
-    stats = normalization_stats(root, episodes)
-    policy.action_norm.set_stats(stats["action"], policy_cfg.normalization)
-    if policy.state_norm is not None:
-        policy.state_norm.set_stats(stats["state"], policy_cfg.normalization)
-    if policy.privileged_norm is not None:
-        policy.privileged_norm.set_stats(stats["privileged"], policy_cfg.normalization)
-    if policy_cfg.box_normalization:
-        for (camera, level), values in box_stats(root, policy_cfg, episodes).items():
-            policy.box_norm[box_norm_key(camera, level)].set_stats(values, "mean_std")
+    set_cache_stats(policy, root, episodes)
     return policy
+
+
+def set_cache_stats(policy: HodorPolicy, root: zarr.Group, episodes: tuple[int, ...] = ()) -> None:
+    """Set the policy's normalisers to the statistics of the cache's `episodes` (all when empty), leaving every
+    weight as it is: a policy fine-tuned on another dataset normalises with that dataset's statistics."""
+    cfg = policy.config
+    stats = normalization_stats(root, episodes)
+    policy.action_norm.set_stats(stats["action"], cfg.normalization)
+    if policy.state_norm is not None:
+        policy.state_norm.set_stats(stats["state"], cfg.normalization)
+    if policy.privileged_norm is not None:
+        policy.privileged_norm.set_stats(stats["privileged"], cfg.normalization)
+    if cfg.box_normalization:
+        for (camera, level), values in box_stats(root, cfg, episodes).items():
+            policy.box_norm[box_norm_key(camera, level)].set_stats(values, "mean_std")
 
 
 def seed_everything(seed: int) -> None:

@@ -24,6 +24,8 @@ class Toy:
     """Its tiny-random slot-tree cache."""
     repo_id: str = "hodor/toy"
     """The repo id write_toy_dataset gives its datasets."""
+    precompute: tuple[str, ...] = tuple(PRECOMPUTE)
+    """`hodor precompute`'s settings of its cache, for caches of other datasets made the same way."""
 
     def train_args(self, out: Path, *extra: str) -> list[str]:
         """lerobot-train's arguments for a 20-step tiny run into `out`."""
@@ -40,7 +42,7 @@ def toy(tmp_path_factory, cli) -> Toy:
 
     folder = tmp_path_factory.mktemp("plugin")
     dataset = write_toy_dataset(folder / "ds", ToyDatasetConfig(episode_lengths=(4, 3), image_size=40, image_camera_size=32))
-    code, _, err = cli("precompute", "--dataset", dataset, "--out", folder / "cache.zarr", *PRECOMPUTE)
+    code, _, err = cli("precompute", "--dataset", dataset, "--out", folder / "cache.zarr", *Toy.precompute)
     assert code == 0, err
     return Toy(dataset, folder / "cache.zarr")
 

@@ -64,6 +64,30 @@ def test_settings_the_checkpoint_cannot_rebuild(toy, plugin_policy, tmp_path):
             get_policy_class("hodor").from_pretrained(tmp_path / "policy", config=config)
 
 
+def test_fine_tuning_on_a_cache_of_other_inputs(toy, plugin_policy, cli, tmp_path):
+    from lerobot.configs import PreTrainedConfig
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+    from lerobot.policies.factory import make_policy
+
+    plugin_policy(toy.dataset, toy.cache).save_pretrained(tmp_path / "policy")
+    settings = list(toy.precompute)
+    settings[settings.index("--objects") + 1] = "red block"  # one entity instead of two
+    code, _, err = cli("precompute", "--dataset", toy.dataset, "--out", tmp_path / "one.zarr", *settings)
+    assert code == 0, err
+    config = PreTrainedConfig.from_pretrained(tmp_path / "policy", cli_overrides=[f"--cache={tmp_path / 'one.zarr'}"])
+    config.pretrained_path = tmp_path / "policy"
+    with pytest.raises(HodorError, match=r"gives the policy other inputs than the cache it was trained on \(num_objects differ\): fine-tune on"):
+        make_policy(config, ds_meta=LeRobotDatasetMetadata(toy.repo_id, root=toy.dataset))
+
+
+def test_an_observation_without_a_camera_the_policy_reads(toy, plugin_policy):
+    policy = plugin_policy(toy.dataset, toy.cache).eval()
+    batch = {"observation.images.wrist": torch.rand(1, 3, 32, 32), "observation.state": torch.zeros(1, 7), "task": ["t"]}
+    with pytest.raises(HodorError, match=r"the observation has no observation.images.top \(its cameras: observation.images.wrist\), "
+                                         "which this policy reads: .*--rename_map"):
+        policy.select_action(batch)
+
+
 @pytest.mark.slow
 def test_lerobot_train_prints_one_line(toy, lerobot_train, tmp_path):
     args = [a for a in toy.train_args(tmp_path / "run") if not a.startswith("--policy.cache")]

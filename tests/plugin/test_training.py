@@ -3,6 +3,7 @@ rates of the plugin are those of `hodor train` on the same cache."""
 
 import json
 import shutil
+from contextlib import chdir
 
 import numpy as np
 import pytest
@@ -46,6 +47,35 @@ def test_normalisation_is_the_caches(toy, plugin_policy):
     stats = normalization_stats(open_training_cache(toy.cache), ())
     np.testing.assert_allclose(policy.model.action_norm.shift.numpy(), stats["action"]["mean"], rtol=1e-6)
     np.testing.assert_allclose(policy.model.state_norm.scale.numpy(), stats["state"]["std"], rtol=1e-6)
+
+
+def test_a_checkpoint_fine_tunes_on_another_datasets_cache(toy, plugin_policy, cli, tmp_path):
+    """`lerobot-train --policy.path=P --policy.cache=NEW` on another dataset: the checkpoint's weights, the new
+    cache's inputs record, statistics and frames; the cache is recorded as it was given."""
+    from lerobot.configs import PreTrainedConfig
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+    from lerobot.policies.factory import make_policy
+
+    from hodor_pre.toy_dataset import ToyDatasetConfig, write_toy_dataset
+
+    first = plugin_policy(toy.dataset, toy.cache)
+    first.save_pretrained(tmp_path / "policy")
+    other = write_toy_dataset(tmp_path / "other", ToyDatasetConfig(episode_lengths=(5, 6, 3), image_size=40, image_camera_size=32, seed=7))
+    code, _, err = cli("precompute", "--dataset", other, "--out", tmp_path / "other.zarr", *toy.precompute)
+    assert code == 0, err
+    config = PreTrainedConfig.from_pretrained(tmp_path / "policy", cli_overrides=["--cache=other.zarr"])
+    config.pretrained_path = tmp_path / "policy"  # as lerobot-train sets it from --policy.path
+    with chdir(tmp_path):  # the cache given relative to where lerobot-train runs
+        tuned = make_policy(config, ds_meta=LeRobotDatasetMetadata(toy.repo_id, root=other))
+    fresh = plugin_policy(other, tmp_path / "other.zarr")
+    stats = normalization_stats(open_training_cache(tmp_path / "other.zarr"), ())
+    np.testing.assert_allclose(tuned.model.action_norm.shift.numpy(), stats["action"]["mean"], rtol=1e-6)
+    assert not np.allclose(stats["action"]["mean"], normalization_stats(open_training_cache(toy.cache), ())["action"]["mean"])
+    for name, value in first.model.state_dict().items():
+        expected = fresh.model.state_dict()[name] if "_norm" in name else value
+        torch.testing.assert_close(tuned.model.state_dict()[name], expected, msg=name)
+    assert tuned.config.cache == "other.zarr" and tuned.config.cache_spec == fresh.config.cache_spec != first.config.cache_spec
+    assert len(tuned.frames.rows) == 14  # the new dataset's frames
 
 
 def test_inputs_are_the_cameras_and_state_the_model_reads(toy, plugin_policy):
