@@ -36,11 +36,19 @@ def inspect_tree(
 def inspect_cache(
     cache: str = typer.Argument(..., help="Slot-tree cache made by `hodor precompute` (a local path or an fsspec URL such as s3://bucket/cache.zarr)."),
     as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON (lost spans as episode, start, stop with stop exclusive)."),
+    verify: bool = typer.Option(False, "--verify", help="Read and decode every chunk of the cache, not only check that each is there."),
 ) -> None:
     """Summarise a cache: episodes, frames, cameras, entities, how often each object is valid, parts per object, lost spans, and what made it."""
     import json
 
     from hodor_pre.viewers.cache_summary import format_summary, summarize
+    from hodor_schemas import HodorError, open_cache
+    from hodor_schemas.integrity import cache_damage
 
+    root = open_cache(cache, require_complete=False)
+    damage = cache_damage(root, read=verify)
+    if damage:
+        raise HodorError(f"{cache} is damaged: {'; '.join(d.describe(root) for d in damage)}: re-run the same hodor precompute "
+                         "command to re-encode what it lost")
     summary = summarize(cache)
     typer.echo(json.dumps(summary, indent=2) if as_json else format_summary(summary))

@@ -43,6 +43,7 @@ import numpy as np
 import zarr
 
 from .errors import CacheError, HodorError, InterruptedCacheError
+from .integrity import WRITE_EVERY_CHUNK, chunk_damage, every_chunk
 from .slots import SLOT_ARRAYS, SlotArray, array_path
 from .storage import Location, locate
 
@@ -224,10 +225,12 @@ def create_cache(path: str | Path | Location, spec: CacheSpec, frames: FrameData
             )
     root = zarr.open_group(locate(path).store(), mode="w", zarr_format=3)
     # The attributes first, so that even a cache whose creation was interrupted says it is one (`is_cache`).
-    root.attrs.update({**attrs, **spec.layout_attrs()})
+    # every_chunk: each chunk is stored, fill-valued or not, so that a missing one is damage (integrity.py).
+    root.attrs.update({**attrs, **spec.layout_attrs(), "every_chunk": True})
 
     def put(name: str, data: np.ndarray, chunks: tuple[int, ...] | None = None) -> None:
-        arr = root.create_array(name, shape=data.shape, dtype=data.dtype, chunks=chunks or _frame_chunk(data.shape))
+        arr = root.create_array(name, shape=data.shape, dtype=data.dtype, chunks=chunks or _frame_chunk(data.shape),
+                                config=WRITE_EVERY_CHUNK)
         arr[...] = data
 
     starts = np.concatenate([[0], np.cumsum(spec.lengths)[:-1]]).astype(np.int64)
@@ -235,7 +238,7 @@ def create_cache(path: str | Path | Location, spec: CacheSpec, frames: FrameData
     put("episodes/start", starts)
     put("episodes/length", np.asarray(spec.lengths, np.int64))
     # One chunk per episode so marking one episode done never rewrites another's mark.
-    root.create_array("episodes/done", shape=(len(spec.episodes),), dtype=np.bool_, chunks=(1,), fill_value=False)
+    put("episodes/done", np.zeros(len(spec.episodes), np.bool_), chunks=(1,))
 
     put("frames/episode_index", frames.episode_index.astype(np.int64))
     put("frames/frame_index", frames.frame_index.astype(np.int64))
@@ -304,6 +307,10 @@ def open_cache(path: str | Path | Location, mode: str = "r", require_complete: b
         if root.attrs.get("packed") is False:  # precompute's caches say so until packed; others (synthetic) never
             raise CacheError(f"{path} is still being written (its episodes are encoded, their packing is not finished): "
                              "wait for hodor precompute to end, or re-run the same command to finish it")
+        damage = chunk_damage(root) if root.attrs.get("every_chunk") else []
+        if damage:
+            raise CacheError(f"{path} is damaged: {damage[0].describe(root)}: re-run the same hodor precompute command to re-encode "
+                             "what it lost")
     return root
 
 

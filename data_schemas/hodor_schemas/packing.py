@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 import zarr
 
+from .integrity import WRITE_EVERY_CHUNK
 from .slots import SLOT_ARRAYS, camera_group
 from .storage import Location, locate
 
@@ -71,7 +72,7 @@ def _pack_array(array: Location) -> None:
     chunks = (min(source.shape[0], frames_per_chunk(frame_bytes)), *source.chunks[1:])
     target = zarr.create_array(
         copy.store(), shape=source.shape, dtype=source.dtype, chunks=chunks, fill_value=source.fill_value,
-        compressors=source.compressors, zarr_format=3,
+        compressors=source.compressors, zarr_format=3, config=WRITE_EVERY_CHUNK,
     )
     step = max(chunks[0], COPY_FRAMES // chunks[0] * chunks[0])
     for start in range(0, source.shape[0], step):

@@ -11,6 +11,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 import zarr
 
+from .integrity import every_chunk
 from .slots import SLOT_ARRAYS, camera_group
 
 
@@ -54,7 +55,7 @@ def write_tree(root: zarr.Group, camera: str, rows: slice, tree: SlotTree) -> No
             continue
         if a.optional and a.level not in group:
             continue
-        group[a.path][rows] = np.asarray(value).astype(a.dtype, copy=False)
+        every_chunk(group[a.path])[rows] = np.asarray(value).astype(a.dtype, copy=False)
 
 
 def read_tree(root: zarr.Group, camera: str, rows: slice = slice(None), masks: bool = False) -> SlotTree:

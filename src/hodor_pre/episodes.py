@@ -16,7 +16,8 @@ import numpy as np
 import torch
 import zarr
 
-from hodor_schemas import episode_rows, locate, write_tree
+from hodor_schemas import CacheError, episode_rows, locate, write_tree
+from hodor_schemas.integrity import chunk_damage
 
 from . import lerobot_io
 from .boxes import BoxAnnotations
@@ -102,5 +103,9 @@ class EpisodeEncoder:
                 warnings.append(f"{name!r} not found on the first frame of episode {ep} ({cam}): its slots are invalid")
             with pipeline.timer("write"):
                 write_tree(self.root_group, cam, rows, tree)
+        damage = chunk_damage(self.root_group, [pos])
+        if damage:  # written, yet not in the store: the store dropped it
+            raise CacheError(f"{self.job.out}: after episode {ep} was written, {damage[0].describe(self.root_group)}: check the "
+                             "storage and re-run the same hodor precompute command")
         self.root_group["episodes/done"][pos] = True  # the completion mark goes last
         return EpisodeResult(pos, rows.stop - rows.start, warnings)

@@ -18,9 +18,10 @@ import numpy as np
 import zarr
 
 from hodor_schemas import (
-    CacheError, CacheSpec, CameraSpec, EncoderRecord, HodorError, InterruptedCacheError, Location, create_cache, field_path,
+    CacheError, CacheSpec, CameraSpec, EncoderRecord, FrameData, HodorError, InterruptedCacheError, Location, create_cache, field_path,
     is_cache, locate, open_cache, pack_cache,
 )
+from hodor_schemas.integrity import PER_FRAME, cache_damage, drop_chunks, every_chunk
 from hodor_schemas.storage import writer_lock
 
 from . import lerobot_io
@@ -148,6 +149,11 @@ def run_precompute(
         pipeline = Pipeline(cfg, plan, replay)
         if resume:
             root_group = zarr.open_group(out.store(), mode="r+")
+            packed = bool(root_group.attrs.get("packed"))
+            if _mark_damaged(root_group, frames, out, echo) and packed and executor is not None and executor.executor != "local":
+                # Packed chunks hold rows of several episodes: workers re-encoding them side by side would race on them.
+                echo("repairing in this process: the cache's packed chunks are shared by episodes")
+                executor = None
         else:
             out.remove()
             spec = CacheSpec(
@@ -181,6 +187,28 @@ def run_precompute(
         summary.seconds = time.perf_counter() - start_time
         summary.stages = dict(pipeline.timer.seconds)
         return summary
+
+
+def _mark_damaged(root_group: zarr.Group, frames: FrameData, out: Location, echo) -> bool:
+    """Find the damage of the cache to resume (a finished one: every chunk listed and read; an unfinished one: the
+    chunks of its done episodes listed), rewrite the frame arrays it touches from the dataset and mark the episodes
+    whose slots it touches not done, so that they are encoded again. Whether anything was damaged."""
+    damage = cache_damage(root_group, read=bool(root_group.attrs.get("packed")))
+    for d in damage:
+        if not d.array.startswith(PER_FRAME):
+            raise HodorError(f"{out} is damaged beyond its episodes ({d.describe(root_group)}): rebuild it with --overwrite")
+        echo(f"repairing: {d.describe(root_group)}")
+        drop_chunks(root_group, d)
+        if d.array.startswith("frames/"):  # from the dataset, as the cache was created
+            name = d.array.removeprefix("frames/")
+            array = root_group[d.array]
+            every_chunk(array)[...] = np.asarray(getattr(frames, name)).astype(array.dtype).reshape(array.shape)
+        else:
+            for pos in d.episodes:
+                root_group["episodes/done"][pos] = False
+    if damage:
+        root_group.attrs["packed"] = False  # readers refuse the cache until the repaired one is packed again
+    return bool(damage)
 
 
 def _encode_all(encoder: EpisodeEncoder, executor: ExecutorConfig, echo) -> Summary:

@@ -101,7 +101,8 @@ def test_rerun_skips_finished_and_keeps_arrays(clean_cache, tmp_path, small_data
     copy = tmp_path / "again.zarr"
     shutil.copytree(clean_cache, copy)
     code, out, _ = cli("precompute", "--dataset", small_dataset, "--out", copy, *ARGS)
-    assert code == 0 and "3 already done" in out
+    assert code == 0 and "3 already done" in out and "repairing" not in out
+    _assert_same_cache(clean_cache, copy)
 
 
 @pytest.mark.slow
@@ -295,6 +296,32 @@ def test_a_cache_not_yet_packed_is_refused_to_readers_and_finished_by_a_rerun(cl
     code, out, err = cli("precompute", "--dataset", small_dataset, "--out", copy, *ARGS)
     assert code == 0 and "3 already done" in out, err
     assert open_cache(copy).attrs["packed"] is True
+
+
+@pytest.mark.parametrize("damage", ["deleted", "truncated"])
+def test_a_damaged_chunk_is_refused_by_name_and_repaired_by_a_rerun(cli, tmp_path, clean_cache, small_dataset, damage):
+    """A chunk file of object features lost (zarr would read it as zeros) or cut short: training refuses the cache
+    naming the array (a lost one; a cut one on reading it), `inspect-cache --verify` names either, and the same
+    precompute command re-encodes the episodes whose rows the chunk held, to the clean cache."""
+    copy = tmp_path / "c.zarr"
+    shutil.copytree(clean_cache, copy)
+    array = f"cameras/{TOP}/objects/feature"
+    chunk = sorted((copy / array / "c").rglob("*"), key=lambda p: (p.is_dir(), str(p)))[0]
+    if damage == "deleted":
+        chunk.unlink()
+        code, _, err = cli("train", "--cache", copy, "--out", tmp_path / "run", "--steps", "1", "--device", "cpu", "--no-progress")
+        _one_line_error(code, err, f"is damaged: {array} has missing chunks (episode 0", "re-run the same hodor precompute command")
+        assert not (tmp_path / "run").exists()
+    else:
+        chunk.write_bytes(chunk.read_bytes()[: chunk.stat().st_size // 2])
+    code, _, err = cli("inspect-cache", copy, "--verify")
+    _one_line_error(code, err, array, "missing chunks" if damage == "deleted" else "an unreadable chunk")
+    code, out, err = cli("precompute", "--dataset", small_dataset, "--out", copy, *ARGS)
+    assert code == 0, err
+    assert f"repairing: {array} has" in out
+    _assert_same_cache(clean_cache, copy)
+    code, _, err = cli("inspect-cache", copy, "--verify")
+    assert code == 0, err
 
 
 def test_entity_not_found_is_a_warning_not_a_crash(cli, tmp_path, small_dataset):
