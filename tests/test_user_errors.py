@@ -99,3 +99,29 @@ def test_an_interrupted_cache_has_its_own_type(tmp_path):
     with pytest.raises(CacheError) as err:
         open_cache(cache)
     assert not isinstance(err.value, InterruptedCacheError)
+
+
+@pytest.mark.parametrize(
+    "raised, code, line",
+    [
+        (RuntimeError("boom"), 1, "error: RuntimeError: boom (run with --debug for the traceback)"),
+        (KeyboardInterrupt(), 130, "interrupted: run the same command again to resume where it stopped"),
+        (OSError(28, "No space left on device"), 1,
+         "error: no space left on the disk of {out}: free some there (df -h), then run the same command again to resume"),
+    ],
+)
+def test_the_exit_paths_print_one_line_and_the_traceback_only_with_debug(cli, tmp_path, monkeypatch, raised, code, line):
+    """An unexpected error, Ctrl-C and a full disk (whose write error names no file: the line names --out) end the
+    command with one line and their own exit status; --debug adds the traceback (click keeps Ctrl-C's to itself)."""
+    cache = make_synthetic_cache(tmp_path / "c.zarr", lengths=(3, 2))
+
+    def fail(*args, **kwargs):
+        raise raised
+
+    monkeypatch.setattr("hodor_train.train.train", fail)
+    args = ("train", "--cache", cache, "--out", tmp_path / "run", "--steps", "1", "--device", "cpu", "--no-progress")
+    result_code, _, err = cli(*args)
+    assert (result_code, err.strip().splitlines()) == (code, [line.format(out=tmp_path / "run")])
+    result_code, _, err = cli("--debug", *args)
+    assert result_code == code and err.strip().splitlines()[-1] == line.format(out=tmp_path / "run")
+    assert ("Traceback (most recent call last)" in err) == (not isinstance(raised, KeyboardInterrupt))
