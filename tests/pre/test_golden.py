@@ -1,0 +1,73 @@
+"""The encoder's output pinned: `hodor precompute` on a stored dataset gives, array by array, the stored cache.
+
+Any change that moves a feature, a box, a mask or a slot's validity fails here, whatever it was meant to do. When
+a change moves them on purpose, regenerate the golden arrays and say why in the commit:
+
+    .venv/bin/python tests/pre/test_golden.py
+
+Input: `tests/data/legacy_v1/dataset` (a stored two-episode toy LeRobot dataset: 4 + 3 frames, 40 px, so its
+video decodes the same whatever recorder this code has). Output: `tests/data/golden/<name>.npz`, every array of
+the cache, packed.
+"""
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zarr
+
+DATA = Path(__file__).parent.parent / "data"
+DATASET = DATA / "legacy_v1" / "dataset"
+GOLDEN = DATA / "golden"
+COMMANDS = {
+    "tiny-random": ["--preset", "tiny-random", "--cameras", "observation.images.top", "--mask-size", "8", "--seed", "0"],
+}
+"""The precompute settings of each golden cache."""
+FEATURE_TOLERANCE = 4e-3
+"""Absolute, on float16 features of magnitude up to about 2.5 (a float16 step there is 0.002): another CPU's
+kernels may round the last bit differently; a change of the encoder moves them further (a 5 % change of the pooled
+features fails)."""
+
+
+def cache_arrays(path: Path) -> dict[str, np.ndarray]:
+    root = zarr.open_group(str(path), mode="r")
+    return {name: a[...] for name, a in root.members(max_depth=None) if isinstance(a, zarr.Array)}
+
+
+def precompute(name: str, out: Path) -> Path:
+    from hodor_cli.app import main
+
+    argv = sys.argv
+    sys.argv = ["hodor", "precompute", "--dataset", str(DATASET), "--out", str(out), *COMMANDS[name]]
+    try:
+        main()
+    except SystemExit as exc:
+        assert not exc.code, f"precompute exited {exc.code}"
+    finally:
+        sys.argv = argv
+    return out
+
+
+@pytest.mark.parametrize("name", sorted(COMMANDS))
+def test_precompute_gives_the_golden_cache(name, tmp_path):
+    made = cache_arrays(precompute(name, tmp_path / "cache.zarr"))
+    with np.load(GOLDEN / f"{name}.npz") as stored:
+        golden = dict(stored)
+    assert made.keys() == golden.keys()
+    for key, want in golden.items():
+        if np.issubdtype(want.dtype, np.floating):
+            np.testing.assert_allclose(made[key].astype(np.float32), want.astype(np.float32), atol=FEATURE_TOLERANCE, rtol=0,
+                                       err_msg=key)
+        else:
+            np.testing.assert_array_equal(made[key], want, err_msg=key)
+
+
+if __name__ == "__main__":
+    import tempfile
+
+    GOLDEN.mkdir(exist_ok=True)
+    for name in COMMANDS:
+        with tempfile.TemporaryDirectory() as folder:
+            np.savez_compressed(GOLDEN / f"{name}.npz", **cache_arrays(precompute(name, Path(folder) / "cache.zarr")))
+        print(f"wrote {GOLDEN / name}.npz")
