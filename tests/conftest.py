@@ -100,3 +100,28 @@ def s3_bucket(moto_endpoint, monkeypatch) -> str:
     s3fs.S3FileSystem().mkdir(name)
     yield f"s3://{name}"
     s3fs.S3FileSystem.clear_instance_cache()
+
+
+@pytest.fixture(scope="session")
+def skilled_policy(tmp_path_factory):
+    """`get(task)` -> the last checkpoint of a state-only policy of `task` trained on the fixed layout (600 steps on 10
+    recorded demonstrations, 32 px frames, offline cache), made once per task and session: it succeeds from most
+    starts there, and with the furniture moved by a few cm (which it cannot see) from some starts and not others."""
+    made = {}
+
+    def get(task: str) -> Path:
+        if task not in made:
+            folder = tmp_path_factory.mktemp(f"skilled-{task.replace(' ', '-')}")
+            for args in (
+                ("sim", "record", "--task", task, "--episodes", "10", "--seed", "0", "--out", folder / "ds", "--image-size", "32"),
+                ("precompute", "--dataset", folder / "ds", "--out", folder / "c.zarr", "--preset", "offline", "--input-size", "32",
+                 "--mask-size", "8"),
+                ("train", "--cache", folder / "c.zarr", "--out", folder / "run", "--levels", "none", "--steps", "600", "--width", "64",
+                 "--val-fraction", "0", "--device", "cpu", "--no-progress"),
+            ):
+                code, _, err = run_cli(*args)
+                assert code == 0, err
+            made[task] = folder / "run" / "checkpoints" / "last"
+        return made[task]
+
+    return get

@@ -186,12 +186,14 @@ class ChainResult:
     episodes: int
     completed: list[int] = field(default_factory=list)
     """Per episode, how many tasks of the chain were done in order before one failed (or all were)."""
+    steps: list[list[int]] = field(default_factory=list)
+    """Per episode, the steps each task's agent acted, for the tasks it reached (the last at its step cap if it failed)."""
     wall_time_s: float = 0.0
 
     def as_dict(self) -> dict:
         n = len(self.tasks)
         return {
-            "tasks": self.tasks, "seed": self.seed, "episodes": self.episodes, "completed": self.completed,
+            "tasks": self.tasks, "seed": self.seed, "episodes": self.episodes, "completed": self.completed, "steps": self.steps,
             "mean_completed": sum(self.completed) / max(1, len(self.completed)),
             "reached": {f"{i}": sum(c >= i for c in self.completed) / max(1, len(self.completed)) for i in range(1, n + 1)},
             "wall_time_s": self.wall_time_s,
@@ -208,17 +210,19 @@ def evaluate_chain(make_agents, tasks: list[str], env_config: KitchenConfig, epi
     try:
         for i in range(episodes):
             obs = env.reset(seed=seed + i)
-            done = 0
+            done, acted = 0, []
             for task, agent in zip(tasks, agents):
                 agent.reset(0, obs, env)
                 success, steps = task_success(task, env.data), 0
                 while not success and steps < step_cap(task):
                     obs, *_ = env.step(agent.act([0], [obs], [env])[0])
                     success, steps = task_success(task, env.data), steps + 1
+                acted.append(steps)
                 if not success:
                     break
                 done += 1
             result.completed.append(done)
+            result.steps.append(acted)
             if progress is not None:
                 progress(result)
     finally:

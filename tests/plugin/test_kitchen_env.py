@@ -89,20 +89,10 @@ def test_rollouts_are_hodor_evals(checkpoint):
 
 
 @pytest.fixture(scope="module")
-def skilled(tmp_path_factory, cli):
-    """A state-only microwave policy trained on the fixed layout (600 steps on 10 recorded demonstrations, 32 px
-    frames, offline cache): it opens the microwave from most starts there, and with the furniture moved by up to
-    5 cm (which it cannot see) from some starts and not others."""
-    folder = tmp_path_factory.mktemp("skilled")
-    code, _, err = cli("sim", "record", "--task", TASK, "--episodes", "10", "--seed", "0", "--out", folder / "ds", "--image-size", "32")
-    assert code == 0, err
-    code, _, err = cli("precompute", "--dataset", folder / "ds", "--out", folder / "c.zarr", "--preset", "offline", "--input-size", "32",
-                       "--mask-size", "8")
-    assert code == 0, err
-    code, _, err = cli("train", "--cache", folder / "c.zarr", "--out", folder / "run", "--levels", "none", "--steps", "600",
-                       "--width", "64", "--val-fraction", "0", "--device", "cpu", "--no-progress")
-    assert code == 0, err
-    return folder / "run" / "checkpoints" / "last"
+def skilled(skilled_policy):
+    """A state-only microwave policy that opens the microwave with the furniture moved by up to 5 cm from some
+    starts and not others (conftest.skilled_policy)."""
+    return skilled_policy(TASK)
 
 
 @pytest.mark.slow

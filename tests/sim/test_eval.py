@@ -1,6 +1,7 @@
 """Online encoding equals precompute's, and `hodor eval` for the expert and for a trained policy."""
 
 import json
+import os
 
 import numpy as np
 import pytest
@@ -10,42 +11,43 @@ from hodor_cli.app import HODOR_ERROR_EXIT
 TASK = "light switch"
 
 
-def test_online_encoder_gives_precompute_slots_on_fresh_frames(offline_recording):
-    from hodor_pre.encoder import EpisodeStart
+def test_online_encoder_gives_the_slots_precompute_wrote(offline_recording, tmp_path):
+    """The online encoder, fed a recorded episode frame by frame as evaluation feeds it, gives the slots that
+    `hodor precompute`, run in a process of its own, wrote into the cache for that episode."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from hodor_pre import lerobot_io
     from hodor_pre.online import OnlineEncoder
-    from hodor_pre.replay import STATE_KEY
-    from hodor_schemas import EncoderRecord
-    from hodor_sim.experts import make_expert
-    from hodor_sim.kitchen import CameraConfig, KitchenEnv
+    from hodor_pre.replay import STATE_KEY, open_replay
+    from hodor_schemas import EncoderRecord, open_cache, read_tree
 
-    _, _, attrs = offline_recording(TASK)
-    sim = attrs["simulator"]
-    camera = CameraConfig.from_dict(sim["camera"])
-    env = KitchenEnv(task=TASK, image_size=sim["image_size"], camera=camera)
-    expert = make_expert(TASK, env)
-    obs = env.reset(seed=123)  # a start no recording used
-    expert.reset()
-    frames, states = [], []
-    for _ in range(12):
-        frames.append(obs["image"])
-        states.append(env.sim_state())
-        obs, *_ = env.step(expert.act(obs))
-    extras = [{STATE_KEY: s} for s in states]
-
-    online = OnlineEncoder(EncoderRecord.from_dict(attrs))
-    trees = [online.reset(frames[0], "turn on the light switch", extras[0])] + [online.step(f, e) for f, e in zip(frames[1:], extras[1:])]
-    cam = attrs["cameras"][0]
-    # The precompute path: the same pipeline, batched over the episode.
-    batched = OnlineEncoder(EncoderRecord.from_dict(attrs)).pipeline.encoder.encode_episode(
-        np.stack(frames), EpisodeStart(task="turn on the light switch", active=np.array([True])), extras, batch_size=8
-    )
+    dataset, _, _ = offline_recording(TASK)
+    cache = tmp_path / "c.zarr"
+    hodor = Path(sys.executable).with_name("hodor")
+    subprocess.run([str(hodor), "precompute", "--dataset", str(dataset), "--out", str(cache), "--preset", "offline", "--input-size", "224",
+                    "--mask-size", "48"], check=True, capture_output=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    root = open_cache(cache)
+    record, cam = EncoderRecord.from_dict(root.attrs), root.attrs["cameras"][0]
+    src = lerobot_io.open_lerobot(str(dataset), None, None, None)
+    states = lerobot_io.read_column(src, 0, STATE_KEY)[:12]  # (12, state) the episode's first frames
+    renderer = open_replay(root.attrs["simulator"]).frames()  # the frames the kitchen shows evaluation
+    frames, extras = [renderer.render(s) for s in states], [{STATE_KEY: s} for s in states]
+    online = OnlineEncoder(record)
+    task = lerobot_io.episode_task(src, 0)
+    trees = [online.reset(frames[0], task, extras[0])] + [online.step(f, e) for f, e in zip(frames[1:], extras[1:])]
+    written = read_tree(root, cam, slice(0, len(states)), masks=True)
+    assert written.object_valid[0].all()
     for t, tree in enumerate(trees):
-        ref, got = batched.frame(t), tree[cam]
-        np.testing.assert_array_equal(got.object_mask, ref.object_mask)
-        np.testing.assert_array_equal(got.part_valid, ref.part_valid)
-        np.testing.assert_allclose(got.object_feature, ref.object_feature, rtol=1e-4, atol=1e-4)
-        np.testing.assert_allclose(got.scene_feature, ref.scene_feature, rtol=1e-4, atol=1e-4)
-    assert trees[0][cam].object_valid.all()
+        got = tree[cam]
+        np.testing.assert_array_equal(got.object_valid, written.object_valid[t])
+        np.testing.assert_array_equal(got.object_mask, written.object_mask[t])
+        np.testing.assert_array_equal(got.part_valid, written.part_valid[t])
+        # The cache stores features as float16.
+        np.testing.assert_allclose(got.object_feature, written.object_feature[t].astype(np.float32), rtol=2e-3, atol=2e-3)
+        np.testing.assert_allclose(got.scene_feature, written.scene_feature[t].astype(np.float32), rtol=2e-3, atol=2e-3)
+        np.testing.assert_allclose(got.part_box, written.part_box[t], atol=1e-6)
 
 
 def test_expert_eval_json(cli, tmp_path):
@@ -139,22 +141,25 @@ def test_policy_eval_end_to_end(tmp_path, cli, offline_recording):
 
 
 @pytest.mark.slow
-def test_chain_runs_policies_in_order(tmp_path, cli, offline_recording):
-    runs = []
-    for task in ("light switch", "slide cabinet"):
-        folder = tmp_path / task.replace(" ", "-")
-        folder.mkdir()
-        _, cache, _ = offline_recording(task)
-        code, _, err = cli("train", "--cache", cache, "--out", folder / "run", "--steps", "10", "--val-fraction", "0", "--no-progress")
-        assert code == 0, err
-        runs.append(folder / "run")
+def test_chain_runs_policies_in_order(tmp_path, cli, skilled_policy):
+    """A light-switch policy that succeeds, then a slide-cabinet policy: each acts in its turn, the second from where
+    the first left the scene, until its task is done or its step cap, and an episode ends at its first failure."""
+    from hodor_bench.evaluate import step_cap
+
+    tasks = ["light switch", "slide cabinet"]
     out = tmp_path / "chain.json"
-    code, stdout, err = cli("eval", "--chain", "--checkpoint", runs[0], "--checkpoint", runs[1], "--episodes", "1", "--seed", "3", "--out", out)
+    code, _, err = cli("eval", "--chain", "--checkpoint", skilled_policy(tasks[0]), "--checkpoint", skilled_policy(tasks[1]),
+                       "--episodes", "3", "--seed", "3", "--out", out)
     assert code == 0, err
     report = json.loads(out.read_text())
-    assert report["tasks"] == ["light switch", "slide cabinet"] and len(report["completed"]) == 1
-    # Ten training steps do not turn the light switch on: the episode ends at the first task's failure.
-    assert report["completed"] == [0] and report["reached"] == {"1": 0.0, "2": 0.0}
+    assert report["tasks"] == tasks and len(report["completed"]) == len(report["steps"]) == 3
+    assert max(report["completed"]) >= 1, report  # the second policy acted in some episode
+    for completed, steps in zip(report["completed"], report["steps"]):
+        assert len(steps) == min(completed + 1, len(tasks)), report
+        for task, acted in zip(tasks[:completed], steps):  # done, within its cap
+            assert 0 < acted <= step_cap(task)
+        if completed < len(tasks):  # the one that failed ran to its cap
+            assert steps[completed] == step_cap(tasks[completed])
 
 
 def test_chain_needs_two_checkpoints(cli, tmp_path):
