@@ -6,13 +6,21 @@ import pytest
 
 
 @pytest.mark.slow
-def test_tiny_bench_writes_the_report_and_resumes(tmp_path):
+def test_tiny_bench_writes_the_report_and_resumes(tmp_path, cli, monkeypatch):
+    """`hodor bench kitchen` on a tiny profile: the report, its summary lines, and a rerun that redoes nothing."""
+    from hodor_bench import bench
     from hodor_bench.bench import Profile, run_bench
 
     profile = Profile("tiny", tasks=("light switch",), demo_counts=(1, 2), seeds=(0,), steps=4, checkpoints=2, rollouts=1,
                       scenes=("ind", "recolored"), input_size=224, workers=2, max_steps=2, slot_features="masked-crop",
                       crop_size=64, representations=("hodor", "no-parts", "scene-only", "state-only", "hodor-no-state"))
-    results = run_bench(profile, tmp_path / "b", echo=lambda *_: None)
+    monkeypatch.setitem(bench.PROFILES, "tiny", profile)
+    code, out, err = cli("bench", "kitchen", "--profile", "tiny", "--out", tmp_path / "b")
+    assert code == 0, err
+    assert f"wrote {tmp_path / 'b'}/results.json" in out and "final checkpoints, mean over demonstration counts" in out
+    results = json.loads((tmp_path / "b" / "results.json").read_text())
+    printed = [line for line in out.splitlines() if line.startswith("light switch ")]
+    assert len(printed) == len(results["pooled"]) == 2 * len(profile.representations)  # scenes x representations
     from hodor_schemas import open_cache
 
     attrs = open_cache(tmp_path / "b" / "cache" / "light-switch.zarr").attrs

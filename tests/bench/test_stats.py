@@ -1,5 +1,7 @@
 """hodor_bench.stats on hand-made outcome matrices whose answers are known."""
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -11,6 +13,7 @@ from hodor_bench.stats import (
     estimate,
     intra_cluster_correlations,
     ratio_bootstrap,
+    resampled_means,
     variance_components,
     wilson_interval,
 )
@@ -132,3 +135,24 @@ def test_the_ratio_bootstrap_matches_the_enumerated_bootstrap(rep, low, high):
     assert (lo, hi) == (min(r for _, r in draws), max(r for _, r in draws))
     exact_undefined = sum(p for p, r in draws if not np.isfinite(r))
     assert undefined == pytest.approx(exact_undefined, abs=0.03)
+
+
+def test_the_two_level_bootstrap_matches_the_enumerated_bootstrap():
+    """Runs and starts each drawn with replacement: the distribution of a cell's resampled mean, enumerated over
+    every draw of a 2 x 3 matrix's runs and starts, against `resampled_means` (its mean, variance and support)."""
+    outcomes = np.array([[1.0, 0.0, 1.0], [1.0, 1.0, 0.0]])  # (runs, starts)
+
+    def draws(n):  # every multiset of n of n items: its counts and probability
+        for picks in itertools.product(range(n), repeat=n):
+            yield np.bincount(picks, minlength=n), 1 / n**n
+
+    exact = {}
+    for runs, p in draws(2):
+        for starts, q in draws(3):
+            mean = round(float(runs @ outcomes @ starts / 6), 9)
+            exact[mean] = exact.get(mean, 0.0) + p * q
+    values, probs = np.array(list(exact)), np.array(list(exact.values()))
+    boot = resampled_means([Term(outcomes)], resamples=40_000, seed=5)[:, 0]
+    assert set(np.round(boot, 9)) <= set(values)
+    assert boot.mean() == pytest.approx(values @ probs, abs=0.005)
+    assert boot.var() == pytest.approx(((values - values @ probs) ** 2) @ probs, rel=0.03)
