@@ -367,11 +367,21 @@ def test_bad_boxes_file(cli, tmp_path, small_dataset):
     _one_line_error(code, err, "red block", "x0 < x1")
 
 
-def test_redetection_runs(cli, tmp_path, small_dataset):
-    code, _, err = cli("precompute", "--dataset", small_dataset, "--out", tmp_path / "r.zarr", *ARGS,
-                       "--redetect-every", "2", "--episodes", "1", "--cameras", WRIST)
-    assert code == 0, err
-    assert open_cache(tmp_path / "r.zarr").attrs["config"]["redetect_every"] == 2
+def test_redetection_runs_every_k_frames(cli, tmp_path, small_dataset, monkeypatch):
+    """--redetect-every 2 on a 4-frame episode: the detector runs on the first frame and again on the third."""
+    from hodor_pre.detection import Detector
+
+    calls = []
+    detect = Detector.__call__
+    monkeypatch.setattr(Detector, "__call__", lambda self, frame, names: calls.append(len(names)) or detect(self, frame, names))
+    for every, expected in ((0, 1), (2, 2)):
+        calls.clear()
+        out = tmp_path / f"r{every}.zarr"
+        code, _, err = cli("precompute", "--dataset", small_dataset, "--out", out, *ARGS, "--redetect-every", every, "--episodes", "1",
+                           "--cameras", WRIST)
+        assert code == 0, err
+        assert open_cache(out).attrs["config"]["redetect_every"] == every
+        assert len(calls) == expected and set(calls) == {2}, calls  # both entities asked for each time
 
 
 @pytest.mark.parametrize("episodes", [None, [0, 2]])
