@@ -35,7 +35,7 @@ def test_known_tasks_need_no_extractor_and_a_new_one_asks_it(tmp_path):
     encoder = OnlineEncoder(_record(str(tmp_path / "no-such-llm")))
     np.testing.assert_array_equal(encoder.active_for(TASKS[0]), [True, True, False])
     np.testing.assert_array_equal(encoder.active_for(TASKS[1]), [False, True, True])
-    with pytest.raises(HodorError):
+    with pytest.raises(HodorError, match="cannot load entity model tokenizer '.*no-such-llm'.*: pass a local directory"):
         encoder.active_for("stack the blue bowl on the red block")
 
 

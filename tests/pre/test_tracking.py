@@ -215,9 +215,9 @@ def test_outputs_shapes_dtype_determinism_and_initially_invalid_objects():
         assert torch.equal(masks, masks2) and torch.equal(valid, valid2)
     assert len(tracker.recent) == 2
 
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="patch grid, got"):
         tracker.step(FrameInput(image=features[0].image, patches=features[0].patches[:8]))  # another patch grid
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"expected masks \(2, 100, 130\) and valid \(2,\), got \(2, 50, 130\)"):
         tracker.correct(truth[0][:, :50], valid0)  # another image size
 
 
