@@ -10,6 +10,7 @@ its precompute would. Each finished cell is a line of OUT/cells.jsonl and is ski
 interrupted plan resumes; demonstrations are kept in OUT/demos/.
 
     python scripts/experiments/bc_regime.py OUT --plan scale       # run a plan (see PLANS)
+    python scripts/experiments/bc_regime.py OUT --plan longer --task "bottom burner" --seed 0   # some of its cells
     python scripts/experiments/bc_regime.py OUT --table            # the finished cells as a markdown table
 """
 
@@ -224,6 +225,9 @@ def main() -> None:
     parser.add_argument("--plan", choices=PLANS, action="append", default=[])
     parser.add_argument("--table", action="store_true", help="print the finished cells as a markdown table")
     parser.add_argument("--experts", action="store_true", help="also evaluate the experts from the same starts")
+    parser.add_argument("--task", choices=TASKS, action="append", default=[], help="only the plans' cells of this task")
+    parser.add_argument("--seed", type=int, action="append", default=[],
+                        help="only the plans' cells of this training seed (processes side by side take one seed each)")
     args = parser.parse_args()
     torch.set_num_threads(1)
     args.out.mkdir(parents=True, exist_ok=True)
@@ -234,7 +238,7 @@ def main() -> None:
     done = {json.dumps(json.loads(line)["cell"], sort_keys=True) for line in log.read_text().splitlines()} if log.is_file() else set()
     for name in args.plan:
         for cell in PLANS[name]:
-            if cell.key in done:
+            if cell.key in done or (args.task and cell.task not in args.task) or (args.seed and cell.seed not in args.seed):
                 continue
             row = run_cell(cell, args.out)
             with log.open("a") as f:
