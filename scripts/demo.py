@@ -24,17 +24,19 @@ MARKER = ".hodor-demo"
 
 def run(*args: str) -> None:
     print(f"\n$ hodor {' '.join(args)}", flush=True)
-    subprocess.run([HODOR, *args], check=True)
+    code = subprocess.run([HODOR, *args]).returncode
+    if code:  # the command printed its own one-line error
+        sys.exit(f"error: the demo stopped: `hodor {args[0]}` exited {code} (its message is above)")
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", type=Path, default=Path("demo-output"))
     parser.add_argument("--task", default="slide cabinet")
     parser.add_argument("--demos", type=int, default=8)
     parser.add_argument("--steps", type=int, default=1000)
     parser.add_argument("--rollouts", type=int, default=4)
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     out = args.out
     if out.exists():
         # A rerun replaces its own earlier output, and nothing else.
