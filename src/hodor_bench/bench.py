@@ -244,14 +244,15 @@ def run_bench(profile: Profile, out: str | Path, echo=print) -> dict:
         timings[stage] = timings.get(stage, 0.0) + seconds
         timings_path.write_text(json.dumps(timings, indent=1))
 
+    runs = [Run(t, r, n, s) for t in profile.tasks for n in profile.demo_counts for s in profile.seeds for r in profile.representations]
+    todo_train = [r for r in runs if not r.eval_path(out).is_file()]
     caches = {}
-    for task in profile.tasks:
+    # A task whose every run is evaluated needs neither its recording nor its cache: a bench resumed from its evals/
+    # alone (copied to another machine, say) records and encodes only the tasks it still has to run.
+    for task in sorted({r.task for r in todo_train}, key=profile.tasks.index):
         caches[task], spent = prepare_task(task, profile, out, echo)
         for stage, seconds in spent.items():
             add(stage, seconds)
-
-    runs = [Run(t, r, n, s) for t in profile.tasks for n in profile.demo_counts for s in profile.seeds for r in profile.representations]
-    todo_train = [r for r in runs if not r.eval_path(out).is_file()]
     bar = tqdm(total=2 * len(runs), initial=2 * (len(runs) - len(todo_train)), unit="job", desc="bench train+eval", dynamic_ncols=True)
     start = time.perf_counter()
     with ProcessPoolExecutor(profile.workers, mp_context=get_context("spawn"), initializer=_single_thread) as pool:

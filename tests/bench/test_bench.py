@@ -1,6 +1,7 @@
 """The bench machinery end to end on a tiny profile."""
 
 import json
+import shutil
 
 import pytest
 
@@ -38,6 +39,11 @@ def test_tiny_bench_writes_the_report_and_resumes(tmp_path, cli, monkeypatch):
     stamp = {p: p.stat().st_mtime_ns for p in (tmp_path / "b" / "evals").rglob("*.json")}
     run_bench(profile, tmp_path / "b", echo=lambda *_: None)
     assert stamp == {p: p.stat().st_mtime_ns for p in (tmp_path / "b" / "evals").rglob("*.json")}
+    # Its evaluations alone, elsewhere, give the same report without recording or encoding anything again.
+    shutil.copytree(tmp_path / "b" / "evals", tmp_path / "c" / "evals")
+    again = run_bench(profile, tmp_path / "c", echo=lambda *_: None)
+    assert again["rows"] == results["rows"] and sorted(p.name for p in (tmp_path / "c").iterdir()) == [
+        "evals", "results.json", "results.md", "success_vs_demos.png", "timings.json"]
 
 
 def test_each_representation_reads_its_inputs_and_profiles_choose_theirs(tmp_path):
