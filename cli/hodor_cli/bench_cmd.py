@@ -14,7 +14,7 @@ app.add_typer(bench_app, name="bench")
 
 @bench_app.command("kitchen")
 def kitchen(
-    profile: str = typer.Option("quick", help="quick (planned for under 90 minutes on 2 CPU cores: the microwave, HODOR between the oracle and the blind policy), standard (planned for up to 8 hours: three tasks, 25 and 100 demonstrations, with the scene vector) or full (the paper's scale, for a large machine)."),
+    profile: str = typer.Option("quick", help="quick (about 60 minutes on 2 CPU cores: the microwave, HODOR between the oracle and the blind policy), standard (planned for up to 8 hours: three tasks, 25 and 100 demonstrations, with the scene vector) or full (the paper's scale, for a large machine)."),
     out: Path = typer.Option(..., help="Folder for data, caches, runs, evaluations and the report; rerun to resume."),
     layout: Optional[str] = typer.Option(None, help="fixed or random furniture placement (default: the profile's, random); a rerun must keep the recordings' layout."),
 ) -> None:

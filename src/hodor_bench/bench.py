@@ -118,8 +118,8 @@ BRACKETS = ("oracle", "state-only")
 PROFILES = {
     # Both in the regime of docs/results.md (100 demonstrations, 10 000 steps, hodor train's defaults: chunks of 8
     # with ACT's ensemble, lr 1e-3, no dropout), where the bracket is open on the microwave (the oracle 0.85-0.95,
-    # the blind policy 0.25-0.30). Planned for under 90 minutes on 2 CPU cores from the stages' measured costs
-    # (not yet run): the microwave only, HODOR between the two brackets.
+    # the blind policy 0.25-0.30). The microwave only, HODOR between the two brackets: about 60 minutes on 2 CPU
+    # cores (docs/results.md, the quick bench).
     "quick": Profile("quick", tasks=("microwave",), demo_counts=(100,), seeds=(0, 1), steps=10_000, checkpoints=1,
                      rollouts=20, scenes=("ind",), workers=2, representations=("hodor", *BRACKETS), **ENCODER, **KITCHEN),
     # Planned for up to 8 hours on 2 CPU cores (not yet run): the three headline tasks, success against
