@@ -24,7 +24,8 @@ def build_pipeline(device: str, points_per_side: int, points_per_object: int, ba
 
     from hodor_pre.backbone import Dinov2Backbone
     from hodor_pre.detection import GroundingDinoDetector, char_wordpiece_tokenizer
-    from hodor_pre.encoder import SlotTreeEncoder, StageTimer
+    from hodor_pre.encoder import SlotTreeEncoder
+    from hodor_pre.source_types import StageTimer
     from hodor_pre.models import Provenance
     from hodor_pre.parts import PartRules
     from hodor_pre.segmentation import AutoMaskConfig, FrameSegmenter
@@ -65,7 +66,7 @@ def main() -> None:
     if args.threads:
         torch.set_num_threads(args.threads)
 
-    from hodor_pre.encoder import EpisodeStart
+    from hodor_pre.source_types import EpisodeStart
     from hodor_pre.toy_dataset import draw_scene
 
     encoder, timer, entities = build_pipeline(args.device, args.points_per_side, args.points_per_object, args.batch_size)

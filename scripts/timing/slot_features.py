@@ -16,7 +16,7 @@ import numpy as np
 
 def main() -> None:
     from hodor_pre.config import SLOT_FEATURES, resolve_config
-    from hodor_pre.encoder import EpisodeStart
+    from hodor_pre.source_types import EpisodeStart
     from hodor_pre.pipeline import EntityPlan, Pipeline
     from hodor_pre.replay import STATE_KEY
     from hodor_bench.invariance import expert_record, expert_states

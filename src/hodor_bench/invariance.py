@@ -20,7 +20,7 @@ import numpy as np
 
 from hodor_pre import lerobot_io
 from hodor_pre.config import PrecomputeConfig
-from hodor_pre.encoder import EpisodeStart
+from hodor_pre.source_types import EpisodeStart
 from hodor_pre.pipeline import EntityPlan, Pipeline
 from hodor_pre.replay import STATE_KEY, find_recording
 from hodor_schemas import HodorError, SlotTree

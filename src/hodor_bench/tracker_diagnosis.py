@@ -29,7 +29,7 @@ import torch
 from hodor_pre import lerobot_io
 from hodor_pre.backbone import Backbone, load_backbone
 from hodor_pre.config import resolve_config
-from hodor_pre.encoder import FrameInput
+from hodor_pre.source_types import FrameInput
 from hodor_pre.replay import STATE_KEY, find_recording
 from hodor_pre.trackers import TRACKERS, Tracker
 from hodor_pre.trackers import build_tracker as make_tracker

@@ -22,7 +22,7 @@ from hodor_schemas.integrity import chunk_damage
 from . import lerobot_io
 from .boxes import BoxAnnotations
 from .config import PrecomputeConfig
-from .encoder import EpisodeStart
+from .source_types import EpisodeStart
 from .pipeline import EntityPlan, Pipeline
 from .replay import STATE_KEY, Replay, open_replay
 

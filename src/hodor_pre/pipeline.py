@@ -12,7 +12,8 @@ import torch
 from .backbone import load_backbone
 from .config import PrecomputeConfig
 from .detection import load_detector
-from .encoder import SlotTreeEncoder, StageTimer
+from .encoder import SlotTreeEncoder
+from .source_types import StageTimer
 from .entities import LLMEntityExtractor, extract_entities
 from .replay import Replay
 from .segmentation import FrameSegmenter, load_sam

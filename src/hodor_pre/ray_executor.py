@@ -26,7 +26,7 @@ from hodor_schemas import HodorError
 from hodor_schemas.errors import describe
 
 from .config import ExecutorConfig
-from .encoder import StageTimer
+from .source_types import StageTimer
 from .episodes import EncodeJob, EpisodeEncoder, EpisodeResult
 
 RETRIES = 3

@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from .encoder import EpisodeStart, FrameInput, StageTimer
+from .source_types import EpisodeStart, FrameInput, StageTimer
 from .replay import STATE_KEY, MaskRenderer
 
 

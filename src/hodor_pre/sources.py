@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from .detection import Detector
-from .encoder import EpisodeStart, FrameInput, StageTimer
+from .source_types import EpisodeStart, FrameInput, StageTimer
 from .segmentation import FrameEmbeddings, FrameSegmenter
 from .trackers import Tracker
 

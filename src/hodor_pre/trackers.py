@@ -37,7 +37,7 @@ import torch
 
 from hodor_schemas import HodorError
 
-from .encoder import FrameInput
+from .source_types import FrameInput
 from .models import TINY, Provenance, build_tiny, hf_from_pretrained, hf_provenance
 from .tracking import LabelPropagationTracker, TrackerConfig
 

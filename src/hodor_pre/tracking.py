@@ -48,7 +48,7 @@ import torch.nn.functional as F
 
 from hodor_schemas import HodorError
 
-from .encoder import FrameInput
+from .source_types import FrameInput
 
 
 @dataclass

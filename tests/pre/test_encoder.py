@@ -5,7 +5,8 @@ import pytest
 
 from hodor_pre.backbone import load_backbone
 from hodor_pre.detection import load_detector
-from hodor_pre.encoder import EpisodeStart, SlotTreeEncoder, encode_lockstep
+from hodor_pre.encoder import SlotTreeEncoder, encode_lockstep
+from hodor_pre.source_types import EpisodeStart
 from hodor_pre.parts import PartRules
 from hodor_pre.segmentation import AutoMaskConfig, FrameSegmenter, load_sam
 from hodor_pre.sources import SamTrackSource

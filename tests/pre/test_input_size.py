@@ -8,7 +8,8 @@ import torch
 from hodor_pre.backbone import MobileNetV2Backbone, load_backbone, resolve_input_size
 from hodor_pre.config import PrecomputeConfig, resolve_config
 from hodor_pre.detection import load_detector
-from hodor_pre.encoder import EpisodeStart, SlotTreeEncoder
+from hodor_pre.encoder import SlotTreeEncoder
+from hodor_pre.source_types import EpisodeStart
 from hodor_pre.models import Provenance
 from hodor_pre.online import OnlineEncoder
 from hodor_pre.parts import PartRules

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from hodor_pre.encoder import FrameInput
+from hodor_pre.source_types import FrameInput
 from hodor_pre.models import file_sha256
 from hodor_pre.tracking import LabelPropagationTracker, TrackerConfig
 from hodor_pre.trackers import Sam2Tracker, build_tracker, load_sam2_video

@@ -12,7 +12,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from hodor_pre.encoder import FrameInput
+from hodor_pre.source_types import FrameInput
 from hodor_pre.tracking import LabelPropagationTracker, TrackerConfig, mask_iou
 from hodor_schemas import HodorError
 
