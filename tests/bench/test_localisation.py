@@ -8,6 +8,7 @@ import zarr
 
 from hodor_cli.app import HODOR_ERROR_EXIT
 from hodor_schemas import HodorError
+from hodor_schemas.integrity import WRITE_EVERY_CHUNK
 from hodor_schemas.synthetic import make_synthetic_cache
 from hodor_schemas.slots import field_path
 from hodor_bench.localisation import diagnose_localisation, held_out_predictions
@@ -69,7 +70,8 @@ def test_a_cache_without_privileged_state_or_with_too_few_episodes_is_refused(tm
     few = make_synthetic_cache(tmp_path / "few.zarr", lengths=(3,) * 4)
     root = zarr.open_group(str(few), mode="r+")
     del root["frames/privileged"]
-    root.create_array("frames/privileged", data=np.zeros((12, 2), np.float32))
+    # Written as precompute writes (every chunk stored, zeros too), so the cache is not refused as damaged.
+    root.create_array("frames/privileged", data=np.zeros((12, 2), np.float32), config=WRITE_EVERY_CHUNK)
     with pytest.raises(HodorError, match="needs at least 10"):
         diagnose_localisation(str(few))
     with pytest.raises(HodorError, match="unknown representation 'dense'"):
