@@ -24,6 +24,11 @@ COMMANDS = {
     "tiny-random": ["--preset", "tiny-random", "--cameras", "observation.images.top", "--mask-size", "8", "--seed", "0"],
 }
 """The precompute settings of each golden cache."""
+MASK_TOLERANCE = 0.01
+"""Share of mask pixels that may differ: a mask is a threshold of model outputs, where another CPU's last bit can
+flip a pixel on the edge."""
+BOX_TOLERANCE = 1 / 40
+"""A box may move by the pixel such a flip adds or removes (the dataset's frames are 40 px)."""
 FEATURE_TOLERANCE = 4e-3
 """Absolute, on float16 features of magnitude up to about 2.5 (a float16 step there is 0.002): another CPU's
 kernels may round the last bit differently; a change of the encoder moves them further (a 5 % change of the pooled
@@ -57,8 +62,11 @@ def test_precompute_gives_the_golden_cache(name, tmp_path):
     assert made.keys() == golden.keys()
     for key, want in golden.items():
         if np.issubdtype(want.dtype, np.floating):
-            np.testing.assert_allclose(made[key].astype(np.float32), want.astype(np.float32), atol=FEATURE_TOLERANCE, rtol=0,
-                                       err_msg=key)
+            tolerance = BOX_TOLERANCE if key.endswith("/box") else FEATURE_TOLERANCE
+            np.testing.assert_allclose(made[key].astype(np.float32), want.astype(np.float32), atol=tolerance, rtol=0, err_msg=key)
+        elif key.endswith("/mask"):
+            assert made[key].shape == want.shape, key
+            assert (made[key] != want).mean() <= MASK_TOLERANCE, key
         else:
             np.testing.assert_array_equal(made[key], want, err_msg=key)
 
