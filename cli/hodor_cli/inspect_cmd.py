@@ -42,13 +42,12 @@ def inspect_cache(
     import json
 
     from hodor_pre.viewers.cache_summary import format_summary, summarize
-    from hodor_schemas import HodorError, open_cache
-    from hodor_schemas.integrity import cache_damage
+    from hodor_schemas import open_cache
+    from hodor_schemas.integrity import cache_damage, damaged_cache
 
     root = open_cache(cache, require_complete=False)
     damage = cache_damage(root, read=verify)
     if damage:
-        raise HodorError(f"{cache} is damaged: {'; '.join(d.describe(root) for d in damage)}: re-run the same hodor precompute "
-                         "command to re-encode what it lost")
+        raise damaged_cache(cache, root, damage)
     summary = summarize(cache)
     typer.echo(json.dumps(summary, indent=2) if as_json else format_summary(summary))

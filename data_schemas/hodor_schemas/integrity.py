@@ -20,7 +20,7 @@ import numpy as np
 import zarr
 from zarr.core.sync import sync as zarr_sync
 
-from .errors import describe
+from .errors import CacheError, describe
 
 WRITE_EVERY_CHUNK = {"write_empty_chunks": True}
 """The zarr array config under which a chunk equal to the fill value is stored, not left out."""
@@ -124,3 +124,9 @@ def drop_chunks(root: zarr.Group, damage: Damage) -> None:
     encode = root[damage.array].metadata.chunk_key_encoding.encode_chunk_key
     for coords in damage.chunks:
         zarr_sync(root.store.delete(f"{damage.array}/{encode(coords)}"))
+
+
+def damaged_cache(path: object, root: zarr.Group, damage: list[Damage]) -> CacheError:
+    """The one-line refusal of a cache with `damage`, and its fix."""
+    return CacheError(f"{path} is damaged: {'; '.join(d.describe(root) for d in damage)}: re-run the same hodor precompute "
+                      "command to re-encode what it lost")

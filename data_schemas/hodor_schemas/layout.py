@@ -43,7 +43,7 @@ import numpy as np
 import zarr
 
 from .errors import CacheError, HodorError, InterruptedCacheError
-from .integrity import WRITE_EVERY_CHUNK, chunk_damage, every_chunk
+from .integrity import WRITE_EVERY_CHUNK, chunk_damage, damaged_cache
 from .slots import SLOT_ARRAYS, SlotArray, array_path
 from .storage import Location, locate
 
@@ -309,8 +309,7 @@ def open_cache(path: str | Path | Location, mode: str = "r", require_complete: b
                              "wait for hodor precompute to end, or re-run the same command to finish it")
         damage = chunk_damage(root) if root.attrs.get("every_chunk") else []
         if damage:
-            raise CacheError(f"{path} is damaged: {damage[0].describe(root)}: re-run the same hodor precompute command to re-encode "
-                             "what it lost")
+            raise damaged_cache(path, root, damage[:1])
     return root
 
 
