@@ -6,7 +6,7 @@ that `hodor --help` stays instant.
 
 import typer
 
-from hodor_schemas.errors import HodorError
+from .options import parse_ints
 
 app = typer.Typer(
     name="hodor",
@@ -26,17 +26,4 @@ def _root(debug: bool = typer.Option(False, "--debug", help="Show full traceback
 
 def parse_episodes(spec: str | None) -> list[int] | None:
     """'0,2,5-7' -> [0, 2, 5, 6, 7]; None -> None (all episodes)."""
-    if spec is None:
-        return None
-    out: list[int] = []
-    try:
-        for part in spec.split(","):
-            part = part.strip()
-            if "-" in part:
-                a, b = part.split("-")
-                out += list(range(int(a), int(b) + 1))
-            elif part:
-                out.append(int(part))
-    except ValueError:
-        raise HodorError(f"--episodes {spec!r} is not a list like 0,2,5-7") from None
-    return sorted(set(out))
+    return None if spec is None else sorted(set(parse_ints(spec, "--episodes")))

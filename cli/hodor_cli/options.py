@@ -1,26 +1,31 @@
 """Typer options made from the fields of config dataclasses, so that a default and its help are written once.
 
-A field's default becomes the option's default and its attribute docstring (the string literal right after
-the field) becomes the option's help. The config modules are read as source with `ast`, located by
-`importlib.util.find_spec` and never imported: some of them import torch, and `hodor --help` must stay fast.
-So a default is read only where it is a literal; any other default (a constant, a `field(default_factory=...)`)
-must be given to `ConfigOptions.__call__`, and so must the help of a field without a docstring of its own
-(inherited fields included).
-
-Every option made here carries `config_field` (a `ConfigField`), from which the tests check it against the
-imported dataclass.
+`setting_options` gives a command every setting of some config dataclasses (`hodor_schemas.settings`): those
+configs import nothing heavy, so they are imported here. `ConfigOptions` reads the precompute configs, which sit
+beside torch, as source with `ast` without importing them, for `hodor --help` to stay fast: a field's literal
+default becomes the option's default and its attribute docstring (the string literal right after the field) the
+option's help; any other default, and the help of a field without a docstring, is given to
+`ConfigOptions.__call__`. Every option made by `ConfigOptions` carries `config_field` (a `ConfigField`), from which
+the tests check it against the imported dataclass.
 """
 
 from __future__ import annotations
 
 import ast
+import dataclasses
 import functools
 import importlib.util
+import inspect
+import typing
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Optional
 
 import typer
+
+from hodor_schemas.errors import HodorError
+from hodor_schemas.settings import Setting, default_of, settings
 
 FROM_FIELD: Any = object()
 """Sentinel of `ConfigOptions.__call__`: take the default or the help from the field."""
@@ -116,3 +121,101 @@ class ConfigOptions:
         option = typer.Option(default_value, *param_decls, help=text)
         option.config_field = ConfigField(self.module, self.cls, name, default is FROM_FIELD, help is FROM_FIELD, extra_help)
         return option
+
+
+@dataclass(frozen=True)
+class SettingValues:
+    """The settings a command took (`setting_options`): every setting's value, and which the user gave."""
+
+    values: dict[str, Any]
+    """Field name -> value (the field's default where not given; None for an optional required field not given)."""
+    given: frozenset[str]
+    """The fields given on the command line."""
+    owners: dict[str, type]
+    """Field name -> the config dataclass declaring it."""
+
+    def __getitem__(self, name: str) -> Any:
+        return self.values[name]
+
+    def of(self, cls: type) -> dict[str, Any]:
+        """The values of `cls`'s settings, as keywords of `cls`."""
+        return {name: value for name, value in self.values.items() if self.owners[name] is cls}
+
+
+def flag_of(name: str, setting: Setting) -> str:
+    """The option that carries field `name` on the `hodor` CLI (the first of a bool's pair)."""
+    return (setting.flag or f"--{name.replace('_', '-')}").split("/")[0]
+
+
+def setting_options(*classes: type, optional: frozenset[str] = frozenset()) -> Callable:
+    """Decorator of a command taking a `settings: SettingValues` parameter: the command also takes every setting of
+    the dataclasses `classes` as an option, with the field's default and help, and receives their values in
+    `settings`. A required field is a required option, unless named in `optional` (the command then requires it
+    where it needs it). Tuples of integers are given comma-separated (a-b for a range), tuples of texts by repeating
+    the option."""
+
+    def decorate(command: Callable) -> Callable:
+        own = inspect.signature(command)
+        hints = typing.get_type_hints(command)
+        # typer hands a parameter annotated typer.Context the command's context, which tells what the user gave.
+        params = [inspect.Parameter("settings_context", inspect.Parameter.KEYWORD_ONLY, annotation=typer.Context)]
+        owners: dict[str, type] = {}
+        converters: dict[str, Callable[[Any], Any]] = {}
+        for cls in classes:
+            for field, kind, setting in settings(cls):
+                if field.name in owners or field.name in own.parameters:
+                    raise TypeError(f"{cls.__name__}.{field.name}: another option of {command.__name__} has that name")
+                owners[field.name] = cls
+                annotation, default, convert = _option_type(kind, default_of(field), field.name in optional, flag_of(field.name, setting))
+                if convert is not None:
+                    converters[field.name] = convert
+                decls = setting.flag or (f"--{field.name.replace('_', '-')}/--no-{field.name.replace('_', '-')}" if kind is bool
+                                         else f"--{field.name.replace('_', '-')}")
+                option = typer.Option(default, *decls.split(" "), help=setting.help)
+                params.append(inspect.Parameter(field.name, inspect.Parameter.KEYWORD_ONLY, default=option, annotation=annotation))
+
+        # The command's own options after the settings; keyword-only, as the settings are.
+        params += [p.replace(annotation=hints.get(p.name, p.annotation), kind=inspect.Parameter.KEYWORD_ONLY)
+                   for p in own.parameters.values() if p.name != "settings"]
+
+        @functools.wraps(command)
+        def with_settings(**kwargs: Any) -> Any:
+            ctx = kwargs.pop("settings_context")
+            # Compared by name: typer may bring its own copy of click, with its own ParameterSource enum.
+            given = frozenset(name for name in owners if getattr(ctx.get_parameter_source(name), "name", None) == "COMMANDLINE")
+            values = {name: converters[name](kwargs.pop(name)) if name in converters else kwargs.pop(name) for name in owners}
+            return command(settings=SettingValues(values, given, owners), **kwargs)
+
+        with_settings.__signature__ = own.replace(parameters=params)
+        with_settings.__annotations__ = {p.name: p.annotation for p in params}
+        return with_settings
+
+    return decorate
+
+
+def _option_type(kind: Any, default: Any, optional: bool, flag: str) -> tuple[Any, Any, Callable[[Any], Any] | None]:
+    """(annotation, default, converter of the given value or None) of a setting of type `kind` on the CLI."""
+    required = default is dataclasses.MISSING
+    if typing.get_origin(kind) is tuple:
+        item = typing.get_args(kind)[0]
+        if item is int:
+            return Optional[str], None, lambda text: default if text is None else parse_ints(text, flag)
+        return Optional[list[str]], None, lambda items: default if items is None else tuple(items)
+    if required:
+        return (Optional[kind], None, None) if optional else (kind, ..., None)
+    return kind, default, None
+
+
+def parse_ints(text: str, flag: str) -> tuple[int, ...]:
+    """'0,2,5-7' -> (0, 2, 5, 6, 7), in the order given; '' -> ()."""
+    out: list[int] = []
+    try:
+        for part in (p.strip() for p in text.split(",")):
+            if "-" in part[1:]:
+                a, b = part.split("-")
+                out += range(int(a), int(b) + 1)
+            elif part:
+                out.append(int(part))
+    except ValueError:
+        raise HodorError(f"{flag} {text!r} is not a list of integers like 0,2,5-7") from None
+    return tuple(out)

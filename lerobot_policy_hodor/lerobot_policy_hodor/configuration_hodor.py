@@ -23,15 +23,27 @@ from torch.optim import Optimizer
 from torch.optim.lr_scheduler import LambdaLR
 
 from hodor_schemas import CacheSpec, HodorError
-from hodor_train.config import NO_LEVELS, PolicyConfig, TrainConfig, parse_levels, policy_config_for_cache
+from hodor_schemas.settings import POLICY, default_of, settings
+from hodor_train.config import NO_LEVELS, InputsConfig, PolicyConfig, TrainConfig, parse_levels, policy_config_for_cache
 from hodor_train.policy import FORMAT, FORMAT_VERSION
 from hodor_train.train import ADAM_BETAS, lr_at
 
-_POLICY = {f.name: f.default for f in dataclasses.fields(PolicyConfig)}
+SETTINGS = {cls: tuple(f.name for f, _, s in settings(cls) if s.lerobot == POLICY) for cls in (InputsConfig, PolicyConfig, TrainConfig)}
+"""The settings of hodor train's configs that `--policy.NAME` takes (`hodor_schemas.settings`), per config."""
 _TRAIN = {f.name: f.default for f in dataclasses.fields(TrainConfig)}
-ARCHITECTURE = ("width", "layers", "heads", "dropout", "head", "head_hidden", "horizon", "n_action_steps", "temporal_ensemble",
-                "temporal_ensemble_coeff", "normalization", "box_normalization")
-"""The PolicyConfig fields a HodorConfig sets as they are (the others come from the cache)."""
+
+
+def with_settings(cls: type) -> type:
+    """Add to the class, before it becomes a dataclass, one field per setting of `SETTINGS`, with the setting's type,
+    default and help. draccus reads a field's help from its source docstring, which a made field has none of: it
+    takes `custom_args`, argparse's own keywords, instead (argparse formats help with %, so a % is doubled)."""
+    for config, names in SETTINGS.items():
+        for field, kind, setting in settings(config):
+            if field.name in names:
+                cls.__annotations__[field.name] = kind
+                setattr(cls, field.name, dataclasses.field(
+                    default=default_of(field), metadata={"custom_args": {"help": setting.help.replace("%", "%%")}}))
+    return cls
 
 
 @LRSchedulerConfig.register_subclass("hodor_cosine")
@@ -54,64 +66,18 @@ class HodorSchedulerConfig(LRSchedulerConfig):
 
 @PreTrainedConfig.register_subclass("hodor")
 @dataclass
+@with_settings
 class HodorConfig(PreTrainedConfig):
+    """`--policy.type=hodor`: the fields below, then (made by `with_settings`) hodor train's settings of the policy's
+    inputs (`levels`, `cameras`, ...), architecture (`width`, `horizon`, ...), optimiser and schedule (`lr`,
+    `warmup_steps`, ...) and cache reading (`load`, `read_workers`)."""
+
     cache: dict[str, Any] | str | None = None
     """The slot-tree cache of the training dataset, made by `hodor precompute`, a local path or an fsspec URL (as
     `hodor train --cache`); default: the one cache in the dataset's own folder of caches, DATASET_ROOT/hodor/,
     where precompute writes by default. Training reads its trees and statistics; a trained policy acts without it. (A
     `hodor train` checkpoint records {"path", "spec"} here: read as the path and `cache_spec`. The dict comes
     first in the type: draccus takes the first type a value decodes to, and any value decodes to a str.)"""
-    levels: str = "scene,objects,parts"
-    """Levels fed to the policy, as `hodor train --levels`: scene, scene,objects, scene,objects,parts, dense or none."""
-    cameras: str = ""
-    """Comma-separated cameras of the cache to read (full keys or their last part), as `hodor train --cameras`;
-    empty: all."""
-    objects: str = ""
-    """Comma-separated entities of the cache whose slots the policy reads, as `hodor train --objects`; empty: all."""
-    use_state: bool = True
-    """Feed the proprioceptive state as a token (`hodor train --state/--no-state`)."""
-
-    width: int = _POLICY["width"]
-    """Model width (PolicyConfig.width)."""
-    layers: int = _POLICY["layers"]
-    """Self-attention layers."""
-    heads: int = _POLICY["heads"]
-    """Attention heads."""
-    dropout: float = _POLICY["dropout"]
-    """Dropout in the attention encoder."""
-    head: str = _POLICY["head"]
-    """`concat` (MLP over all output tokens) or `cls` (MLP over the CLS output)."""
-    head_hidden: tuple[int, ...] = _POLICY["head_hidden"]
-    """Hidden widths of the MLP head; empty: the paper's for `head`."""
-    horizon: int = _POLICY["horizon"]
-    """H, actions predicted per step (action chunking)."""
-    n_action_steps: int = _POLICY["n_action_steps"]
-    """Predicted actions executed before predicting again; 0 means all H (1 with temporal ensembling)."""
-    temporal_ensemble: bool = _POLICY["temporal_ensemble"]
-    """ACT's temporal ensembling: a chunk predicted every step, the live chunks' predictions of a step averaged;
-    off: execute each chunk's first n_action_steps actions as they come."""
-    temporal_ensemble_coeff: float = _POLICY["temporal_ensemble_coeff"]
-    """The ensemble's weights exp(-coeff x i), i = 0 the oldest chunk (ACT's 0.01)."""
-    normalization: str = _POLICY["normalization"]
-    """`mean_std` or `min_max`, with the cache's statistics."""
-    box_normalization: bool = _POLICY["box_normalization"]
-    """Normalise the object and part boxes with the training frames' statistics before their projection."""
-
-    lr: float = _TRAIN["lr"]
-    """Peak learning rate of AdamW."""
-    min_lr_ratio: float = _TRAIN["min_lr_ratio"]
-    """The cosine decay ends at lr x min_lr_ratio."""
-    warmup_steps: int = _TRAIN["warmup_steps"]
-    """Linear warm-up steps; -1 means a twentieth of `--steps`."""
-    weight_decay: float = _TRAIN["weight_decay"]
-    """AdamW weight decay, on the weights of linear layers only."""
-    grad_clip: float = _TRAIN["grad_clip"]
-    """Clip the gradient's global norm to this; 0 disables clipping."""
-    load: str = _TRAIN["load"]
-    """`memory`, `stream` or `auto`: how the cache's slots are read (TrainConfig.load)."""
-    read_workers: int = _TRAIN["read_workers"]
-    """Processes that read the cache; -1: one per core beyond two, at most 8."""
-
     cache_spec: dict[str, Any] | None = None
     """The cache's shapes (hodor_schemas.CacheSpec), copied from the cache when the policy is first built."""
     encoder: dict[str, Any] | None = None
@@ -162,18 +128,14 @@ class HodorConfig(PreTrainedConfig):
 
     def policy_config(self, spec: CacheSpec) -> PolicyConfig:
         """The hodor_train PolicyConfig these settings give on a cache of shapes `spec`."""
-        return policy_config_for_cache(
-            spec, levels=self.levels, cameras=_names(self.cameras), use_state=self.use_state, objects=_names(self.objects),
-            **{name: getattr(self, name) for name in ARCHITECTURE},
-        )
+        return policy_config_for_cache(spec, InputsConfig(**self._values(InputsConfig)), **self._values(PolicyConfig))
 
     def train_config(self) -> TrainConfig:
         """The TrainConfig of the optimiser and the cache reading (LeRobot picks the frames: no validation split)."""
-        return TrainConfig(
-            cache=self.cache or "", out="", lr=self.lr, min_lr_ratio=self.min_lr_ratio, warmup_steps=self.warmup_steps,
-            weight_decay=self.weight_decay, grad_clip=self.grad_clip, load=self.load, read_workers=self.read_workers,
-            val_fraction=0.0,
-        )
+        return TrainConfig(cache=self.cache or "", out="", val_fraction=0.0, **self._values(TrainConfig))
+
+    def _values(self, config: type) -> dict[str, Any]:
+        return {name: getattr(self, name) for name in SETTINGS[config]}
 
     def stored_spec(self) -> CacheSpec | None:
         """`cache_spec` as a CacheSpec; None before the policy was first built."""
@@ -202,10 +164,6 @@ class HodorConfig(PreTrainedConfig):
         return None
 
 
-def _names(text: str) -> tuple[str, ...]:
-    return tuple(name.strip() for name in text.split(",") if name.strip())
-
-
 def settings_of(policy: PolicyConfig, spec: CacheSpec) -> dict[str, Any]:
     """The HodorConfig settings that resolve to `policy` on a cache of shapes `spec` (the inverse of
     HodorConfig.policy_config). A HodorError for a policy whose cameras read different levels (`hodor train
@@ -222,5 +180,5 @@ def settings_of(policy: PolicyConfig, spec: CacheSpec) -> dict[str, Any]:
         "cameras": ",".join(cam.key for cam in policy.cameras),
         "objects": ",".join(spec.entities[k] for k in policy.object_slots),
         "use_state": policy.state_dim > 0,
-        **{name: getattr(policy, name) for name in ARCHITECTURE},
+        **{name: getattr(policy, name) for name in SETTINGS[PolicyConfig]},
     }

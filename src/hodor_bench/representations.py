@@ -20,7 +20,7 @@ has a state token, `privileged` whether it has the privileged one. The order is 
 """
 
 from hodor_schemas import CacheSpec
-from hodor_train.config import PolicyConfig, policy_config_for_cache
+from hodor_train.config import InputsConfig, PolicyConfig, policy_config_for_cache
 
 VISUAL: dict[str, dict[str, str]] = {
     "hodor": {"levels": "scene,objects,parts", "objects": "task"},
@@ -41,5 +41,5 @@ REPRESENTATIONS: dict[str, dict[str, str | bool]] = {
 def policy_config(name: str, task: str, spec: CacheSpec) -> PolicyConfig:
     """The inputs of representation `name` for a run on `task`, from a cache `spec` of every simulator object."""
     rep = REPRESENTATIONS[name]
-    return policy_config_for_cache(spec, levels=rep["levels"], objects=(task,) if rep["objects"] == "task" else (),
-                                   use_state=rep["state"], use_privileged=rep["privileged"])
+    return policy_config_for_cache(spec, InputsConfig(levels=rep["levels"], objects=task if rep["objects"] == "task" else "",
+                                                      use_state=rep["state"], use_privileged=rep["privileged"]))

@@ -6,6 +6,8 @@ from pathlib import Path
 
 import pytest
 
+from hodor_schemas.settings import POLICY, settings
+from hodor_train.config import InputsConfig, PolicyConfig, TrainConfig
 from lerobot_policy_hodor.configuration_hodor import HodorConfig
 
 
@@ -22,6 +24,11 @@ def test_help_lists_every_policy_option(command, extra):
     own = [name for name in HodorConfig.__dataclass_fields__ if name in HodorConfig.__annotations__]
     missing = [name for name in own if f"--policy.{name} " not in done.stdout]
     assert not missing and "--policy.cache" in done.stdout
+    # The training settings LeRobot carries under its own names are among its options.
+    carried = {s.lerobot for cls in (InputsConfig, PolicyConfig, TrainConfig) for _, _, s in settings(cls) if s.lerobot not in (None, POLICY)}
+    if command == "lerobot-train":
+        assert {"--steps", "--policy.device", "--dataset.episodes"} <= carried
+        assert not [flag for flag in carried if f"{flag} " not in done.stdout]
     assert "The slot-tree cache of the training dataset" in " ".join(done.stdout.split())
     if extra:
         assert "--env.task" in done.stdout

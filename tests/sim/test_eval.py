@@ -221,7 +221,7 @@ def test_online_encoder_computes_only_the_slots_the_policy_reads(tmp_path, cli):
     from hodor_pre.replay import STATE_KEY
     from hodor_schemas import EncoderRecord, open_cache, spec_from_cache
     from hodor_sim.kitchen import KitchenEnv
-    from hodor_train.config import policy_config_for_cache
+    from hodor_train.config import InputsConfig, policy_config_for_cache
     from hodor_train.policy import HodorPolicy
 
     ds, cache = tmp_path / "ds", tmp_path / "c.zarr"
@@ -232,11 +232,11 @@ def test_online_encoder_computes_only_the_slots_the_policy_reads(tmp_path, cli):
     attrs = dict(open_cache(cache).attrs)
     record = EncoderRecord.from_dict(attrs)
     assert tuple(record.config["crop_size"]) == (32, 32)
-    config = policy_config_for_cache(spec_from_cache(open_cache(cache)), levels="scene,objects,parts", objects=(TASK,))
+    config = policy_config_for_cache(spec_from_cache(open_cache(cache)), InputsConfig(levels="scene,objects,parts", objects=TASK))
     read = config.object_slots_read(len(record.entities))
     k = record.entities.index(TASK)
     assert read == tuple(i == k for i in range(len(record.entities)))
-    assert not any(policy_config_for_cache(spec_from_cache(open_cache(cache)), levels="scene").object_slots_read(len(record.entities)))
+    assert not any(policy_config_for_cache(spec_from_cache(open_cache(cache)), InputsConfig(levels="scene")).object_slots_read(len(record.entities)))
     policy = HodorPolicy(config).eval()
 
     env = KitchenEnv(task=TASK, image_size=64, camera=record.simulator["camera"])

@@ -6,7 +6,7 @@ import torch
 
 from hodor_schemas import spec_from_cache
 from hodor_schemas.synthetic import make_synthetic_cache
-from hodor_train.config import TrainConfig, policy_config_for_cache
+from hodor_train.config import InputsConfig, TrainConfig, policy_config_for_cache
 from hodor_train.data import open_training_cache
 
 torch.set_num_threads(1)
@@ -30,7 +30,9 @@ def box_cache(tmp_path_factory):
 def _configs(cache, out, levels="scene,objects,parts", policy=None, **train):
     """(TrainConfig, PolicyConfig) for a tiny run on `cache`."""
     spec = spec_from_cache(open_training_cache(cache))
-    policy_cfg = policy_config_for_cache(spec, levels=levels, **{**TINY, **(policy or {})})
+    settings = {**TINY, **(policy or {})}
+    inputs = {name: settings.pop(name) for name in list(settings) if name in InputsConfig.__dataclass_fields__}
+    policy_cfg = policy_config_for_cache(spec, InputsConfig(levels=levels, **inputs), **settings)
     train_cfg = TrainConfig(cache=str(cache), out=str(out), **{"steps": 20, "batch_size": 16, "log_every": 5, "val_every": 10, "save_every": 10, **train})
     return train_cfg, policy_cfg
 

@@ -100,7 +100,7 @@ def one_process_group():
     ("scene,objects,parts", {}),
     ("scene,objects", {"head": "cls", "head_hidden": (32,)}),
     ("dense", {"use_state": False}),
-    ("scene,objects,parts", {"camera_levels": {"wrist": "scene"}, "horizon": 3}),
+    ("scene,objects,parts", {"camera_levels": ("wrist=scene",), "horizon": 3}),
     ("none", {}),  # its camera embedding of no cameras is an empty parameter, which no loss reaches
 ])
 def test_every_ablation_trains_in_ddp(small_cache, tmp_path, configs, random_batch, one_process_group, levels, policy):

@@ -230,7 +230,7 @@ def test_existing_run_folder_needs_resume_or_overwrite(small_cache, tmp_path, co
     ("scene", {}),
     ("scene,objects", {"head": "cls", "head_hidden": (32,)}),
     ("dense", {"use_state": False}),
-    ("scene,objects,parts", {"camera_levels": {"wrist": "scene"}, "horizon": 3, "n_action_steps": 2}),
+    ("scene,objects,parts", {"camera_levels": ("wrist=scene",), "horizon": 3, "n_action_steps": 2}),
 ])
 def test_ablations_train_from_the_same_cache(small_cache, tmp_path, levels, policy, configs):
     run = train(*configs(small_cache, tmp_path / "run", levels=levels, policy=policy, steps=3), **quiet)
@@ -329,7 +329,7 @@ def test_levels_none_needs_the_state(tmp_path, configs):
     with pytest.raises(HodorError, match="nothing to read"):
         configs(cache, tmp_path / "run", levels="none", policy={"use_state": False})
     # A camera with levels none is left out; the others are read.
-    _, policy_cfg = configs(cache, tmp_path / "run", levels="none", policy={"camera_levels": {"wrist": "scene"}})
+    _, policy_cfg = configs(cache, tmp_path / "run", levels="none", policy={"camera_levels": ("wrist=scene",)})
     assert [(c.key, c.levels) for c in policy_cfg.cameras] == [("observation.images.wrist", ("scene",))]
 
 
