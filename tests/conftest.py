@@ -25,7 +25,7 @@ torch.set_num_threads(1)
 @pytest.fixture(scope="session")
 def toy_dataset(tmp_path_factory) -> Path:
     """A LeRobot v3.0 dataset: a video camera and an image camera, episodes of 12, 9 and 15 frames, 7-d state/action."""
-    from hodor_pre.toy_dataset import write_toy_dataset
+    from hodor_testing.toy_dataset import write_toy_dataset
 
     return write_toy_dataset(tmp_path_factory.mktemp("data") / "toy")
 

@@ -17,7 +17,7 @@ from hodor_schemas.settings import POLICY, default_of, setting, settings
 from hodor_train.config import InputsConfig, PolicyConfig, TrainConfig
 from lerobot_policy_hodor.configuration_hodor import HodorConfig
 
-PRECOMPUTE = ("hodor_pre.config:PrecomputeConfig", "hodor_pre.config:ExecutorConfig")
+PRECOMPUTE = ("hodor_pre.precompute_config:PrecomputeConfig", "hodor_pre.precompute_config:ExecutorConfig")
 TRAIN_SETTINGS = (InputsConfig, PolicyConfig, TrainConfig)
 
 
@@ -119,7 +119,7 @@ def test_a_new_setting_reaches_a_command_by_its_declaration_alone():
 
 
 def test_what_the_source_cannot_give_must_be_given():
-    options = ConfigOptions("hodor_pre.config", "PrecomputeConfig")
+    options = ConfigOptions("hodor_pre.precompute_config", "PrecomputeConfig")
     with pytest.raises(ValueError, match="no docstring"):
         options("preset")
     with pytest.raises(ValueError, match="not a literal"):

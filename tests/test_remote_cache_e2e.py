@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import zarr
 
-from hodor_pre.toy_dataset import ToyDatasetConfig, write_toy_dataset
+from hodor_testing.toy_dataset import ToyDatasetConfig, write_toy_dataset
 from hodor_schemas import locate, open_cache
 
 ARGS = ["--preset", "tiny-random", "--objects", "red block,blue bowl"]

@@ -8,7 +8,7 @@ import zarr
 
 from hodor_cli.app import HODOR_ERROR_EXIT
 from hodor_schemas import CacheError, HodorError, InterruptedCacheError, open_cache
-from hodor_schemas.synthetic import make_synthetic_cache
+from hodor_testing.synthetic_cache import make_synthetic_cache
 
 WRIST = "observation.images.wrist"
 PRECOMPUTE = ["--preset", "tiny-random", "--objects", "red block", "--episodes", "1", "--cameras", WRIST]

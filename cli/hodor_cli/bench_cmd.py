@@ -22,7 +22,7 @@ def kitchen(
     from hodor_bench.bench import get_profile, run_bench
     from hodor_bench.report import summary_lines
 
-    from hodor_sim.layout import check_layout
+    from hodor_sim.furniture import check_layout
 
     chosen = get_profile(profile)
     if layout is not None:

@@ -15,7 +15,7 @@ from .options import ConfigOptions
 diagnose_app = typer.Typer(help="Diagnostics of the slot encoder.", no_args_is_help=True)
 app.add_typer(diagnose_app, name="diagnose")
 
-PRECOMPUTE = ConfigOptions("hodor_pre.config", "PrecomputeConfig")
+PRECOMPUTE = ConfigOptions("hodor_pre.precompute_config", "PrecomputeConfig")
 
 
 def _show(text: str, report, out: Optional[Path]) -> None:
@@ -48,7 +48,7 @@ def invariance_cmd(
 ) -> None:
     """Render the same physics states in ind and in each OoD scene, encode them, and report per slot the relative
     change of its feature (mean and max over the frames on which the slot is valid in both)."""
-    from hodor_pre.config import resolve_config
+    from hodor_pre.precompute_config import resolve_config
     from hodor_schemas import HodorError
     from hodor_bench.invariance import OOD_SCENES, check_ood_scenes, expert_record, expert_states, format_report, recording_states, run_invariance
     from hodor_sim.kitchen import check_task

@@ -11,10 +11,10 @@ from .base import app, parse_episodes
 from .options import ConfigOptions
 
 # An option left out (None) keeps the preset's value. --device is the CLI's own: auto resolves to cuda or cpu.
-PRECOMPUTE = ConfigOptions("hodor_pre.config", "PrecomputeConfig")
+PRECOMPUTE = ConfigOptions("hodor_pre.precompute_config", "PrecomputeConfig")
 AUTO_MASKS = ConfigOptions("hodor_pre.segmentation", "AutoMaskConfig")
 PARTS = ConfigOptions("hodor_pre.parts", "PartRules")
-EXECUTOR = ConfigOptions("hodor_pre.config", "ExecutorConfig")
+EXECUTOR = ConfigOptions("hodor_pre.precompute_config", "ExecutorConfig")
 
 
 @app.command("precompute")
@@ -58,7 +58,7 @@ def precompute(
     gpus_per_worker: float = EXECUTOR("gpus_per_worker"),
 ) -> None:
     """Encode every frame and camera of a LeRobot dataset into a three-level slot tree (scene, objects, parts)."""
-    from hodor_pre.config import ExecutorConfig, resolve_config
+    from hodor_pre.precompute_config import ExecutorConfig, resolve_config
     from hodor_pre.precompute import run_precompute
 
     executor_config = ExecutorConfig(executor, address, workers, gpus_per_worker)

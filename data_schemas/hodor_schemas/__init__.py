@@ -6,7 +6,7 @@ from .devices import resolve_device
 from .encoder_record import EncoderRecord
 from .errors import CacheError, HodorError, InterruptedCacheError
 from .files import atomic_path, replace_dir, write_json_atomic, write_text_atomic
-from .layout import (
+from .cache_layout import (
     SCHEMA_VERSION,
     CacheSpec,
     CameraSpec,

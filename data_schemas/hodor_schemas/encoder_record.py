@@ -13,13 +13,13 @@ from dataclasses import dataclass
 from typing import Any, Mapping
 
 from .errors import HodorError
-from .layout import SCHEMA_VERSION, to_jsonable
+from .cache_layout import SCHEMA_VERSION, to_jsonable
 
 
 @dataclass(frozen=True)
 class EncoderRecord:
     config: dict[str, Any]
-    """The resolved precompute settings (`hodor_pre.config.PrecomputeConfig.to_dict()`): preset, models by id,
+    """The resolved precompute settings (`hodor_pre.precompute_config.PrecomputeConfig.to_dict()`): preset, models by id,
     input size, tracker, part rules, masks and frames sources, seed."""
     models: dict[str, dict[str, Any]]
     """Role (`backbone`, `sam`, `detector`, `masks`) -> provenance: id plus revision or checksum (the detector's

@@ -25,12 +25,12 @@ from dataclasses import asdict, dataclass
 from multiprocessing import get_context
 from pathlib import Path
 
-from hodor_pre.config import resolve_config
+from hodor_pre.precompute_config import resolve_config
 from hodor_pre.precompute import run_precompute
 from hodor_schemas import HodorError, spec_from_cache
 from hodor_schemas.files import write_text_atomic
 from hodor_sim import SIM_META
-from hodor_sim.layout import DEFAULT_RANGE
+from hodor_sim.furniture import DEFAULT_RANGE
 from hodor_sim.record import RecordConfig, record
 from hodor_train.checkpoint import CONFIG_NAME
 from hodor_train.config import TrainConfig
@@ -71,7 +71,7 @@ class Profile:
     max_steps: int | None = None
     """Step cap of an evaluation episode; None: the evaluation default (twice the expert's mean length)."""
     layout: str = "fixed"
-    """Kitchen layout of the recordings and hence of the evaluations (hodor_sim.layout): `random` moves the
+    """Kitchen layout of the recordings and hence of the evaluations (hodor_sim.furniture): `random` moves the
     furniture in every episode, so that where a handle is can only be seen, not remembered from the joints."""
     layout_range: float = DEFAULT_RANGE
     """Half-width (m) of the random layout's furniture offset in x and y."""

@@ -16,7 +16,7 @@ from typing import Protocol
 
 import numpy as np
 
-from hodor_pre.replay import STATE_KEY
+from hodor_pre.simulators import STATE_KEY
 from hodor_pre.viewers.video import write_mp4
 from hodor_schemas import SlotTree
 

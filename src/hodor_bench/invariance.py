@@ -19,10 +19,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hodor_pre import lerobot_io
-from hodor_pre.config import PrecomputeConfig
+from hodor_pre.precompute_config import PrecomputeConfig
 from hodor_pre.source_types import EpisodeStart
 from hodor_pre.pipeline import EntityPlan, Pipeline
-from hodor_pre.replay import STATE_KEY, find_recording
+from hodor_pre.simulators import STATE_KEY, find_recording
 from hodor_schemas import HodorError, SlotTree
 
 from hodor_sim.experts import make_expert
@@ -30,7 +30,7 @@ from hodor_sim.kitchen import ENV_ID, KitchenEnv
 from hodor_sim.objects import TASK_TEXT
 from hodor_sim.record import CAMERA_KEY
 from hodor_sim.rendering import CameraConfig
-from hodor_sim.replay import KitchenReplay
+from hodor_sim.kitchen_replay import KitchenReplay
 from hodor_sim.scenes import SCENES
 
 OOD_SCENES = tuple(s for s in SCENES if s != "ind")

@@ -28,31 +28,31 @@ import torch
 
 from hodor_pre import lerobot_io
 from hodor_pre.backbone import Backbone, load_backbone
-from hodor_pre.config import resolve_config
+from hodor_pre.precompute_config import resolve_config
 from hodor_pre.source_types import FrameInput
-from hodor_pre.replay import STATE_KEY, find_recording
+from hodor_pre.simulators import STATE_KEY, find_recording
 from hodor_pre.trackers import TRACKERS, Tracker
-from hodor_pre.trackers import build_tracker as make_tracker
+from hodor_pre.trackers import build_tracker
 from hodor_pre.tracking import TrackerConfig, mask_iou
 from hodor_schemas import HodorError
 
 from hodor_sim.kitchen import ENV_ID
 from hodor_sim.objects import KITCHEN_OBJECTS
-from hodor_sim.replay import KitchenReplay
+from hodor_sim.kitchen_replay import KitchenReplay
 
 FRAME_SOURCES = ("dataset", "render")
 
 
-def build_tracker(name: str, settings: dict[str, Any], device: str) -> Tracker:
+def tracker_for_diagnosis(name: str, settings: dict[str, Any], device: str) -> Tracker:
     """The tracker called `name` (`hodor_pre.trackers.build_tracker`) with `settings`: label propagation's
     `TrackerConfig` fields for `propagate`, the factory's keywords (sam2_model, precision, seed) otherwise;
     strings are converted to the field's type."""
     if name not in TRACKERS:
         raise HodorError(f"unknown tracker {name!r}: choose one of {', '.join(TRACKERS)}")
     if name == "propagate":
-        tracker, _ = make_tracker(name, device, propagation=TrackerConfig(**_typed(name, settings, typing.get_type_hints(TrackerConfig))))
+        tracker, _ = build_tracker(name, device, propagation=TrackerConfig(**_typed(name, settings, typing.get_type_hints(TrackerConfig))))
     else:
-        tracker, _ = make_tracker(name, device, **_typed(name, settings, {"sam2_model": str, "precision": str, "seed": int}))
+        tracker, _ = build_tracker(name, device, **_typed(name, settings, {"sam2_model": str, "precision": str, "seed": int}))
     return tracker
 
 
@@ -234,7 +234,7 @@ def diagnose_tracker(
     record = open_recording(dataset)
     names = resolve_objects(record, objects)
     settings = dict(settings or {})
-    build_tracker(tracker, settings, device)  # bad settings fail before anything is loaded
+    tracker_for_diagnosis(tracker, settings, device)  # bad settings fail before anything is loaded
     preset = resolve_config("offline", {"backbone": backbone, "input_size": input_size})
     model = load_backbone(preset.backbone, device, preset.input_size)
     results: dict[str, ObjectResult] = {}
@@ -246,7 +246,7 @@ def diagnose_tracker(
         inputs = encode(model, episode.images, batch_size)
         seconds["backbone"] += time.perf_counter() - start
         start = time.perf_counter()
-        masks, valid = track(build_tracker(tracker, settings, device), inputs, episode.truth[0])
+        masks, valid = track(tracker_for_diagnosis(tracker, settings, device), inputs, episode.truth[0])
         seconds["track"] += time.perf_counter() - start
         n += len(inputs)
         score_episode(results, names, episode.truth, masks, valid)

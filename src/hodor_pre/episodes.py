@@ -1,6 +1,6 @@
 """One episode of a cache encoded and written: the unit of work of `hodor precompute`, whichever executor runs it.
 
-While a cache is unfinished its per-camera arrays are chunked one frame along T (hodor_schemas.layout), so an
+While a cache is unfinished its per-camera arrays are chunked one frame along T (hodor_schemas.cache_layout), so an
 episode's rows are chunks of its own: episodes can be encoded in any order and by several processes at once, each
 writing only its own rows. `episodes/done[pos]` is set only after every camera of the episode is written; it is the
 job's ledger: a rerun skips the episodes marked done, and an episode started again (after an interruption, or a
@@ -21,10 +21,10 @@ from hodor_schemas.integrity import chunk_damage
 
 from . import lerobot_io
 from .boxes import BoxAnnotations
-from .config import PrecomputeConfig
+from .precompute_config import PrecomputeConfig
 from .source_types import EpisodeStart
 from .pipeline import EntityPlan, Pipeline
-from .replay import STATE_KEY, Replay, open_replay
+from .simulators import STATE_KEY, Replay, open_replay
 
 
 @dataclass(frozen=True)

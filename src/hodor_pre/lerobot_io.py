@@ -19,7 +19,7 @@ from hodor_schemas import FrameData, HodorError
 from hodor_schemas.errors import describe
 from hodor_schemas.storage import HUB_ID
 
-from .replay import PRIVILEGED_KEY
+from .simulators import PRIVILEGED_KEY
 from .scheduling import run_without_realtime
 
 CONVERTER = "python -m lerobot.scripts.convert_dataset_v21_to_v30"
@@ -191,13 +191,13 @@ def read_column(src: LeRobotSource, episode: int, column: str) -> np.ndarray:
     """One episode's values of a numeric column at its stored precision: (T, ...) (float64 stays float64)."""
     if column not in src.dataset.hf_dataset.column_names:
         raise HodorError(f"{src.repo_id} has no {column!r} feature")
-    start, stop = episode_rows(src, episode)
+    start, stop = dataset_rows(src, episode)
     dtype = np.dtype(src.meta.features[column]["dtype"])
     # datasets' numpy formatter casts floats to float32 unless told otherwise.
     return src.dataset.hf_dataset.select_columns([column]).with_format("numpy", dtype=dtype)[start:stop][column]
 
 
-def episode_rows(src: LeRobotSource, episode: int) -> tuple[int, int]:
+def dataset_rows(src: LeRobotSource, episode: int) -> tuple[int, int]:
     """Row range of an episode in the (episode-filtered) frame table."""
     ep = src.meta.episodes[episode]
     lengths = {e: src.meta.episodes[e]["length"] for e in src.episodes}
@@ -221,7 +221,7 @@ def decode_frames(src: LeRobotSource, episode: int, camera: str, timestamps: np.
                 f"({describe(exc, 120)}): re-encode or re-record that episode"
             ) from None
         return frames.permute(0, 2, 3, 1).numpy()
-    start, stop = episode_rows(src, episode)
+    start, stop = dataset_rows(src, episode)
     table = src.dataset.hf_dataset.select_columns(["timestamp"]).with_format("numpy")[start:stop]["timestamp"]
     rows = np.abs(np.asarray(table)[None, :] - np.asarray(timestamps)[:, None]).argmin(1)  # nearest frame per query
     images = src.dataset.hf_dataset.select_columns([camera]).with_format("numpy")[(start + rows).tolist()][camera]

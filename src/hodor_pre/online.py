@@ -12,12 +12,12 @@ import numpy as np
 
 from hodor_schemas import EncoderRecord, HodorError, SlotTree
 
-from .config import PrecomputeConfig
+from .precompute_config import PrecomputeConfig
 from .encoder import encode_lockstep
 from .source_types import EpisodeStart
 from .entities import slot_validity
 from .pipeline import EntityPlan, Pipeline, make_extractor
-from .replay import open_replay
+from .simulators import open_replay
 
 
 def _earlier_propagation(config: dict) -> bool:

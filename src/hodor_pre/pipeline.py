@@ -10,12 +10,12 @@ import numpy as np
 import torch
 
 from .backbone import load_backbone
-from .config import PrecomputeConfig
+from .precompute_config import PrecomputeConfig
 from .detection import load_detector
 from .encoder import SlotTreeEncoder
 from .source_types import StageTimer
 from .entities import LLMEntityExtractor, extract_entities
-from .replay import Replay
+from .simulators import Replay
 from .segmentation import FrameSegmenter, load_sam
 from .sim_source import SimulatorSource
 from .sources import SamTrackSource

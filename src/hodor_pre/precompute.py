@@ -26,11 +26,11 @@ from hodor_schemas.storage import writer_lock
 
 from . import lerobot_io
 from .boxes import BoxAnnotations
-from .config import ExecutorConfig, PrecomputeConfig, fingerprint_of
+from .precompute_config import ExecutorConfig, PrecomputeConfig, fingerprint_of
 from .entities import dataset_entities, slot_validity
 from .episodes import EncodeJob, EpisodeEncoder
 from .pipeline import EntityPlan, Pipeline, make_extractor
-from .replay import Replay, find_recording, open_replay
+from .simulators import Replay, find_recording, open_replay
 
 ALL_OBJECTS = "all"
 

@@ -25,7 +25,7 @@ from collections.abc import Callable
 from hodor_schemas import HodorError
 from hodor_schemas.errors import describe
 
-from .config import ExecutorConfig
+from .precompute_config import ExecutorConfig
 from .source_types import StageTimer
 from .episodes import EncodeJob, EpisodeEncoder, EpisodeResult
 

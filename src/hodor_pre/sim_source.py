@@ -1,4 +1,4 @@
-"""Object and part masks from the simulator (the `offline` preset), for simulator recordings (see replay.py).
+"""Object and part masks from the simulator (the `offline` preset), for simulator recordings (see simulators.py).
 
 Every frame of such a dataset stores the full physics state (`STATE_KEY`); re-rendering it with segmentation
 on gives exact object and part masks, where the paper's simulated experiments used hand-annotated object
@@ -14,7 +14,7 @@ import numpy as np
 import torch
 
 from .source_types import EpisodeStart, FrameInput, StageTimer
-from .replay import STATE_KEY, MaskRenderer
+from .simulators import STATE_KEY, MaskRenderer
 
 
 class SimulatorSource:

@@ -11,7 +11,7 @@
   * a scene (`KitchenConfig.scene`): `ind`, the default kitchen, or one of the out-of-distribution
     variants of `hodor_sim.scenes` that change only what the task does not need,
   * a layout (`KitchenConfig.layout`): `fixed`, the kitchen where the model puts it, or `random`, the
-    furniture moved relative to the robot by an offset drawn from each episode's seed (`hodor_sim.layout`).
+    furniture moved relative to the robot by an offset drawn from each episode's seed (`hodor_sim.furniture`).
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ from gymnasium_robotics.envs.franka_kitchen.kitchen_env import BONUS_THRESH, OBS
 
 from hodor_schemas import HodorError
 
-from .layout import DEFAULT_RANGE, apply_offset, check_layout, move_loose_bodies, sample_offset, with_offset
+from .furniture import DEFAULT_RANGE, apply_offset, check_layout, move_loose_bodies, sample_offset, with_offset
 from .rendering import CameraConfig, get_state, make_renderer, restore_state
 from .scenes import apply_scene, check_scene
 
@@ -81,7 +81,7 @@ class KitchenConfig:
         scene: `ind` (the default kitchen, used for recording) or an out-of-distribution
             variant of `hodor_sim.scenes.SCENES`; the task object is the same in all of them.
         layout: `fixed` (every episode in the model's kitchen) or `random` (the furniture and the kettle
-            moved in the counter plane by an offset drawn from the episode seed; `hodor_sim.layout`).
+            moved in the counter plane by an offset drawn from the episode seed; `hodor_sim.furniture`).
         layout_range: half-width (m) of the random layout's offset in x and y; unused by `fixed`.
     """
 
@@ -266,7 +266,7 @@ class KitchenEnv:
 
     def sim_state(self) -> np.ndarray:
         """The stored state (float64): the full physics state (layout `rendering.STATE_SPEC`), followed in the
-        random layout by the episode's furniture offset (`hodor_sim.layout`); see `restore_state`."""
+        random layout by the episode's furniture offset (`hodor_sim.furniture`); see `restore_state`."""
         physics = get_state(self.model, self.data)
         return with_offset(physics, self.offset) if self.config.layout == "random" else physics
 

@@ -8,7 +8,7 @@ demonstrations vary (the executed action is kept as `sim.applied_action`).
 Besides what any LeRobot dataset has (video frames, 9-d state, actions, rewards, success, the task), every
 frame stores the full MuJoCo physics state as float64 (`sim.state`, not a camera), from which the offline
 preset re-renders exact frames and segmentation masks; in the random layout the episode's furniture offset
-follows it in the same vector (`hodor_sim.layout`), so a re-rendered state shows the kitchen where it stood.
+follows it in the same vector (`hodor_sim.furniture`), so a re-rendered state shows the kitchen where it stood.
 The offset is also its own column (`sim.layout_offset`, zero in the fixed layout): the privileged state that
 the oracle policy is handed (`hodor train --privileged`) and a camera must find out.
 Seeds, noise levels, the layout, the camera and versions are written to `meta/hodor_sim.json`; an evaluation
@@ -25,13 +25,13 @@ from pathlib import Path
 import numpy as np
 
 from hodor_pre.lerobot_io import quiet_video_logs, save_episode
-from hodor_pre.replay import PRIVILEGED_KEY, STATE_KEY
+from hodor_pre.simulators import PRIVILEGED_KEY, STATE_KEY
 from hodor_schemas import HodorError
 
 from . import SIM_META
 from .experts import make_expert
 from .kitchen import ACTION_DIM, ENV_ID, STATE_DIM, KitchenConfig, KitchenEnv
-from .layout import LAYOUT_SIZE
+from .furniture import LAYOUT_SIZE
 from .objects import TASK_TEXT
 
 CAMERA_KEY = "observation.images.scene"

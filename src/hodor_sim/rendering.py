@@ -3,7 +3,7 @@
   * `CameraConfig`: the one fixed free camera, stored as plain data so it can go into dataset metadata,
   * `get_state` / `restore_state`: the full physics state (layout `STATE_SPEC`), so that a model can be
     put into a recorded state and re-rendered exactly (frames, segmentation masks); a stored state may
-    carry the furniture's offset after it (`hodor_sim.layout`), which `restore_state` applies first,
+    carry the furniture's offset after it (`hodor_sim.furniture`), which `restore_state` applies first,
   * `make_renderer`: a `Renderer` with the kitchen's slow rendering defaults switched off and its robot
     meshes simplified (`simplify_meshes`), which frees its GL objects in its own context.
 
@@ -22,7 +22,7 @@ import numpy as np
 
 from hodor_schemas import HodorError
 
-from .layout import LAYOUT_SIZE, apply_offset, split_state
+from .furniture import LAYOUT_SIZE, apply_offset, split_state
 
 # The physics state: qpos, qvel and actuator activations; enough to re-render exactly.
 STATE_SPEC = mujoco.mjtState.mjSTATE_PHYSICS

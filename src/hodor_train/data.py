@@ -29,7 +29,7 @@ import torch
 import zarr
 
 from hodor_schemas import CacheError, open_cache
-from hodor_schemas.layout import frame_stats
+from hodor_schemas.cache_layout import frame_stats
 from hodor_schemas.slots import LEVEL_FIELDS, field_path
 
 from .batch import Batch

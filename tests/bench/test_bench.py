@@ -48,7 +48,7 @@ def test_tiny_bench_writes_the_report_and_resumes(tmp_path, cli, monkeypatch):
 
 def test_each_representation_reads_its_inputs_and_profiles_choose_theirs(tmp_path):
     from hodor_schemas import HodorError, open_cache, spec_from_cache
-    from hodor_schemas.synthetic import make_synthetic_cache
+    from hodor_testing.synthetic_cache import make_synthetic_cache
     from hodor_bench.bench import PROFILES, Profile
     from hodor_bench.representations import REPRESENTATIONS, VISUAL, policy_config
 

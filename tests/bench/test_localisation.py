@@ -9,7 +9,7 @@ import zarr
 from hodor_cli.app import HODOR_ERROR_EXIT
 from hodor_schemas import HodorError
 from hodor_schemas.integrity import WRITE_EVERY_CHUNK
-from hodor_schemas.synthetic import make_synthetic_cache
+from hodor_testing.synthetic_cache import make_synthetic_cache
 from hodor_schemas.slots import field_path
 from hodor_bench.localisation import diagnose_localisation, held_out_predictions
 

@@ -16,7 +16,7 @@ from hodor_pre.viewers.drawing import ALPHA, BANNER, font, object_colour, part_s
 from hodor_pre.viewers.painting import EpisodeSlots, FramePainter, draw_overlay
 from hodor_pre.viewers.tree_figure import FrameSource, write_png
 from hodor_pre.viewers.video import write_mp4
-from hodor_pre.toy_dataset import ToyDatasetConfig, write_toy_dataset
+from hodor_testing.toy_dataset import ToyDatasetConfig, write_toy_dataset
 
 TOP, WRIST = "observation.images.top", "observation.images.wrist"
 RED, BOWL, GREEN = 0, 1, 2  # slot order of the entities named from the toy tasks

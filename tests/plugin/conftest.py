@@ -38,7 +38,7 @@ class Toy:
 
 @pytest.fixture(scope="session")
 def toy(tmp_path_factory, cli) -> Toy:
-    from hodor_pre.toy_dataset import ToyDatasetConfig, write_toy_dataset
+    from hodor_testing.toy_dataset import ToyDatasetConfig, write_toy_dataset
 
     folder = tmp_path_factory.mktemp("plugin")
     dataset = write_toy_dataset(folder / "ds", ToyDatasetConfig(episode_lengths=(4, 3), image_size=40, image_camera_size=32))

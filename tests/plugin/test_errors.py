@@ -37,7 +37,7 @@ def test_a_cache_that_does_not_exist(toy, plugin_policy, tmp_path):
 
 
 def test_a_cache_of_another_dataset(toy, plugin_policy, tmp_path):
-    from hodor_pre.toy_dataset import ToyDatasetConfig, write_toy_dataset
+    from hodor_testing.toy_dataset import ToyDatasetConfig, write_toy_dataset
 
     other = write_toy_dataset(tmp_path / "other", ToyDatasetConfig(episode_lengths=(3, 4), image_size=32))
     with pytest.raises(HodorError, match="is not of this dataset: its episode 0 has 4 frames, 3 in the dataset"):

@@ -12,7 +12,7 @@ import pytest
 import torch
 import zarr
 
-from hodor_schemas.synthetic import make_synthetic_cache
+from hodor_testing.synthetic_cache import make_synthetic_cache
 from hodor_sim.kitchen import ACTION_DIM, STATE_DIM, KitchenConfig
 
 torch.set_num_threads(1)

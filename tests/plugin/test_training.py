@@ -56,7 +56,7 @@ def test_a_checkpoint_fine_tunes_on_another_datasets_cache(toy, plugin_policy, c
     from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
     from lerobot.policies.factory import make_policy
 
-    from hodor_pre.toy_dataset import ToyDatasetConfig, write_toy_dataset
+    from hodor_testing.toy_dataset import ToyDatasetConfig, write_toy_dataset
 
     first = plugin_policy(toy.dataset, toy.cache)
     first.save_pretrained(tmp_path / "policy")

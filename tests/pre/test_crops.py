@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from hodor_pre.backbone import load_backbone
-from hodor_pre.config import PrecomputeConfig
+from hodor_pre.precompute_config import PrecomputeConfig
 from hodor_pre.crops import crop_transforms, masked_crop_features
 from hodor_pre.pooling import pool_masks
 from hodor_schemas import HodorError
@@ -64,7 +64,7 @@ def test_slot_features_setting_is_checked():
 
 
 def test_the_setting_recorded_in_a_cache_reaches_the_online_encoders_pipeline():
-    from hodor_pre.config import resolve_config
+    from hodor_pre.precompute_config import resolve_config
     from hodor_pre.pipeline import EntityPlan, Pipeline
 
     recorded = resolve_config("tiny-random", {"slot_features": "masked-crop"}).to_dict()  # as EncoderRecord.config holds it

@@ -4,7 +4,7 @@ entities' prompts find the same box (hand-made detections)."""
 import pytest
 import torch
 
-from hodor_pre.config import PrecomputeConfig, resolve_config
+from hodor_pre.precompute_config import PrecomputeConfig, resolve_config
 from hodor_pre.detection import TINY_OWLV2, best_boxes, load_detector
 from hodor_pre.models import TINY
 from hodor_pre.pipeline import EntityPlan, Pipeline

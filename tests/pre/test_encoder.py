@@ -10,7 +10,7 @@ from hodor_pre.source_types import EpisodeStart
 from hodor_pre.parts import PartRules
 from hodor_pre.segmentation import AutoMaskConfig, FrameSegmenter, load_sam
 from hodor_pre.sources import SamTrackSource
-from hodor_pre.toy_dataset import draw_scene
+from hodor_testing.toy_dataset import draw_scene
 from hodor_pre.tracking import LabelPropagationTracker
 
 ENTITIES = ["red block", "blue bowl"]

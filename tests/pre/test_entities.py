@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from hodor_pre import models
-from hodor_pre.config import PrecomputeConfig
+from hodor_pre.precompute_config import PrecomputeConfig
 from hodor_pre.entities import (
     PROMPT,
     Answer,

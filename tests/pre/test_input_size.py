@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from hodor_pre.backbone import MobileNetV2Backbone, load_backbone, resolve_input_size
-from hodor_pre.config import PrecomputeConfig, resolve_config
+from hodor_pre.precompute_config import PrecomputeConfig, resolve_config
 from hodor_pre.detection import load_detector
 from hodor_pre.encoder import SlotTreeEncoder
 from hodor_pre.source_types import EpisodeStart
@@ -17,7 +17,7 @@ from hodor_pre.pooling import pool_masks
 from hodor_pre.precompute import _camera_spec
 from hodor_pre.segmentation import AutoMaskConfig, FrameSegmenter, load_sam
 from hodor_pre.sources import SamTrackSource
-from hodor_pre.toy_dataset import draw_scene
+from hodor_testing.toy_dataset import draw_scene
 from hodor_pre.tracking import LabelPropagationTracker
 from hodor_schemas import CacheSpec, EncoderRecord
 

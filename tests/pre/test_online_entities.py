@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from hodor_pre.config import resolve_config
+from hodor_pre.precompute_config import resolve_config
 from hodor_pre.online import OnlineEncoder
-from hodor_pre.toy_dataset import ToyDatasetConfig, write_toy_dataset
+from hodor_testing.toy_dataset import ToyDatasetConfig, write_toy_dataset
 from hodor_schemas import EncoderRecord, HodorError, open_cache
 
 TASKS = ToyDatasetConfig().tasks

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from hodor_pre.backbone import load_backbone
-from hodor_pre.config import PrecomputeConfig, resolve_config
+from hodor_pre.precompute_config import PrecomputeConfig, resolve_config
 from hodor_pre.pipeline import EntityPlan, Pipeline
 from hodor_schemas import HodorError
 

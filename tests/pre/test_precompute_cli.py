@@ -15,7 +15,7 @@ import pytest
 import zarr
 
 from hodor_cli.app import HODOR_ERROR_EXIT
-from hodor_pre.toy_dataset import ToyDatasetConfig, write_toy_dataset
+from hodor_testing.toy_dataset import ToyDatasetConfig, write_toy_dataset
 from hodor_schemas import open_cache
 
 TOP, WRIST = "observation.images.top", "observation.images.wrist"

@@ -10,9 +10,9 @@ import pytest
 import zarr
 
 from hodor_cli.app import HODOR_ERROR_EXIT
-from hodor_pre.config import ExecutorConfig, resolve_config
+from hodor_pre.precompute_config import ExecutorConfig, resolve_config
 from hodor_pre.precompute import run_precompute
-from hodor_pre.toy_dataset import ToyDatasetConfig, write_toy_dataset
+from hodor_testing.toy_dataset import ToyDatasetConfig, write_toy_dataset
 from hodor_schemas import HodorError
 
 ARGS = ["--preset", "tiny-random", "--objects", "red block,blue bowl"]

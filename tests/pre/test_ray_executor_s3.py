@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import zarr
 
-from hodor_pre.config import ExecutorConfig, resolve_config
+from hodor_pre.precompute_config import ExecutorConfig, resolve_config
 from hodor_pre.precompute import run_precompute
-from hodor_pre.toy_dataset import ToyDatasetConfig, write_toy_dataset
+from hodor_testing.toy_dataset import ToyDatasetConfig, write_toy_dataset
 from hodor_schemas import locate
 
 WRIST = "observation.images.wrist"

@@ -13,7 +13,7 @@ import time
 import pytest
 
 from hodor_pre.scheduling import run_without_realtime
-from hodor_pre.toy_dataset import ToyDatasetConfig, write_toy_dataset
+from hodor_testing.toy_dataset import ToyDatasetConfig, write_toy_dataset
 
 REAL_TIME = (os.SCHED_FIFO, os.SCHED_RR)
 AS_ROOT = pytest.mark.skipif(os.geteuid() != 0, reason="only root may choose a real-time policy")

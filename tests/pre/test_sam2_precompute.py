@@ -12,9 +12,9 @@ import pytest
 import torch
 
 from hodor_pre import lerobot_io
-from hodor_pre.config import PrecomputeConfig, resolve_config
+from hodor_pre.precompute_config import PrecomputeConfig, resolve_config
 from hodor_pre.online import OnlineEncoder
-from hodor_pre.toy_dataset import ToyDatasetConfig, write_toy_dataset
+from hodor_testing.toy_dataset import ToyDatasetConfig, write_toy_dataset
 from hodor_pre.trackers import SAM2_BASE_PLUS
 from hodor_pre.tracking import TrackerConfig
 from hodor_schemas import EncoderRecord, open_cache, read_tree

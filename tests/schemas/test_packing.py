@@ -11,7 +11,7 @@ from hodor_schemas import locate, open_cache, pack_cache
 from hodor_schemas import packing
 from hodor_schemas.packing import PACKING, _pack_array, frames_per_chunk
 from hodor_schemas.slots import array_path
-from hodor_schemas.synthetic import make_synthetic_cache
+from hodor_testing.synthetic_cache import make_synthetic_cache
 
 
 def camera_arrays(cache):

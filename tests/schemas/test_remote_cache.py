@@ -7,7 +7,7 @@ import zarr
 
 from hodor_cli.app import HODOR_ERROR_EXIT
 from hodor_schemas import CacheError, HodorError, locate, open_cache, pack_cache
-from hodor_schemas.synthetic import make_synthetic_cache
+from hodor_testing.synthetic_cache import make_synthetic_cache
 
 
 def test_paths_and_urls_are_located_alike(tmp_path, monkeypatch):

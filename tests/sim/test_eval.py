@@ -20,7 +20,7 @@ def test_online_encoder_gives_the_slots_precompute_wrote(offline_recording, tmp_
 
     from hodor_pre import lerobot_io
     from hodor_pre.online import OnlineEncoder
-    from hodor_pre.replay import STATE_KEY, open_replay
+    from hodor_pre.simulators import STATE_KEY, open_replay
     from hodor_schemas import EncoderRecord, open_cache, read_tree
 
     dataset, _, _ = offline_recording(TASK)
@@ -218,7 +218,7 @@ def test_online_encoder_computes_only_the_slots_the_policy_reads(tmp_path, cli):
     """A policy of the task's object, from a cache of every object: its encoder computes that object's slots
     (here masked crops at --crop-size) and leaves the rest invalid; its actions are those the full encoder gives."""
     from hodor_pre.online import OnlineEncoder
-    from hodor_pre.replay import STATE_KEY
+    from hodor_pre.simulators import STATE_KEY
     from hodor_schemas import EncoderRecord, open_cache, spec_from_cache
     from hodor_sim.kitchen import KitchenEnv
     from hodor_train.config import InputsConfig, policy_config_for_cache
@@ -269,11 +269,11 @@ def test_the_encoder_rebuilt_from_the_record_gives_the_arrays_stored_in_the_cach
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     from hodor_pre.online import OnlineEncoder
-    from hodor_pre.replay import STATE_KEY
+    from hodor_pre.simulators import STATE_KEY
     from hodor_schemas import EncoderRecord, field_path, open_cache
-    from hodor_schemas.layout import episode_rows
+    from hodor_schemas.cache_layout import episode_rows
     from hodor_schemas.slots import SLOT_FIELDS
-    from hodor_sim.replay import KitchenReplay
+    from hodor_sim.kitchen_replay import KitchenReplay
 
     ds, cache, attrs = offline_recording(TASK)
     table = LeRobotDataset("local/recording", root=ds).hf_dataset.with_format("numpy")

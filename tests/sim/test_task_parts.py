@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-from hodor_pre.config import resolve_config
+from hodor_pre.precompute_config import resolve_config
 from hodor_pre.parts import assign_parts
 
 from hodor_sim.kitchen import TASKS, KitchenConfig, KitchenEnv

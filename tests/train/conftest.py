@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from hodor_schemas import spec_from_cache
-from hodor_schemas.synthetic import make_synthetic_cache
+from hodor_testing.synthetic_cache import make_synthetic_cache
 from hodor_train.config import InputsConfig, TrainConfig, policy_config_for_cache
 from hodor_train.data import open_training_cache
 

@@ -10,7 +10,7 @@ import zarr
 from hodor_cli import train_cmd
 from hodor_cli.base import app
 from hodor_schemas import HodorError
-from hodor_schemas.synthetic import make_synthetic_cache
+from hodor_testing.synthetic_cache import make_synthetic_cache
 from hodor_train.config import PolicyConfig, TrainConfig
 
 TINY = ["--width", "32", "--heads", "2", "--hidden", "32", "--batch-size", "16", "--no-progress"]

@@ -6,7 +6,7 @@ import torch
 import zarr
 
 from hodor_schemas import CacheError
-from hodor_schemas.synthetic import make_synthetic_cache
+from hodor_testing.synthetic_cache import make_synthetic_cache
 from hodor_train.data import BatchOrder, CacheData, action_targets, open_training_cache, split_episodes
 from hodor_train.normalize import Normalizer
 from hodor_train.train import train

@@ -13,7 +13,7 @@ import zarr
 from safetensors.torch import load_file
 
 from hodor_schemas import HodorError
-from hodor_schemas.synthetic import make_synthetic_cache
+from hodor_testing.synthetic_cache import make_synthetic_cache
 from hodor_train.ema import ema_decay
 from hodor_train.policy import HodorPolicy
 from hodor_train.train import load_run, lr_at, train

@@ -86,7 +86,7 @@ class CacheSpec:
     state_dim: int
     """0 when the dataset has no `observation.state`."""
     privileged_dim: int = 0
-    """E: width of the privileged state (a simulator recording's furniture offset, hodor_pre.replay.PRIVILEGED_KEY);
+    """E: width of the privileged state (a simulator recording's furniture offset, hodor_pre.simulators.PRIVILEGED_KEY);
     0 when the dataset has none. Only the oracle reads it."""
     mask_size: tuple[int, int] = (112, 112)
     """(h, w) at which object and part masks are stored for drawing."""

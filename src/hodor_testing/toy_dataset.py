@@ -13,6 +13,9 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+from hodor_pre.lerobot_io import quiet_video_logs, save_episode
 
 COLOURS = {"red": (220, 40, 40), "blue": (40, 70, 220), "green": (40, 170, 60), "yellow": (230, 200, 40)}
 
@@ -63,10 +66,6 @@ def draw_scene(size: int, block: np.ndarray, bowl: np.ndarray, colour: tuple[int
 
 def write_toy_dataset(root: str | Path, config: ToyDatasetConfig = ToyDatasetConfig(), repo_id: str = "hodor/toy") -> Path:
     """Write the dataset to `root` (which must not exist) and return it."""
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
-
-    from .lerobot_io import quiet_video_logs, save_episode
-
     quiet_video_logs()
     root = Path(root)
     s, w = config.image_size, config.image_camera_size or config.image_size

@@ -14,8 +14,8 @@ from typing import Callable
 
 import numpy as np
 
-from .layout import CacheSpec, CameraSpec, FrameData, create_cache, episode_rows
-from .tree import SlotTree, write_tree
+from hodor_schemas.cache_layout import CacheSpec, CameraSpec, FrameData, create_cache, episode_rows
+from hodor_schemas.tree import SlotTree, write_tree
 
 ActionFn = Callable[[dict[str, SlotTree], np.ndarray], np.ndarray]
 """(trees of one episode per camera, each with a leading T; state (T, S)) -> actions (T, A)."""

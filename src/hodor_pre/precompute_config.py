@@ -16,7 +16,7 @@ Presets:
   the online encoder sees raw renders, and the codec's loss (CRF 20) moved MobileNetV2's scene and object
   features by 11-12 % (relative L2) on the same frame, a train/test gap that belongs to the recording, not to
   the representations the benchmark compares. Up to 6 part slots per object, not 4: the simulator's parts
-  of every kitchen object then all fit, the handle a task pulls among them (parts.py says why).
+  of every kitchen object then all fit, the handle a task pulls among them (docs/methods/parts.md says why).
 """
 
 from __future__ import annotations

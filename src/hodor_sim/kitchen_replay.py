@@ -1,4 +1,4 @@
-"""The kitchen as a replay for the encoder (`hodor_pre.replay.Replay`): frames and masks of stored states.
+"""The kitchen as a replay for the encoder (`hodor_pre.simulators.Replay`): frames and masks of stored states.
 
 Registered as the `hodor.simulators` entry point `FrankaKitchen-v1` (pyproject.toml), the name every kitchen
 recording gives as its `env`, so that precompute and the online encoder find it without importing this
@@ -19,7 +19,7 @@ class KitchenReplay:
     def __init__(self, record: dict[str, Any]):
         """record: the recording's `meta/hodor_sim.json` (task, camera, image size, versions); an added `scene`
         (which recordings never hold: they are made in `ind`) renders their states in that scene's colours."""
-        # Imported here: the encoder loads this class as an entry point (hodor_pre.replay) just to ask for a
+        # Imported here: the encoder loads this class as an entry point (hodor_pre.simulators) just to ask for a
         # recording's metadata, which needs no MuJoCo.
         from .kitchen import KitchenEnv
         from .objects import KITCHEN_OBJECTS

@@ -9,7 +9,7 @@ import pytest
 from hodor_schemas import HodorError
 
 from hodor_sim.kitchen import KitchenConfig, KitchenEnv
-from hodor_sim.layout import FIXED_FURNITURE_POS, FURNITURE, LAYOUT_SIZE
+from hodor_sim.furniture import FIXED_FURNITURE_POS, FURNITURE, LAYOUT_SIZE
 from hodor_sim.rendering import STATE_SPEC, restore_state
 
 TASK = "light switch"  # the shortest expert episodes
@@ -79,7 +79,7 @@ def test_replayed_random_layout_states_give_the_env_frames_and_moving_masks(rand
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     from hodor_sim.experts import make_expert
-    from hodor_sim.replay import KitchenReplay
+    from hodor_sim.kitchen_replay import KitchenReplay
 
     meta = KitchenReplay.read_recording(random_recording)
     assert meta["layout"] == "random" and meta["layout_range"] == KitchenConfig.layout_range
@@ -155,7 +155,7 @@ def test_every_task_object_stays_inside_the_default_frame_at_the_layouts_corners
     from hodor_sim.kitchen import TASKS
     from hodor_sim.objects import KitchenMasks
     from hodor_sim.rendering import CameraConfig, get_state
-    from hodor_sim.layout import with_offset
+    from hodor_sim.furniture import with_offset
 
     size, reach = 224, KITCHEN["layout_range"]
     with KitchenEnv(KitchenConfig(task=TASK, render=False, layout="random", layout_range=reach)) as env:
