@@ -13,20 +13,7 @@ makes the tracker a name and settings describe (`PrecomputeConfig.tracker`):
   Grounded-SAM-2 tracks detections). The paper tracks with XMem, like SAM 2 a memory-based video object
   segmenter.
 
-How SAM 2 is used here, and why:
-- Its prompts are the first frame's masks (SAM's, from the detector's boxes), not boxes: a mask prompt is SAM 2's
-  output on its frame, so tracking starts from exactly the masks the first frame's slots pooled.
-- An object is valid on a frame where SAM 2's object score says present (> 0) and its mask is not empty. Absence
-  is per frame: SAM 2 keeps looking for an occluded object and reports it again once it reappears.
-- `correct`: each object whose corrected mask or validity differs from what `step` reported becomes a mask
-  prompt on that frame (an invalid one an empty mask: absent there); the others keep their track. A correction
-  of a tracked object is not made a conditioning frame (as SAM 2's training setting
-  `add_all_frames_to_correct_as_cond` would): it steers the next frames through the memory of recent frames,
-  while the first frame stays the one conditioning frame, so memory attention does not grow with every
-  re-detection of a long episode.
-- The session forgets what the model will not read again: the pixels of frames already encoded, and outputs
-  older than its memory and object-pointer windows, so that memory stays bounded over long episodes.
-- One model serves every episode (loaded once per pipeline); each `reset` opens a new session.
+How SAM 2 is prompted, corrected and kept bounded over long episodes, and why: docs/methods/tracking.md.
 """
 
 from __future__ import annotations

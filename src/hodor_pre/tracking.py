@@ -1,41 +1,8 @@
 """Mask tracking by label propagation over backbone patch features, carried to pixels by colour (no extra weights).
 
-The paper tracks the first-frame masks with XMem. The default here starts from the video-segmentation method of
-DINO (Caron et al. 2021, `eval_video_segmentation.py`): each patch of a new frame takes the labels of its top-k
-most similar patches, searched within a local window, in a context of the first frame (the anchor) and the
-last few frames. It needs nothing but the patch features the slot pooling computes anyway, and the frame.
-
-Labels are kept per pixel, not per patch: each context frame holds its soft labels and its colours as a tile
-of pixels per patch. A pixel of the new frame takes, from each of its patch's top-k context patches, the label
-of the pixel at the same place within that patch, weighted by the patches' similarity (DINO's softmax) times
-how well the two pixels' colours agree (a Gaussian of their RGB distance), and keeps its `pixel_topk` best
-sources. Colour decides what the patch
-grid cannot: which pixels of a cell an object covers, so an object a few pixels wide keeps its shape, and
-whether the pixel still shows what it showed, so that an occluder's pixels leave the object. A pixel whose
-colour matches none of its sources becomes background (`unmatched_weight`). Where nothing moves, a patch's
-best match is itself in the anchor or a recent frame, and its pixels copy their labels, less the small share
-the background takes on every frame, which the anchor's labels make up for (`anchor_weight`).
-
-Departures from DINO, and why:
-- pixel labels carried within the matched patches and gated by colour, as above; DINO propagates one label
-  per patch and upsamples it, which loses objects smaller than a few patches (the argmax of an object
-  covering 30 % of its cells is background everywhere) and lets a patch's label survive an occluder;
-- the anchor gets a top-k of its own beside the recent frames' and its votes count `anchor_weight` (10)
-  times: after an occluder has passed, the recent frames agree on its wrong labels with pixels that look as
-  before, and one top-k over all frames would let them outvote the anchor for good; and where something
-  beside an object has changed its cells' features, the softmax leaves the anchor little of the vote, which
-  must still outweigh the background's (`unmatched_weight`), or a half-labelled still pixel drifts to it;
-- pixels are also read at sub-cell offsets (`shift`, at a lower weight), since matched patches move in whole
-  cells;
-- first-frame labels are the masks' area fractions at pixel resolution (bilinear), not nearest-neighbour
-  one-hots on the patch grid;
-- DINO's per-channel min-max renormalisation before the argmax is dropped: it inflates any faint label and
-  would make up a vanished object;
-- an object whose label mass falls below `min_area_ratio` of its reference, or whose labels become diffuse
-  (`min_confidence`), is reported invalid on that frame: a slot with no mask, never a made-up one. Its
-  labels stay in the anchor, so it comes back when its pixels show again (after an occluder has passed);
-  only `correct` (re-detection, the paper's suggested robustification) can drop it for good, or hand back
-  one that re-detection found.
+Each patch of a new frame takes the labels of its most similar patches in the first frame and the last few
+(DINO's video segmentation), carried to pixels by colour; an object not found on a frame is invalid there. The
+method, its departures from DINO and why: docs/methods/tracking.md.
 """
 
 from __future__ import annotations
