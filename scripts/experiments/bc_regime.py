@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from hodor_schemas.layout import frame_stats
+from hodor_schemas.cache_layout import frame_stats
 from hodor_bench.bench import EVAL_SEED
 from hodor_bench.evaluate import ExpertAgent, PolicyAgent, evaluate
 from hodor_sim.experts import ControllerConfig, make_expert
@@ -191,6 +191,12 @@ PLANS: dict[str, list[Cell]] = {
     # come from too few updates, or from noisy ones?
     "longer": [replace(TUNED, task=t, seed=s, steps=20_000) for t in TASKS[1:] for s in (0, 1)],
     "bigger-batch": [replace(TUNED, task=t, seed=s, batch_size=256) for t in TASKS[1:] for s in (0, 1)],
+    # The burner's failed rollouts reach the knob 3-8 cm off in height, which the layout does not move: is it the
+    # label's hidden integral term, or too few states off the expert's path to learn the way back from?
+    "burner-integral": [replace(TUNED, task="bottom burner", seed=s, integral_gain=0.0) for s in (0, 1)],
+    "burner-noise": [replace(TUNED, task="bottom burner", seed=s, integral_gain=0.0, action_noise=0.2) for s in (0, 1)],
+    # Without the integral term on every task, both brackets: labels that are a function of what the policy sees.
+    "no-integral": [replace(TUNED, task=t, seed=s, privileged=p, integral_gain=0.0) for t in TASKS for p in (True, False) for s in (0, 1)],
 }
 """Every cell of docs/results.md's regime table is in one of these (the runs went in the order the table's
 questions came up, several plans side by side)."""

@@ -19,7 +19,7 @@ import numpy as np
 
 from hodor_sim.experts import make_expert
 from hodor_sim.kitchen import ARM_DOF, OBS_ELEMENT_INDICES, TASKS, KitchenConfig, KitchenEnv
-from hodor_sim.layout import LAYOUTS
+from hodor_sim.furniture import LAYOUTS
 from hodor_sim.scenes import SCENES
 
 def disturbance(env: KitchenEnv, start: np.ndarray) -> float:

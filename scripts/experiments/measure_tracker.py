@@ -19,9 +19,9 @@ from pathlib import Path
 import torch
 
 from hodor_pre.backbone import load_backbone
-from hodor_pre.config import resolve_config
+from hodor_pre.precompute_config import resolve_config
 from hodor_bench.tracker_diagnosis import (
-    ObjectResult, build_tracker, encode, load_episodes, open_recording, parse_settings, resolve_objects, score_episode, track,
+    ObjectResult, encode, load_episodes, open_recording, parse_settings, resolve_objects, score_episode, track, tracker_for_diagnosis,
 )
 
 
@@ -41,7 +41,7 @@ def main() -> None:
 
     variants = {"default": {}, **{v: parse_settings(v.split(",")) for v in args.variant}}
     for settings in variants.values():
-        build_tracker(args.tracker, settings, "cpu")  # bad settings fail before anything is loaded
+        tracker_for_diagnosis(args.tracker, settings, "cpu")  # bad settings fail before anything is loaded
     rows = []
     for dataset in args.dataset:
         record = open_recording(dataset)
@@ -54,7 +54,7 @@ def main() -> None:
             for variant, settings in variants.items():
                 results: dict[str, ObjectResult] = {}
                 for episode, inputs in zip(episodes, frames):
-                    masks, valid = track(build_tracker(args.tracker, settings, "cpu"), inputs, episode.truth[0])
+                    masks, valid = track(tracker_for_diagnosis(args.tracker, settings, "cpu"), inputs, episode.truth[0])
                     score_episode(results, names, episode.truth, masks, valid)
                 for name, result in results.items():
                     result.summarise()

@@ -51,7 +51,7 @@ def count_decoder_calls(sam) -> list[int]:
 def kitchen_frames(task: str, objects: str, frames: int, size: int, seed: int):
     """(T, H, W, 3) uint8 frames of an expert episode of `task` and the objects' (T, K, H, W) bool masks."""
     from hodor_bench.invariance import expert_record, expert_states
-    from hodor_sim.replay import KitchenReplay
+    from hodor_sim.kitchen_replay import KitchenReplay
 
     replay = KitchenReplay(expert_record(task, size))
     (states,) = expert_states(task, 1, frames, seed=seed)  # (T, S)

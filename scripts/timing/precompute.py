@@ -67,7 +67,7 @@ def main() -> None:
         torch.set_num_threads(args.threads)
 
     from hodor_pre.source_types import EpisodeStart
-    from hodor_pre.toy_dataset import draw_scene
+    from hodor_testing.toy_dataset import draw_scene
 
     encoder, timer, entities = build_pipeline(args.device, args.points_per_side, args.points_per_object, args.batch_size)
     frames = np.stack([

@@ -28,7 +28,7 @@ import torch
 
 from training import loader_rate  # scripts/ is the first entry of sys.path when a script runs
 from hodor_schemas import locate, pack_cache
-from hodor_schemas.synthetic import make_synthetic_cache
+from hodor_testing.synthetic_cache import make_synthetic_cache
 
 
 def main() -> None:

@@ -15,13 +15,13 @@ import numpy as np
 
 
 def main() -> None:
-    from hodor_pre.config import SLOT_FEATURES, resolve_config
+    from hodor_pre.precompute_config import SLOT_FEATURES, resolve_config
     from hodor_pre.source_types import EpisodeStart
     from hodor_pre.pipeline import EntityPlan, Pipeline
-    from hodor_pre.replay import STATE_KEY
+    from hodor_pre.simulators import STATE_KEY
     from hodor_bench.invariance import expert_record, expert_states
     from hodor_sim.objects import TASK_TEXT
-    from hodor_sim.replay import KitchenReplay
+    from hodor_sim.kitchen_replay import KitchenReplay
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--task", default="slide cabinet")

@@ -22,7 +22,7 @@ from pathlib import Path
 import torch
 
 from hodor_schemas import pack_cache, spec_from_cache
-from hodor_schemas.synthetic import make_synthetic_cache
+from hodor_testing.synthetic_cache import make_synthetic_cache
 from hodor_train.config import TrainConfig, policy_config_for_cache
 from hodor_train.data import CacheData, open_training_cache
 from hodor_train.train import train
