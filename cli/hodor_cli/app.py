@@ -6,7 +6,7 @@ import traceback
 
 import typer
 
-from hodor_schemas.errors import HodorError
+from hodor_schemas.errors import HodorError, name_settings
 
 from .base import app, state
 
@@ -24,7 +24,7 @@ def main() -> None:
     try:
         code = app(standalone_mode=False)
     except HodorError as exc:
-        _fail(f"error: {exc}", exc, code=HODOR_ERROR_EXIT)
+        _fail(f"error: {name_settings(str(exc), _flags())}", exc, code=HODOR_ERROR_EXIT)
     except typer.Exit as exc:
         sys.exit(exc.exit_code)
     except typer.TyperException as exc:  # usage errors: unknown option, missing or malformed value
@@ -51,6 +51,17 @@ def main() -> None:
 def _unexpected(exc: BaseException) -> None:
     """An unexpected failure still gets one line; --debug shows where."""
     _fail(f"error: {type(exc).__name__}: {exc} (run with --debug for the traceback)", exc, code=1)
+
+
+def _flags() -> dict[str, str]:
+    """Parameter name -> option (`image_size` -> `--image-size`) of the command the command line runs."""
+    command = typer.main.get_command(app)
+    for word in (arg for arg in sys.argv[1:] if not arg.startswith("-")):
+        sub = getattr(command, "commands", {}).get(word)
+        if sub is None:
+            break
+        command = sub
+    return {p.name: p.opts[0] for p in command.params if p.opts and p.opts[0].startswith("--")}
 
 
 def _option(name: str) -> str | None:

@@ -40,7 +40,7 @@ def train(
     else:
         if cache is None:
             raise HodorError("--cache is required to start a run (make one with `hodor precompute`)")
+        cfg = TrainConfig(**settings.of(TrainConfig))  # the settings are checked before the cache is opened
         policy_cfg = policy_config_for_cache(spec_from_cache(open_training_cache(cache)), InputsConfig(**settings.of(InputsConfig)),
                                              **settings.of(PolicyConfig))
-        cfg = TrainConfig(**settings.of(TrainConfig))
     run_training(cfg, policy_cfg, resume=resume, overwrite=overwrite, progress=progress, command=sys.argv)

@@ -1,4 +1,4 @@
-"""The torch device a command runs on, from its --device option (torch is imported only when asked)."""
+"""The torch device a command runs on, from its `device` setting (torch is imported only when asked)."""
 
 from __future__ import annotations
 
@@ -22,10 +22,10 @@ def resolve_device(name: str) -> "torch.device":
     try:
         device = torch.device(name)
     except RuntimeError:
-        raise HodorError(f"--device {name!r} is not a device: use cpu, cuda, cuda:N or auto") from None
+        raise HodorError(f"`device` {name!r} is not a device: use cpu, cuda, cuda:N or auto") from None
     if device.type == "cuda" and not torch.cuda.is_available():
-        raise HodorError(f"--device {name}: no CUDA device is available here; use --device cpu")
+        raise HodorError(f"`device` {name}: no CUDA device is available here; use cpu")
     if device.type == "cuda" and device.index is not None and device.index >= torch.cuda.device_count():
         count = torch.cuda.device_count()
-        raise HodorError(f"--device {name}: this machine has {count} CUDA device(s), cuda:0 to cuda:{count - 1}; pick one of them")
+        raise HodorError(f"`device` {name}: this machine has {count} CUDA device(s), cuda:0 to cuda:{count - 1}; pick one of them")
     return device

@@ -118,15 +118,15 @@ class KitchenConfig:
         if isinstance(self.camera, dict):
             self.camera = CameraConfig.from_dict(self.camera)
         if self.image_size <= 0:
-            raise HodorError(f"--image-size {self.image_size} must be positive")
+            raise HodorError(f"`image_size` {self.image_size} must be positive")
         if self.init_noise < 0 or self.action_noise < 0 or self.robot_noise_ratio < 0:
-            raise HodorError("--init-noise and --action-noise must be 0 or more")
+            raise HodorError("`init_noise` and `action_noise` must be 0 or more")
         if self.layout_range < 0:
-            raise HodorError(f"--layout-range {self.layout_range} must be 0 or more")
+            raise HodorError(f"`layout_range` {self.layout_range} must be 0 or more")
         if self.max_steps is None:
             self.max_steps = DEFAULT_MAX_STEPS[self.task]
         if self.max_steps <= 0:
-            raise HodorError(f"--max-steps {self.max_steps} must be positive")
+            raise HodorError(f"`max_steps` {self.max_steps} must be positive")
 
 
 def check_task(name: str) -> str:

@@ -129,7 +129,7 @@ def save_training_state(folder: Path, step: int, optimizer: torch.optim.Optimize
 def load_training_state(folder: Path, optimizer: torch.optim.Optimizer) -> tuple[int, dict[str, Any]]:
     """Restore the optimizer and the RNGs saved by save_training_state; returns (step, loop state)."""
     if not (folder / "state.json").is_file():
-        raise HodorError(f"{folder} is missing: the run cannot be resumed; start it again with --overwrite")
+        raise HodorError(f"{folder} is missing: the run cannot be resumed; start it again with `overwrite`")
     meta = read_json(folder / "state.json", DAMAGED)
     tensors = read_tensors(folder / "state.safetensors")
     state: dict[int, dict[str, torch.Tensor]] = {}

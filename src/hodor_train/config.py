@@ -57,7 +57,7 @@ class CameraInput:
         if not self.levels or any(level not in LEVELS for level in self.levels):
             raise HodorError(f"camera {self.key}: levels {self.levels} must be a non-empty subset of {LEVELS}")
         if "dense" in self.levels and self.dense_grid is None:
-            raise HodorError(f"camera {self.key}: the cache stores no dense patch grid; re-run hodor precompute with --store-dense")
+            raise HodorError(f"camera {self.key}: the cache stores no dense patch grid; re-run hodor precompute with `store_dense`")
 
 
 @dataclass(frozen=True)
@@ -203,7 +203,7 @@ def policy_config_for_cache(spec: CacheSpec, inputs: InputsConfig = InputsConfig
     overrides = {_camera_key(name, keys): parse_levels(value) for name, value in camera_levels.items()}
     dropped = [key for key in overrides if key not in chosen]
     if dropped:
-        raise HodorError(f"camera_levels names {dropped[0]}, which cameras leaves out")
+        raise HodorError(f"`camera_levels` names {dropped[0]}, which `cameras` leaves out")
     default = parse_levels(inputs.levels)
     read = tuple(
         CameraInput(key=c.key, levels=overrides.get(c.key, default), scene_dim=c.scene_dim, slot_dim=c.slot_dim, dense_grid=c.dense_grid)
@@ -213,9 +213,9 @@ def policy_config_for_cache(spec: CacheSpec, inputs: InputsConfig = InputsConfig
         raise HodorError("levels none leave the policy only the state, but the cache has none (its dataset has no observation.state)")
     if use_privileged and not spec.privileged_dim:
         raise HodorError("the cache holds no privileged state: record the dataset again with `hodor sim record` (it stores "
-                         "the furniture offset as sim.layout_offset) and precompute it again, or train without --privileged")
+                         "the furniture offset as sim.layout_offset) and precompute it again, or train without `use_privileged`")
     if not read and not use_state and not use_privileged:
-        raise HodorError("levels none with --no-state leave the policy nothing to read")
+        raise HodorError("`levels` none without `use_state` leave the policy nothing to read")
     return PolicyConfig(
         cameras=read, num_objects=len(slots) if slots else spec.num_objects, action_dim=spec.action_dim,
         state_dim=spec.state_dim if use_state else 0, privileged_dim=spec.privileged_dim if use_privileged else 0, object_slots=slots,
@@ -232,7 +232,7 @@ def _camera_levels(items: tuple[str, ...]) -> dict[str, str]:
     for item in items:
         camera, sep, levels = item.partition("=")
         if not sep or not camera or not levels:
-            raise HodorError(f"camera_levels {item!r}: expected CAMERA=LEVELS, for example wrist=scene")
+            raise HodorError(f"`camera_levels` {item!r}: expected CAMERA=LEVELS, for example wrist=scene")
         pairs[camera] = levels
     return pairs
 
@@ -305,19 +305,19 @@ class TrainConfig:
     def __post_init__(self) -> None:
         for name in ("steps", "batch_size", "log_every", "val_every", "save_every", "val_frames", "block_frames", "shuffle_blocks"):
             if getattr(self, name) < 1:
-                raise HodorError(f"{name.replace('_', '-')} must be at least 1 (got {getattr(self, name)})")
+                raise HodorError(f"`{name}` must be at least 1 (got {getattr(self, name)})")
         if self.lr <= 0 or not 0 <= self.min_lr_ratio <= 1:
-            raise HodorError("lr must be positive and min-lr-ratio in [0, 1]")
+            raise HodorError("`lr` must be positive and `min_lr_ratio` in [0, 1]")
         if self.read_workers < -1:
-            raise HodorError("read-workers must be -1 (automatic), 0 or more")
+            raise HodorError("`read_workers` must be -1 (automatic), 0 or more")
         if self.warmup_steps < -1 or self.weight_decay < 0 or self.grad_clip < 0:
-            raise HodorError("warmup-steps, weight-decay and grad-clip must be non-negative")
+            raise HodorError("`warmup_steps`, `weight_decay` and `grad_clip` must be non-negative")
         if not 0 <= self.val_fraction < 1:
-            raise HodorError(f"val-fraction {self.val_fraction} must be in [0, 1)")
+            raise HodorError(f"`val_fraction` {self.val_fraction} must be in [0, 1)")
         if self.ema_power <= 0 or not 0 <= self.ema_max_decay < 1:
-            raise HodorError(f"ema_power must be positive and ema_max_decay in [0, 1) (got {self.ema_power} and {self.ema_max_decay})")
+            raise HodorError(f"`ema_power` must be positive and `ema_max_decay` in [0, 1) (got {self.ema_power} and {self.ema_max_decay})")
         if self.load not in ("auto", "memory", "stream"):
-            raise HodorError(f"unknown load mode {self.load!r}: use auto, memory or stream")
+            raise HodorError(f"unknown `load` mode {self.load!r}: use auto, memory or stream")
         if self.warmup_steps == -1:
             self.warmup_steps = self.steps // 20
         self.episodes = tuple(sorted(set(self.episodes)))

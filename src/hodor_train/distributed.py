@@ -61,7 +61,7 @@ def ranks_from_env() -> Ranks:
 def check_batch_size(batch_size: int, ranks: Ranks) -> None:
     """The global batch must split evenly over the processes (every process takes batch_size / world_size)."""
     if batch_size % ranks.world_size:
-        raise HodorError(f"--batch-size {batch_size} does not split over {ranks.world_size} processes: it is the global batch; "
+        raise HodorError(f"`batch_size` {batch_size} does not split over {ranks.world_size} processes: it is the global batch; "
                          f"pass a multiple of {ranks.world_size}")
 
 
@@ -72,7 +72,7 @@ def device_for(name: str, ranks: Ranks) -> torch.device:
     if not ranks.parallel or device.type != "cuda":
         return device
     if device.index is not None:
-        raise HodorError(f"--device {name}: under torchrun each process uses cuda:LOCAL_RANK; pass --device cuda (or auto)")
+        raise HodorError(f"`device` {name}: under torchrun each process uses cuda:LOCAL_RANK; use cuda (or auto)")
     if ranks.local_rank >= torch.cuda.device_count():
         raise HodorError(f"{ranks.local_world_size} processes on this machine but {torch.cuda.device_count()} CUDA devices: "
                          "pass torchrun --nproc-per-node at most the device count")

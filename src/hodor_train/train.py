@@ -122,18 +122,18 @@ def _is_run_folder(out: Path) -> bool:
 
 def _prepare_run_folder(out: Path, resume: bool, overwrite: bool) -> None:
     if resume and overwrite:
-        raise HodorError("--resume and --overwrite exclude each other: --resume continues the run, --overwrite deletes it")
+        raise HodorError("`resume` and `overwrite` exclude each other: `resume` continues the run, `overwrite` deletes it")
     exists = out.exists() and any(out.iterdir())
     if resume:
         settle_dir(out / "checkpoints" / "last")  # a save killed between its renames
         if not (out / "checkpoints" / "last" / MODEL_NAME).is_file():
-            raise HodorError(f"{out} has no checkpoints/last/ to resume from: start the run again with --overwrite")
+            raise HodorError(f"{out} has no checkpoints/last/ to resume from: start the run again with `overwrite`")
         return
     if exists and not overwrite:
-        raise HodorError(f"run folder {out} already exists: pass --resume to continue it or --overwrite to start again")
+        raise HodorError(f"run folder {out} already exists: pass `resume` to continue it or `overwrite` to start again")
     if exists:
         if not _is_run_folder(out):
-            raise HodorError(f"{out} is not empty and not a hodor run folder: --overwrite only replaces run folders; choose another --out")
+            raise HodorError(f"{out} is not empty and not a hodor run folder: `overwrite` only replaces run folders; choose another `out`")
         shutil.rmtree(out)
     out.mkdir(parents=True, exist_ok=True)
 
@@ -259,14 +259,14 @@ def _check_resume(out: Path, cfg: TrainConfig, meta: dict[str, Any]) -> dict[str
     saved = json.loads((out / CONFIG_NAME).read_text())
     # As specs, not as JSON: a run saved before a CacheSpec field existed holds its default.
     if CacheSpec.from_dict(saved["cache"]["spec"]) != CacheSpec.from_dict(meta["cache"]["spec"]) or saved["encoder"]["config"] != meta["encoder"]["config"]:
-        raise HodorError(f"cache {cfg.cache} is not the cache run {out} was trained on: pass --cache {saved['cache']['path']}")
+        raise HodorError(f"cache {cfg.cache} is not the cache run {out} was trained on: pass `cache` {saved['cache']['path']}")
     done = json.loads((out / "checkpoints" / "last" / CONFIG_NAME).read_text())["step"]
     if done >= cfg.steps:
-        raise HodorError(f"run {out} already reached step {done}: pass a larger --steps to extend it")
+        raise HodorError(f"run {out} already reached step {done}: pass a larger `steps` to extend it")
     planned = saved["train"]["steps"]
     if cfg.steps < planned:
         # The learning rate follows a schedule over the planned steps: a smaller total would silently cut it short.
-        raise HodorError(f"run {out} was planned for {planned} steps: resume it with --steps {planned}, or a larger --steps to extend it")
+        raise HodorError(f"run {out} was planned for {planned} steps: resume it with `steps` {planned}, or a larger `steps` to extend it")
     return saved
 
 
@@ -407,7 +407,7 @@ def _train(cfg: TrainConfig, policy_cfg: PolicyConfig, ranks: Ranks, device: tor
                 if (is_row or is_save) and int(diverged):
                     kept = f"checkpoints/last is step {saved_step}" if saved_step is not None else "no checkpoint was saved"
                     raise HodorError(f"the training loss is not finite from step {int(diverged)} (NaN or inf): {kept}; "
-                                     "check the cache's actions and state (`hodor inspect-cache`) or lower --lr")
+                                     "check the cache's actions and state (`hodor inspect-cache`) or lower `lr`")
                 if is_row:
                     elapsed = time.perf_counter() - window_start
                     row = {"step": step, "loss": all_sum(ranks, [float(loss_sum)], device)[0] / loss_count, "lr": lr,

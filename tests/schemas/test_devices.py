@@ -11,7 +11,7 @@ def test_resolve_device():
     assert resolve_device("cpu") == torch.device("cpu")
     assert resolve_device("auto").type == ("cuda" if torch.cuda.is_available() else "cpu")
     if not torch.cuda.is_available():
-        with pytest.raises(HodorError, match="no CUDA device is available here; use --device cpu"):
+        with pytest.raises(HodorError, match="`device` cuda:0: no CUDA device is available here; use cpu"):
             resolve_device("cuda:0")
 
 

@@ -24,7 +24,7 @@ def test_fixed_furniture_position_is_the_models():
 def test_unknown_layout_and_negative_range_are_refused():
     with pytest.raises(HodorError, match="unknown layout 'tilted'"):
         KitchenConfig(layout="tilted")
-    with pytest.raises(HodorError, match="--layout-range"):
+    with pytest.raises(HodorError, match="`layout_range` -0.1 must be 0 or more"):
         KitchenConfig(layout="random", layout_range=-0.1)
 
 

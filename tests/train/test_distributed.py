@@ -83,7 +83,7 @@ def test_two_ranks_batches_side_by_side_are_the_single_process_batches(small_cac
 def test_a_global_batch_that_does_not_split_over_the_processes_is_refused(small_cache, tmp_path, configs, monkeypatch):
     monkeypatch.setenv("WORLD_SIZE", "2")
     monkeypatch.setenv("RANK", "0")
-    with pytest.raises(HodorError, match="--batch-size 15 does not split over 2 processes") as err:
+    with pytest.raises(HodorError, match="`batch_size` 15 does not split over 2 processes") as err:
         train(*configs(small_cache, tmp_path / "run", batch_size=15), progress=False, log=lambda message: None)
     assert "\n" not in str(err.value) and not (tmp_path / "run").exists()
 

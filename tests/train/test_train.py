@@ -77,7 +77,7 @@ def test_same_seed_same_weights_and_resume_matches_an_uninterrupted_run(small_ca
             train(cfg, policy_cfg, **quiet)
     assert metrics(tmp_path / "split")[-1]["step"] == 10 and json.loads((tmp_path / "split" / "checkpoints" / "last" / "config.json").read_text())["step"] == 13
     # Fewer steps than planned would cut the learning-rate schedule short: refused, the run untouched.
-    with pytest.raises(HodorError, match="planned for 20 steps: resume it with --steps 20"):
+    with pytest.raises(HodorError, match="planned for 20 steps: resume it with `steps` 20"):
         train(replace(cfg, steps=16), policy_cfg, resume=True, **quiet)
     train(cfg, policy_cfg, resume=True, **quiet)
     assert_same_weights(weights(full), weights(tmp_path / "split"))  # the moving averages
@@ -210,7 +210,7 @@ def test_lr_schedule_warms_up_then_decays_to_the_minimum(small_cache, tmp_path, 
 def test_existing_run_folder_needs_resume_or_overwrite(small_cache, tmp_path, configs):
     cfg, policy_cfg = configs(small_cache, tmp_path / "run", steps=2)
     train(cfg, policy_cfg, **quiet)
-    with pytest.raises(HodorError, match="already exists: pass --resume"):
+    with pytest.raises(HodorError, match="already exists: pass `resume`"):
         train(cfg, policy_cfg, **quiet)
     train(cfg, policy_cfg, overwrite=True, **quiet)
     assert [r["step"] for r in metrics(tmp_path / "run")] == [1, 2]
