@@ -98,14 +98,14 @@ class CacheSpec:
             raise ValueError(f"max_parts and state_dim must be >= 0, got {self.max_parts} and {self.state_dim}")
         # The rest follows from the dataset and the options a user chose.
         if not self.episodes:
-            raise HodorError("a cache needs at least one episode: select one or more of the dataset's episodes with --episodes")
+            raise HodorError("a cache needs at least one episode: select one or more of the dataset's episodes with `episodes`")
         empty = [ep for ep, n in zip(self.episodes, self.lengths) if n < 1]
         if empty:
-            raise HodorError(f"episode {empty[0]} has no frames: leave it out with --episodes")
+            raise HodorError(f"episode {empty[0]} has no frames: leave it out with `episodes`")
         if not self.cameras:
-            raise HodorError("a cache needs at least one camera: pass --cameras with one of the dataset's observation.images.* keys")
+            raise HodorError("a cache needs at least one camera: pass `cameras` with one of the dataset's observation.images.* keys")
         if min(self.mask_size) < 1:
-            raise HodorError(f"--mask-size {self.mask_size[0]} must be at least 1 (pixels of the stored masks)")
+            raise HodorError(f"`mask_size` {self.mask_size[0]} must be at least 1 (pixels of the stored masks)")
         if self.action_dim < 1:
             raise HodorError("the dataset's `action` feature has no dimensions: a behaviour-cloning cache needs actions")
 
@@ -286,7 +286,7 @@ def open_cache(path: str | Path | Location, mode: str = "r", require_complete: b
     try:
         root = zarr.open_group(path.store(read_only=mode == "r"), mode=mode)
     except Exception as exc:  # zarr raises several types for a folder that is not a group
-        raise CacheError(f"{path} is not a Zarr cache ({type(exc).__name__}): point --cache at a hodor precompute output") from None
+        raise CacheError(f"{path} is not a Zarr cache ({type(exc).__name__}): point `cache` at a hodor precompute output") from None
     version = root.attrs.get("schema_version")
     if version is None:
         raise CacheError(f"{path} has no schema_version: it was not written by hodor precompute")

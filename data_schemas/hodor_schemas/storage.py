@@ -194,7 +194,7 @@ def writer_lock(location: Location) -> Iterator[None]:
         try:
             fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
-            raise HodorError(f"another hodor precompute is writing {path}: wait for it to end, or choose another --out") from None
+            raise HodorError(f"another hodor precompute is writing {path}: wait for it to end, or choose another `out`") from None
         try:
             yield
         finally:

@@ -212,7 +212,7 @@ def prepare_task(task: str, profile: Profile, out: Path, echo) -> tuple[Path, di
         recorded = meta.get("layout", "fixed"), meta.get("layout_range", DEFAULT_RANGE)
         if recorded[0] != profile.layout or (profile.layout == "random" and recorded[1] != profile.layout_range):
             raise HodorError(f"{data} was recorded in the {recorded[0]} layout (range {recorded[1]} m), this bench asks for "
-                             f"{profile.layout} (range {profile.layout_range} m): use another --out or the same --layout")
+                             f"{profile.layout} (range {profile.layout_range} m): use another `out` or the same `layout`")
     else:
         start = time.perf_counter()
         summary = record(RecordConfig.for_task(task, max(profile.demo_counts), seed=0, layout=profile.layout,

@@ -167,7 +167,7 @@ def load_backbone(name: str, device: str, input_size: int | tuple[int, int], see
     side (the short side of each frame) or an exact (h, w)."""
     sides = (input_size,) if isinstance(input_size, int) else tuple(input_size)
     if min(sides) < 1:
-        raise HodorError(f"--input-size {sides[0]} must be positive (for example 224)")
+        raise HodorError(f"`input_size` {sides[0]} must be positive (for example 224)")
     if name == MOBILENET_V2:
         import torchvision
 

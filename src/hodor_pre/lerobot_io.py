@@ -70,11 +70,11 @@ def save_episode(dataset) -> None:
 def _check_local(root: Path) -> None:
     info_path = root / "meta" / "info.json"
     if not info_path.is_file():
-        raise HodorError(f"{root} is not a LeRobot dataset (no meta/info.json): point --dataset at a dataset folder")
+        raise HodorError(f"{root} is not a LeRobot dataset (no meta/info.json): point `dataset` at a dataset folder")
     try:
         version = json.loads(info_path.read_text())["codebase_version"]
     except (ValueError, KeyError, TypeError):  # not JSON (JSONDecodeError, UnicodeDecodeError), or no such key
-        raise HodorError(f"{info_path} is not a valid LeRobot info.json (no codebase_version): point --dataset at a LeRobot dataset folder") from None
+        raise HodorError(f"{info_path} is not a valid LeRobot info.json (no codebase_version): point `dataset` at a LeRobot dataset folder") from None
     if not str(version).startswith("v3"):
         raise HodorError(
             f"{root} is a LeRobot {version} dataset; hodor reads v3.0: convert it with "
@@ -121,7 +121,7 @@ def open_lerobot(dataset: str, root: str | Path | None, episodes: list[int] | No
     if bad:
         raise HodorError(f"episodes {bad} are not in {dataset} (it has episodes 0-{meta.total_episodes - 1})")
     if not episodes:
-        raise HodorError(f"--episodes selects no episode: name one or more of {dataset}'s episodes 0-{meta.total_episodes - 1}, like 0,2,5-7")
+        raise HodorError(f"`episodes` selects no episode: name one or more of {dataset}'s episodes 0-{meta.total_episodes - 1}, like 0,2,5-7")
     all_cameras = list(meta.camera_keys)
     if not all_cameras:
         raise HodorError(f"{dataset} has no camera features (observation.images.*)")
@@ -184,7 +184,7 @@ def check_finite(frames: FrameData, dataset: str) -> None:
             row = int(np.argmax(bad))
             episode, frame = int(frames.episode_index[row]), int(frames.frame_index[row])
             raise HodorError(f"{dataset}: episode {episode} frame {frame} has a non-finite {column} (NaN or inf): repair "
-                             f"the dataset, or leave the episode out with --episodes")
+                             f"the dataset, or leave the episode out with `episodes`")
 
 
 def read_column(src: LeRobotSource, episode: int, column: str) -> np.ndarray:

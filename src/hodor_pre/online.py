@@ -43,7 +43,7 @@ class OnlineEncoder:
             raise HodorError("this checkpoint's cache took its masks from a simulator but records none: rebuild the cache with hodor precompute")
         if cfg.masks != "simulator" and cfg.tracker == "propagate" and _earlier_propagation(record.config):
             raise HodorError("this checkpoint's cache was tracked by the earlier, patch-level label propagation, which online "
-                             "encoding no longer reproduces: precompute the cache again (hodor precompute ... --overwrite) and retrain")
+                             "encoding no longer reproduces: precompute the cache again (`hodor precompute ... --overwrite`) and retrain")
         self.cfg = cfg
         self.record = record
         self.entities: list[str] = list(record.entities)

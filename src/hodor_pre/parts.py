@@ -25,11 +25,11 @@ class PartRules:
 
     def __post_init__(self) -> None:
         if not 0 <= self.inside < 1:
-            raise HodorError(f"--part-inside {self.inside:g} must be in [0, 1): the fraction of a part that lies inside its object")
+            raise HodorError(f"`part_inside` {self.inside:g} must be in [0, 1): the fraction of a part that lies inside its object")
         if not 0 < self.same_iou <= 1:
             raise HodorError(f"part rule same_iou {self.same_iou:g} must be in (0, 1]")
         if self.max_parts < 0:
-            raise HodorError(f"--max-parts {self.max_parts} must be 0 (no part slots) or more")
+            raise HodorError(f"`max_parts` {self.max_parts} must be 0 (no part slots) or more")
 
 
 @dataclass

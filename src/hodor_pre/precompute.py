@@ -58,15 +58,15 @@ def plan_entities(src: lerobot_io.LeRobotSource, cfg: PrecomputeConfig, replay: 
     if cfg.objects:
         entities = list(dict.fromkeys(n.strip().lower() for n in cfg.objects.split(",") if n.strip()))
         if not entities:
-            raise HodorError("--objects is empty: name objects like --objects 'red block,blue bowl' or use --objects all")
+            raise HodorError("`objects` is empty: name objects like `objects` 'red block,blue bowl' or use `objects` all")
         return EntityPlan(entities, {ep: np.ones(len(entities), bool) for ep in src.episodes}, mode="named")
     tasks = {ep: lerobot_io.episode_task(src, ep) for ep in src.episodes}
     missing = [ep for ep, task in tasks.items() if not task.strip()]
     if missing:
-        raise HodorError(f"episode {missing[0]} has no task text to name objects from: pass --objects 'a,b' (or --objects all)")
+        raise HodorError(f"episode {missing[0]} has no task text to name objects from: pass `objects` 'a,b' (or `objects` all)")
     entities, per_task = dataset_entities(list(dict.fromkeys(tasks.values())), make_extractor(cfg))
     if not entities:
-        raise HodorError("no objects could be named from the task texts: pass --objects 'a,b'")
+        raise HodorError("no objects could be named from the task texts: pass `objects` 'a,b'")
     return EntityPlan(entities, {ep: slot_validity(entities, per_task[tasks[ep]]) for ep in src.episodes}, per_task=per_task)
 
 
@@ -94,11 +94,11 @@ def _simulator_record(src: lerobot_io.LeRobotSource, required: bool) -> dict | N
         if required:
             raise HodorError(
                 f"{src.root} was not recorded by an installed simulator (such as `hodor sim record`): the offline "
-                "preset re-renders stored simulator states; use --preset paper for other datasets"
+                "preset re-renders stored simulator states; use `preset` paper for other datasets"
             )
         return None
     if required and src.cameras != [record["camera_key"]]:
-        raise HodorError(f"the simulator renders camera {record['camera_key']} only: pass --cameras {record['camera_key']}")
+        raise HodorError(f"the simulator renders camera {record['camera_key']} only: pass `cameras` {record['camera_key']}")
     return record
 
 
@@ -107,7 +107,7 @@ def _resumable(out: Location, fingerprint: str, overwrite: bool) -> bool:
     otherwise, unless --overwrite, and anything that is not a cache even with it; touches nothing either way. Asking whether
     `out` exists also checks that its store can be reached (bucket, credentials), before any model loads."""
     if out.exists() and overwrite and not is_cache(out):
-        raise HodorError(f"{out} holds files that are not a hodor cache: --overwrite replaces caches only, so choose another --out")
+        raise HodorError(f"{out} holds files that are not a hodor cache: `overwrite` replaces caches only, so choose another `out`")
     if not out.exists() or overwrite:
         return False
     try:
@@ -115,11 +115,11 @@ def _resumable(out: Location, fingerprint: str, overwrite: bool) -> bool:
     except InterruptedCacheError:
         return False  # nothing in it was finished: it is made again
     except CacheError:
-        raise HodorError(f"{out} exists and is not a resumable hodor cache: choose another --out or pass --overwrite") from None
+        raise HodorError(f"{out} exists and is not a resumable hodor cache: choose another `out` or pass `overwrite`") from None
     if root.attrs.get("fingerprint") != fingerprint:
         raise HodorError(
             f"{out} holds a cache made with other settings (or another dataset, episodes or cameras): "
-            "pass --overwrite to replace it, or choose another --out"
+            "pass `overwrite` to replace it, or choose another `out`"
         )
     return True
 
@@ -196,7 +196,7 @@ def _mark_damaged(root_group: zarr.Group, frames: FrameData, out: Location, echo
     damage = cache_damage(root_group, read=bool(root_group.attrs.get("packed")))
     for d in damage:
         if not d.array.startswith(PER_FRAME):
-            raise HodorError(f"{out} is damaged beyond its episodes ({d.describe(root_group)}): rebuild it with --overwrite")
+            raise HodorError(f"{out} is damaged beyond its episodes ({d.describe(root_group)}): rebuild it with `overwrite`")
         echo(f"repairing: {d.describe(root_group)}")
         drop_chunks(root_group, d)
         if d.array.startswith("frames/"):  # from the dataset, as the cache was created

@@ -126,26 +126,26 @@ class PrecomputeConfig:
         if self.frames not in ("dataset", "render"):
             raise HodorError(f"frames must be 'dataset' or 'render', not {self.frames!r}")
         if self.precision not in PRECISIONS:
-            raise HodorError(f"--precision must be one of {', '.join(PRECISIONS)}, not {self.precision!r}")
+            raise HodorError(f"`precision` must be one of {', '.join(PRECISIONS)}, not {self.precision!r}")
         if self.tracker not in TRACKERS:
-            raise HodorError(f"--tracker must be one of {', '.join(TRACKERS)}, not {self.tracker!r}")
+            raise HodorError(f"`tracker` must be one of {', '.join(TRACKERS)}, not {self.tracker!r}")
         if self.slot_features not in SLOT_FEATURES:
-            raise HodorError(f"--slot-features must be one of {', '.join(SLOT_FEATURES)}, not {self.slot_features!r}")
+            raise HodorError(f"`slot_features` must be one of {', '.join(SLOT_FEATURES)}, not {self.slot_features!r}")
         if self.batch_size < 1:
-            raise HodorError("--batch-size must be at least 1")
+            raise HodorError("`batch_size` must be at least 1")
         sides = (self.input_size,) if isinstance(self.input_size, int) else self.input_size
         if min(sides) < 1:
-            raise HodorError(f"--input-size {sides[0]} must be positive (pixels the backbone sees)")
+            raise HodorError(f"`input_size` {sides[0]} must be positive (pixels the backbone sees)")
         if self.crop_size is not None and min(self.crop_size) < 1:
-            raise HodorError(f"--crop-size {self.crop_size[0]} must be positive (pixels the backbone sees of each crop)")
+            raise HodorError(f"`crop_size` {self.crop_size[0]} must be positive (pixels the backbone sees of each crop)")
         if min(self.mask_size) < 1:
-            raise HodorError(f"--mask-size {self.mask_size[0]} must be at least 1 (pixels of the stored masks)")
+            raise HodorError(f"`mask_size` {self.mask_size[0]} must be at least 1 (pixels of the stored masks)")
         if self.max_objects < 1:
-            raise HodorError("--max-objects must be at least 1")
+            raise HodorError("`max_objects` must be at least 1")
         if self.redetect_every < 0:
-            raise HodorError("--redetect-every must be 0 (never) or a positive number of frames")
+            raise HodorError("`redetect_every` must be 0 (never) or a positive number of frames")
         if self.redetect_every and self.objects == "all":
-            raise HodorError("--redetect-every needs named entities: it cannot be used with --objects all")
+            raise HodorError("`redetect_every` needs named entities: it cannot be used with `objects` all")
 
     @property
     def for_results(self) -> bool:
@@ -250,16 +250,16 @@ class ExecutorConfig:
 
     def __post_init__(self) -> None:
         if self.executor not in EXECUTORS:
-            raise HodorError(f"--executor must be one of {', '.join(EXECUTORS)}, not {self.executor!r}")
+            raise HodorError(f"`executor` must be one of {', '.join(EXECUTORS)}, not {self.executor!r}")
         if self.executor == "local":
-            given = [name for name, unset in (("--address", self.address is None), ("--workers", self.workers is None),
-                                              ("--gpus-per-worker", self.gpus_per_worker == 0)) if not unset]
+            given = [name for name, unset in (("`address`", self.address is None), ("`workers`", self.workers is None),
+                                              ("`gpus_per_worker`", self.gpus_per_worker == 0)) if not unset]
             if given:
-                raise HodorError(f"{given[0]} is an option of the Ray executor: add --executor ray, or leave {given[0]} out")
+                raise HodorError(f"{given[0]} is an option of the Ray executor: add `executor` ray, or leave {given[0]} out")
             return
         if self.workers is not None and self.workers < 1:
-            raise HodorError(f"--workers must be at least 1, not {self.workers}")
+            raise HodorError(f"`workers` must be at least 1, not {self.workers}")
         if self.gpus_per_worker < 0:
-            raise HodorError(f"--gpus-per-worker must be 0 or more, not {self.gpus_per_worker}")
+            raise HodorError(f"`gpus_per_worker` must be 0 or more, not {self.gpus_per_worker}")
         if importlib.util.find_spec("ray") is None:
-            raise HodorError("--executor ray needs Ray, which is not installed: pip install -e '.[scale]'")
+            raise HodorError("`executor` ray needs Ray, which is not installed: pip install -e '.[scale]'")

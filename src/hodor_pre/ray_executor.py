@@ -90,7 +90,7 @@ def encode_on_ray(job: EncodeJob, todo: list[int], options: ExecutorConfig, time
     except RayActorError as exc:
         raise HodorError(
             f"a Ray worker died more often than its {RETRIES} restarts allow ({describe(exc)}): the episodes done "
-            "are kept, so run again to resume, with fewer --workers if they ran out of memory (the Ray logs say)"
+            "are kept, so run again to resume, with fewer `workers` if they ran out of memory (the Ray logs say)"
         ) from None
     finally:
         for actor in actors:
@@ -112,7 +112,7 @@ def _connect(options: ExecutorConfig) -> bool:
         except ConnectionError as exc:
             raise HodorError(
                 f"cannot connect to the Ray cluster at {options.address} ({describe(exc, 120)}): start it with "
-                "`ray start --head` or correct --address"
+                "`ray start --head` or correct `address`"
             ) from None
         return True
     # One CPU for each actor is all the Ray started here needs: the actors are all it runs. (Ray Data, not used here,
@@ -133,7 +133,7 @@ def _worker_count(options: ExecutorConfig, episodes: int, check_gpus: bool) -> i
     workers = min(options.workers or max(1, int(held)), episodes)
     if check_gpus and gpus and workers * gpus > resources.get("GPU", 0.0):
         raise HodorError(
-            f"{workers} workers with --gpus-per-worker {gpus:g} need {workers * gpus:g} GPUs and this machine has "
-            f"{resources.get('GPU', 0.0):g}: lower --workers or --gpus-per-worker (0 runs the workers on the CPU)"
+            f"{workers} workers with `gpus_per_worker` {gpus:g} need {workers * gpus:g} GPUs and this machine has "
+            f"{resources.get('GPU', 0.0):g}: lower `workers` or `gpus_per_worker` (0 runs the workers on the CPU)"
         )
     return workers

@@ -77,7 +77,7 @@ def official_checkpoint(model_type: str) -> Path:
         if hub_offline():
             raise HodorError(
                 f"SAM checkpoint {filename} is not in $HODOR_MODEL_DIR ({path.parent}) and HF_HUB_OFFLINE forbids "
-                f"downloading it: put {url} there, or pass --sam PATH"
+                f"downloading it: put {url} there, or pass `sam` PATH"
             )
         fetch_checkpoint(url, path, md5)
     return path
@@ -98,12 +98,12 @@ def fetch_checkpoint(url: str, path: Path, md5: str) -> None:
         with open(tmp, "rb") as f:
             got = hashlib.file_digest(f, "md5").hexdigest()
         if got != md5:
-            raise HodorError(f"the download of {url} has MD5 {got}, not the official {md5}: try again, or fetch it and pass --sam PATH")
+            raise HodorError(f"the download of {url} has MD5 {got}, not the official {md5}: try again, or fetch it and pass `sam` PATH")
         os.replace(tmp, path)
     except (OSError, HTTPException) as exc:  # unreachable, timed out, cut off, refused, or not writable
         raise HodorError(
             f"SAM checkpoint {path.name} is not in {path.parent} and cannot be downloaded here ({describe(exc)}): "
-            f"fetch {url} and pass --sam PATH (or put it in $HODOR_MODEL_DIR)"
+            f"fetch {url} and pass `sam` PATH (or put it in $HODOR_MODEL_DIR)"
         ) from None
     finally:
         if tmp is not None:
@@ -181,9 +181,9 @@ class AutoMaskConfig:
 
     def __post_init__(self) -> None:
         if self.points_per_side < 1:
-            raise HodorError(f"--points-per-side {self.points_per_side} must be at least 1")
+            raise HodorError(f"`points_per_side` {self.points_per_side} must be at least 1")
         if self.points_per_object < 0:
-            raise HodorError(f"--points-per-object {self.points_per_object} must be 0 (the whole frame's grid) or more")
+            raise HodorError(f"`points_per_object` {self.points_per_object} must be 0 (the whole frame's grid) or more")
         if self.points_per_batch < 1:
             raise HodorError(f"automatic-mask points_per_batch {self.points_per_batch} must be at least 1")
 

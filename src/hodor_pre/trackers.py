@@ -81,7 +81,7 @@ def load_sam2_video(name: str, device: str, seed: int = 0):
         config = hf_from_pretrained(AutoConfig, name, "SAM 2 video model config")
         if config.model_type != "sam2_video":
             raise HodorError(
-                f"--sam2-model {name!r} is a {config.model_type} model: use a SAM 2 video checkpoint (for example {SAM2_BASE_PLUS})"
+                f"`sam2_model` {name!r} is a {config.model_type} model: use a SAM 2 video checkpoint (for example {SAM2_BASE_PLUS})"
             )
         model = hf_from_pretrained(Sam2VideoModel, name, "SAM 2 video model", config=config)
         processor = hf_from_pretrained(Sam2VideoProcessor, name, "SAM 2 video processor")

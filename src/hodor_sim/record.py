@@ -57,7 +57,7 @@ class RecordConfig:
 
     def __post_init__(self) -> None:
         if self.episodes < 1:
-            raise HodorError("--episodes must be at least 1")
+            raise HodorError("`episodes` must be at least 1")
         if not self.kitchen.render or self.kitchen.scene != "ind":
             raise HodorError("demonstrations are recorded with rendering on, in the default kitchen (scene ind)")
         if self.max_attempts is None:
@@ -98,7 +98,7 @@ def record(cfg: RecordConfig, out: str | Path, overwrite: bool = False, progress
     out = Path(out)
     if out.exists():
         if not overwrite:
-            raise HodorError(f"{out} already exists: choose another --out or pass --overwrite")
+            raise HodorError(f"{out} already exists: choose another `out` or pass `overwrite`")
         shutil.rmtree(out)
     quiet_video_logs()
     kitchen = cfg.kitchen
@@ -134,7 +134,7 @@ def record(cfg: RecordConfig, out: str | Path, overwrite: bool = False, progress
         shutil.rmtree(scratch, ignore_errors=True)
         raise HodorError(
             f"the {kitchen.task} expert succeeded in {summary.kept} of {summary.attempts} attempts, fewer than the "
-            f"{cfg.episodes} episodes asked for: lower --action-noise or raise --max-attempts"
+            f"{cfg.episodes} episodes asked for: lower `action_noise` or raise `max_attempts`"
         )
     meta = {
         "env": ENV_ID, "task": kitchen.task, "task_text": TASK_TEXT[kitchen.task], "camera_key": CAMERA_KEY,

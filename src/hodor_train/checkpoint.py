@@ -54,7 +54,7 @@ def resolve_checkpoint(path: str | Path) -> Path:
     if not path.exists() and HUB_ID.fullmatch(str(path)):
         return _from_hub(str(path))
     if not path.exists():
-        raise HodorError(f"checkpoint {path} does not exist: pass a run folder (hodor train --out), one of its checkpoints/*, "
+        raise HodorError(f"checkpoint {path} does not exist: pass a run folder (`hodor train --out`), one of its checkpoints/*, "
                          "or a hub model id user/repo")
     raise HodorError(f"{path} holds no {MODEL_NAME} + {CONFIG_NAME}, nor checkpoints/last/: pass a run folder or a checkpoint folder")
 

@@ -88,5 +88,5 @@ def test_crop_size_round_trips_and_is_checked():
     cfg = PrecomputeConfig(slot_features="masked-crop", crop_size=(112, 112))
     assert PrecomputeConfig.from_dict(cfg.to_dict()).crop_size == (112, 112)
     assert PrecomputeConfig.from_dict(PrecomputeConfig().to_dict()).crop_size is None
-    with pytest.raises(HodorError, match="--crop-size"):
+    with pytest.raises(HodorError, match="`crop_size` 0 must be positive"):
         PrecomputeConfig(crop_size=(0, 0))

@@ -27,7 +27,7 @@ def test_the_recorded_precision_reaches_the_rebuilt_models():
 def test_device_is_not_part_of_the_identity_and_precision_is():
     assert PrecomputeConfig(device="cuda").identity() == PrecomputeConfig(device="cpu").identity()
     assert PrecomputeConfig(precision="bfloat16").identity() != PrecomputeConfig().identity()
-    with pytest.raises(HodorError, match="--precision"):
+    with pytest.raises(HodorError, match="`precision` must be one of"):
         PrecomputeConfig(precision="fp16")
 
 

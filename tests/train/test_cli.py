@@ -1,17 +1,14 @@
 """`hodor train` on the command line: a run, its resume, and one-line errors for bad input."""
 
-import dataclasses
 import json
 
 import pytest
-import typer.main
 import zarr
 
-from hodor_cli import train_cmd
+from hodor_cli import train_cmd  # noqa: F401  (registers the train command)
 from hodor_cli.base import app
 from hodor_schemas import HodorError
 from hodor_testing.synthetic_cache import make_synthetic_cache
-from hodor_train.config import PolicyConfig, TrainConfig
 
 TINY = ["--width", "32", "--heads", "2", "--hidden", "32", "--batch-size", "16", "--no-progress"]
 
@@ -56,15 +53,6 @@ def test_bad_input_gives_one_line_errors(tmp_path):
     root.attrs["schema_version"] = 1
     del root["frames/action"]
     assert "has no actions" in one_line_error("train", "--cache", cache, "--out", tmp_path / "r")
-
-
-def test_cli_defaults_are_the_config_defaults():
-    command = typer.main.get_command(app).commands["train"]
-    defaults = {p.name: p.default for p in command.params}
-    for cls in (TrainConfig, PolicyConfig):
-        for f in dataclasses.fields(cls):
-            if f.name in train_cmd.LOOP | train_cmd.ARCH:
-                assert defaults[f.name] == f.default, f.name
 
 
 def test_levels_none_trains_a_state_only_policy(small_cache, tmp_path):

@@ -35,12 +35,12 @@ class FrameSource:
         self._io = lerobot_io
         recorded = (view.attrs.get("dataset") or {}).get("root")
         if dataset is not None and not Path(dataset).is_dir():
-            raise HodorError(f"--dataset {dataset} does not exist: pass the LeRobot dataset folder the cache was made from")
+            raise HodorError(f"`dataset` {dataset} does not exist: pass the LeRobot dataset folder the cache was made from")
         if dataset is None:
             if not recorded:
-                raise HodorError(f"{view.path} does not record where its dataset is: pass --dataset DIR (the LeRobot dataset it was made from)")
+                raise HodorError(f"{view.path} does not record where its dataset is: pass `dataset` DIR (the LeRobot dataset it was made from)")
             if not Path(recorded).exists():
-                raise HodorError(f"the dataset {recorded} this cache was made from does not exist: pass --dataset DIR to say where it is now")
+                raise HodorError(f"the dataset {recorded} this cache was made from does not exist: pass `dataset` DIR to say where it is now")
             dataset = recorded
         pos = slots.pos
         episode = view.episodes[pos]
@@ -49,7 +49,7 @@ class FrameSource:
         if length != view.lengths[pos]:
             raise HodorError(
                 f"episode {episode} has {length} frames in {dataset} but {view.lengths[pos]} in the cache: "
-                "--dataset points at another dataset: pass the one the cache was made from"
+                "`dataset` points at another dataset: pass the one the cache was made from"
             )
         self.view, self.episode = view, episode
         self.timestamps = slots.timestamps  # (L,) as precompute decoded them
@@ -61,7 +61,7 @@ class FrameSource:
         if expected and tuple(images.shape[1:3]) != tuple(expected):
             raise HodorError(
                 f"{cam} frames are {images.shape[1]}x{images.shape[2]} in the dataset but the cache was made from "
-                f"{expected[0]}x{expected[1]} frames: --dataset points at another dataset; pass the one the cache was made from"
+                f"{expected[0]}x{expected[1]} frames: `dataset` points at another dataset; pass the one the cache was made from"
             )
         return images
 
@@ -98,11 +98,11 @@ def parse_frames(spec: str, length: int) -> list[int]:
             raise ValueError
         start, stop = int(a) if a.strip() else 0, int(b) if b.strip() else length
     except ValueError:
-        raise HodorError(f"--frames {spec!r} is not a range like 10:40 (stop exclusive; 10: or :40 also work)") from None
+        raise HodorError(f"`frames` {spec!r} is not a range like 10:40 (stop exclusive; 10: or :40 also work)") from None
     if start >= stop:
-        raise HodorError(f"--frames {spec} is empty: the stop (exclusive) must be greater than the start")
+        raise HodorError(f"`frames` {spec} is empty: the stop (exclusive) must be greater than the start")
     if not 0 <= start < stop <= length:
-        raise HodorError(f"--frames {spec} is out of range: the episode has {length} frames, so use a range within 0:{length}")
+        raise HodorError(f"`frames` {spec} is out of range: the episode has {length} frames, so use a range within 0:{length}")
     return list(range(start, stop))
 
 
@@ -113,17 +113,17 @@ def inspect_tree(
 ) -> list[str]:
     """Draw what was asked (a frame or a contact sheet to `out`, a video to `video`); returns one line per file."""
     if out is None and video is None:
-        raise HodorError("nothing to write: pass --out tree.png (one frame, or a contact sheet with --sheet) and/or --video out.mp4")
+        raise HodorError("nothing to write: pass `out` tree.png (one frame, or a contact sheet with `sheet`) and/or `video` out.mp4")
     if out is not None and out.suffix.lower() not in (".png", ".jpg", ".jpeg"):
-        raise HodorError(f"--out {out} must end in .png or .jpg")
+        raise HodorError(f"`out` {out} must end in .png or .jpg")
     if video is not None and video.suffix.lower() != ".mp4":
-        raise HodorError(f"--video {video} must end in .mp4")
+        raise HodorError(f"`video` {video} must end in .mp4")
     if out is not None and not contact_sheet and frame is None:
-        raise HodorError("--frame F is required for a single-frame picture (or pass --sheet for a contact sheet)")
+        raise HodorError("`frame` F is required for a single-frame picture (or pass `sheet` for a contact sheet)")
     if count < 1:
-        raise HodorError(f"--count {count} must be at least 1")
+        raise HodorError(f"`count` {count} must be at least 1")
     if fps is not None and fps <= 0:
-        raise HodorError(f"--fps {fps:g} must be positive, or left out for the dataset's frame rate")
+        raise HodorError(f"`fps` {fps:g} must be positive, or left out for the dataset's frame rate")
 
     view = CacheView(cache)
     pos = view.position(episode)
