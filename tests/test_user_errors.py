@@ -73,19 +73,19 @@ def test_train_on_an_unknown_device_is_a_user_error(cli, tmp_path):
 def test_weights_of_another_policy_are_a_user_error(tmp_path):
     from hodor_schemas import spec_from_cache
     from hodor_train.config import policy_config_for_cache
-    from hodor_train.policy import HodorPolicy
+    from hodor_train.policy import SlotTreePolicy
 
     spec = spec_from_cache(open_cache(make_synthetic_cache(tmp_path / "c.zarr", lengths=(3, 2))))
-    small, large = (HodorPolicy(policy_config_for_cache(spec, width=w, heads=2, head_hidden=(32,))) for w in (32, 64))
+    small, large = (SlotTreePolicy(policy_config_for_cache(spec, width=w, heads=2, head_hidden=(32,))) for w in (32, 64))
     small.save_pretrained(tmp_path / "a")
     large.save_pretrained(tmp_path / "b")
     (tmp_path / "b" / "model.safetensors").replace(tmp_path / "a" / "model.safetensors")
     with pytest.raises(HodorError, match="holds the weights of another policy") as err:
-        HodorPolicy.from_pretrained(tmp_path / "a")
+        SlotTreePolicy.from_pretrained(tmp_path / "a")
     assert "\n" not in str(err.value)
     (tmp_path / "a" / "model.safetensors").write_bytes(b"truncated")
     with pytest.raises(HodorError, match="cannot be read .*checkpoint is damaged"):
-        HodorPolicy.from_pretrained(tmp_path / "a")
+        SlotTreePolicy.from_pretrained(tmp_path / "a")
 
 
 def test_an_interrupted_cache_has_its_own_type(tmp_path):

@@ -142,9 +142,10 @@ class SettingValues:
         return {name: value for name, value in self.values.items() if self.owners[name] is cls}
 
 
-def flag_of(name: str, setting: Setting) -> str:
-    """The option that carries field `name` on the `hodor` CLI (the first of a bool's pair)."""
-    return (setting.flag or f"--{name.replace('_', '-')}").split("/")[0]
+def _declaration(name: str, kind: Any, setting: Setting) -> str:
+    """The option of field `name` on the `hodor` CLI, as typer declares it (`--x`, a bool's `--x/--no-x`)."""
+    dashed = name.replace("_", "-")
+    return setting.flag or (f"--{dashed}/--no-{dashed}" if kind is bool else f"--{dashed}")
 
 
 def setting_options(*classes: type, optional: frozenset[str] = frozenset()) -> Callable:
@@ -166,12 +167,11 @@ def setting_options(*classes: type, optional: frozenset[str] = frozenset()) -> C
                 if field.name in owners or field.name in own.parameters:
                     raise TypeError(f"{cls.__name__}.{field.name}: another option of {command.__name__} has that name")
                 owners[field.name] = cls
-                annotation, default, convert = _option_type(kind, default_of(field), field.name in optional, flag_of(field.name, setting))
+                decls = _declaration(field.name, kind, setting)
+                annotation, default, convert = _option_type(kind, default_of(field), field.name in optional, decls.split("/")[0])
                 if convert is not None:
                     converters[field.name] = convert
-                decls = setting.flag or (f"--{field.name.replace('_', '-')}/--no-{field.name.replace('_', '-')}" if kind is bool
-                                         else f"--{field.name.replace('_', '-')}")
-                option = typer.Option(default, *decls.split(" "), help=setting.help)
+                option = typer.Option(default, decls, help=setting.help)
                 params.append(inspect.Parameter(field.name, inspect.Parameter.KEYWORD_ONLY, default=option, annotation=annotation))
 
         # The command's own options after the settings; keyword-only, as the settings are.

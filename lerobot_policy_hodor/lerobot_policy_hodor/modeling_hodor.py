@@ -1,4 +1,4 @@
-"""`HodorPolicy`, LeRobot's face of hodor_train's `HodorPolicy`: the one model, held as `self.model`.
+"""`HodorPolicy`, LeRobot's face of hodor_train's `SlotTreePolicy`: the one model, held as `self.model`.
 
 Training (`forward`) reads the slot trees of the batch's frames from the cache by dataset index, as `hodor
 train` reads them, and the training dataset decodes no video; acting (`select_action`) encodes the raw camera
@@ -71,7 +71,7 @@ class HodorPolicy(PreTrainedPolicy):
             self.model = policy_for_cache(config.policy_config(spec), root)
         else:
             # A saved policy loaded to act: the weights and normalisation buffers are loaded next (from_pretrained).
-            self.model = hodor_policy.HodorPolicy(config.policy_config(spec))
+            self.model = hodor_policy.SlotTreePolicy(config.policy_config(spec))
         self._root = root
         config.policy = self.model.config.to_dict()  # what `hodor eval` rebuilds the model from
         self.frames = None
@@ -105,7 +105,7 @@ class HodorPolicy(PreTrainedPolicy):
                   str(Path(save_directory) / MODEL_NAME), metadata={"format": "pt"})
 
     @classmethod
-    def _load_as_safetensor(cls, model: "HodorPolicy", model_file: str, map_location: str, strict: bool) -> "HodorPolicy":
+    def _load_as_safetensor(cls, model: "HodorPolicy", model_file: str, map_location: str, strict: bool) -> "SlotTreePolicy":
         # Always strict: weights that do not fit the config (settings the checkpoint was not trained with) are a
         # one-line HodorError instead of a logged list of missing keys and a half-initialised model.
         load_weights(model.model, Path(model_file))

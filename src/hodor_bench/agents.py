@@ -13,7 +13,7 @@ from pathlib import Path
 
 from hodor_pre.online import OnlineEncoder
 from hodor_schemas import EncoderRecord, HodorError
-from hodor_train.policy import HodorPolicy
+from hodor_train.policy import SlotTreePolicy
 
 from .evaluate import PolicyAgent
 from hodor_sim.kitchen import KitchenConfig
@@ -24,7 +24,7 @@ from hodor_sim.objects import TASK_TEXT
 class PolicyCheckpoint:
     """A policy loaded for closed-loop evaluation in the kitchen."""
 
-    policy: HodorPolicy
+    policy: SlotTreePolicy
     encoder: OnlineEncoder | None
     """Builds the policy's slot trees from rendered frames, as precompute built its training cache; None for
     a policy that reads no camera."""
@@ -59,7 +59,7 @@ def load_policy(checkpoint: str | Path, device="cpu", encoder: OnlineEncoder | N
     then shared; a policy that reads no camera gets none. Raises a one-line HodorError for a policy not
     trained on a simulator recording.
     """
-    policy = HodorPolicy.from_pretrained(checkpoint, device=device)
+    policy = SlotTreePolicy.from_pretrained(checkpoint, device=device)
     record = EncoderRecord.from_dict(policy.metadata.get("encoder") or {})
     if not record.simulator:
         raise HodorError(f"{checkpoint} was not trained on a simulator recording: `hodor eval` needs one made by `hodor sim record`")

@@ -59,7 +59,7 @@ class ExpertAgent:
 
 
 class PolicyAgent:
-    """A HodorPolicy reading the slot trees the online encoder builds from each rendered frame, and the joint
+    """A SlotTreePolicy reading the slot trees the online encoder builds from each rendered frame, and the joint
     state; without an encoder (a policy that reads no camera) it reads the joint state alone. An oracle is also
     handed the episode's furniture offset, the privileged state its recording stored. The environments stepped
     together share one encoder call and one policy call per step."""

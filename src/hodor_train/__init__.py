@@ -4,7 +4,7 @@
 - `data`: the cache as training and validation batches (in memory or streamed); `cache_io` reads it.
 - `batch`: the `Batch` the loader produces and the policy reads, and `batch_to`.
 - `normalize`: action and state normalisation, kept in the policy's buffers.
-- `policy`: HodorPolicy, the slot-token transformer, with `from_pretrained`, `reset` and `select_action`.
+- `policy`: SlotTreePolicy, the slot-token transformer, with `from_pretrained`, `reset` and `select_action`.
 - `train`: the training loop; `ema`: the moving average of its weights that checkpoints hold; `checkpoint`: the
   run folder and checkpoint files; `lerobot_files`: what makes a checkpoint folder one LeRobot loads too.
 - `distributed`: data-parallel training under torchrun (ranks, devices, DDP, the loop's collectives).

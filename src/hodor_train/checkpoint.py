@@ -7,7 +7,7 @@ RUN/metrics.jsonl               one JSON object per logged step; val_loss scores
                                 when on), val_raw_loss the raw ones (EMA runs only), ema_decay the EMA's decay
 RUN/tb/                         TensorBoard event files
 RUN/NOT_A_RESULT.txt            only for runs trained from a cache that is not for results (tiny-random)
-RUN/checkpoints/step-N/         model.safetensors + config.json (see HodorPolicy.save_pretrained); the weights
+RUN/checkpoints/step-N/         model.safetensors + config.json (see SlotTreePolicy.save_pretrained); the weights
                                 are the moving average of hodor_train.ema unless the run was trained with --no-ema;
                                 policy_{pre,post}processor.json, with which LeRobot loads it too (lerobot_files)
 RUN/checkpoints/last/           the latest checkpoint, plus training_state/ for --resume:

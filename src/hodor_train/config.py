@@ -62,7 +62,7 @@ class CameraInput:
 
 @dataclass(frozen=True)
 class PolicyConfig:
-    """Everything that rebuilds a `HodorPolicy`: its inputs (fixed by the cache) and its architecture."""
+    """Everything that rebuilds a `SlotTreePolicy`: its inputs (fixed by the cache) and its architecture."""
 
     cameras: tuple[CameraInput, ...]
     """The cameras read; none for a state-only policy (CLS and state tokens only)."""

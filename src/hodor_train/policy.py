@@ -1,4 +1,4 @@
-"""HodorPolicy: a transformer over the tokens of a slot tree, trained by behaviour cloning (paper, section 4).
+"""SlotTreePolicy: a transformer over the tokens of a slot tree, trained by behaviour cloning (paper, section 4).
 
 Every valid slot becomes one token: a projection of its feature plus a projection of its box, plus learned
 embeddings for its level (the scene; object i; the parts of object i) and its camera. The proprioceptive state
@@ -114,7 +114,7 @@ def batch_rows(batch: Batch) -> int:
     return 1  # a policy reading neither camera nor state acts on nothing but its CLS token
 
 
-class HodorPolicy(nn.Module):
+class SlotTreePolicy(nn.Module):
     """The slot-token policy. Training: `forward(batch) -> (loss, info)`. Online: `reset()`, then
     `select_action(trees, state)` every step. Files: `save_pretrained(dir)`, `from_pretrained(dir)`."""
 
@@ -414,7 +414,7 @@ class HodorPolicy(nn.Module):
         write_processors(folder)
 
     @classmethod
-    def from_pretrained(cls, path: str | Path, device: str | torch.device = "cpu") -> "HodorPolicy":
+    def from_pretrained(cls, path: str | Path, device: str | torch.device = "cpu") -> "SlotTreePolicy":
         """Load a policy from a checkpoint folder or a run folder (its last checkpoint), in eval mode.
 
         The rest of config.json (encoder settings, provenance, training step, ...) is kept in `.metadata`.

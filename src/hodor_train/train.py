@@ -31,7 +31,7 @@ from .data import CacheData, box_stats, normalization_stats, open_training_cache
 from .distributed import (Ranks, all_sum, barrier, check_batch_size, data_parallel, device_for, dropout_seed, process_group,
                           ranks_from_env, run_on_main, share_of_targets)
 from .ema import EMA
-from .policy import HodorPolicy, box_norm_key, masked_mse
+from .policy import SlotTreePolicy, box_norm_key, masked_mse
 
 def lr_at(step: int, cfg: TrainConfig) -> float:
     """Learning rate of (1-based) `step`: linear warm-up, then cosine decay to lr x min_lr_ratio at cfg.steps.
@@ -50,7 +50,7 @@ def lr_at(step: int, cfg: TrainConfig) -> float:
 ADAM_BETAS = (0.9, 0.95)
 
 
-def param_groups(policy: HodorPolicy, weight_decay: float) -> list[dict[str, Any]]:
+def param_groups(policy: SlotTreePolicy, weight_decay: float) -> list[dict[str, Any]]:
     """The optimizer's parameter groups: weight decay on linear-layer weights only (as nanoGPT: not on biases,
     norms, embeddings)."""
     decay = {id(m.weight) for m in policy.modules() if isinstance(m, torch.nn.Linear)}
@@ -61,19 +61,19 @@ def param_groups(policy: HodorPolicy, weight_decay: float) -> list[dict[str, Any
     ]
 
 
-def make_optimizer(policy: HodorPolicy, cfg: TrainConfig) -> torch.optim.AdamW:
+def make_optimizer(policy: SlotTreePolicy, cfg: TrainConfig) -> torch.optim.AdamW:
     """AdamW over `param_groups`."""
     return torch.optim.AdamW(param_groups(policy, cfg.weight_decay), lr=cfg.lr, betas=ADAM_BETAS)
 
 
-def policy_for_cache(policy_cfg: PolicyConfig, root: zarr.Group, episodes: tuple[int, ...] = ()) -> HodorPolicy:
+def policy_for_cache(policy_cfg: PolicyConfig, root: zarr.Group, episodes: tuple[int, ...] = ()) -> SlotTreePolicy:
     """A new policy whose normalisers hold the statistics of the cache's `episodes` (all when empty)."""
-    policy = HodorPolicy(policy_cfg)
+    policy = SlotTreePolicy(policy_cfg)
     set_cache_stats(policy, root, episodes)
     return policy
 
 
-def set_cache_stats(policy: HodorPolicy, root: zarr.Group, episodes: tuple[int, ...] = ()) -> None:
+def set_cache_stats(policy: SlotTreePolicy, root: zarr.Group, episodes: tuple[int, ...] = ()) -> None:
     """Set the policy's normalisers to the statistics of the cache's `episodes` (all when empty), leaving every
     weight as it is: a policy fine-tuned on another dataset normalises with that dataset's statistics."""
     cfg = policy.config
@@ -187,7 +187,7 @@ class _Progress:
 
 
 @torch.no_grad()
-def validate(models: dict[str, HodorPolicy], data: CacheData, device: torch.device,
+def validate(models: dict[str, SlotTreePolicy], data: CacheData, device: torch.device,
              amp: contextlib.AbstractContextManager, ranks: Ranks = Ranks()) -> dict[str, float]:
     """The validation loss of each of `models` (metric name -> policy, all with the same normalisation), in one
     pass over the validation frames, and next to them the loss of always predicting the training mean action.
@@ -218,7 +218,7 @@ def validate(models: dict[str, HodorPolicy], data: CacheData, device: torch.devi
     return {**{name: total / weight for name, total in totals.items()}, "val_mean_action_loss": baseline / weight}
 
 
-def _save(out: Path, step: int, policy: HodorPolicy, raw: HodorPolicy | None, optimizer: torch.optim.Optimizer,
+def _save(out: Path, step: int, policy: SlotTreePolicy, raw: SlotTreePolicy | None, optimizer: torch.optim.Optimizer,
           metadata: dict[str, Any], loop: dict[str, Any], keep_step: bool) -> None:
     """Write checkpoints/last/ (with training_state/) and, when keep_step, checkpoints/step-N/ (without), with
     `policy`'s weights; `raw`, the weights training continues from where they are not `policy`'s, goes to

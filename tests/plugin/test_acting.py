@@ -31,7 +31,7 @@ def dataset(toy):
 @pytest.mark.slow
 def test_select_action_on_a_raw_dataset_item(trained, toy):
     policy, pre, post = load(trained)
-    assert isinstance(policy.model, hodor_policy.HodorPolicy)
+    assert isinstance(policy.model, hodor_policy.SlotTreePolicy)
     # The encoder's models are loaded with the policy: the first control tick does not wait for them.
     assert set(policy.observations.encoders) == {"observation.images.top", "observation.images.wrist"}
     item = dataset(toy)[0]

@@ -31,7 +31,7 @@ def lerobot_load(path):
 
 
 def assert_acts_alike(lerobot_policy, pre, post, reference, toy):
-    """The LeRobot policy on the raw frames of both toy episodes acts as `reference` (a hodor_train HodorPolicy) on
+    """The LeRobot policy on the raw frames of both toy episodes acts as `reference` (a hodor_train SlotTreePolicy) on
     their cached trees, frame after frame (action chunks queued alike)."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
@@ -57,7 +57,7 @@ def test_a_hodor_train_checkpoint_acts_in_lerobot(toy, cli, tmp_path):
     assert code == 0, err
     checkpoint = run / "checkpoints" / "last"
     policy, pre, post = lerobot_load(checkpoint)
-    reference = hodor_policy.HodorPolicy.from_pretrained(checkpoint)
+    reference = hodor_policy.SlotTreePolicy.from_pretrained(checkpoint)
     assert policy.model.config == reference.config
     assert policy.config.objects == "blue bowl" and policy.config.horizon == 2 and policy.config.cache == str(toy.cache.resolve())
     assert policy.config.encoder == reference.metadata["encoder"] and policy.config.for_results is False
@@ -68,7 +68,7 @@ def test_a_hodor_train_checkpoint_acts_in_lerobot(toy, cli, tmp_path):
 def test_a_lerobot_checkpoint_acts_in_hodor(trained, toy):
     path = trained / "checkpoints" / "last" / "pretrained_model"
     policy, pre, post = lerobot_load(path)
-    reference = hodor_policy.HodorPolicy.from_pretrained(path)  # what hodor eval's load_policy reads
+    reference = hodor_policy.SlotTreePolicy.from_pretrained(path)  # what hodor eval's load_policy reads
     assert reference.config == policy.model.config
     assert reference.metadata["encoder"] == policy.config.encoder and reference.metadata["for_results"] is False
     assert "never report it" in reference.metadata["not_a_result"]
@@ -83,7 +83,7 @@ def test_a_lerobot_checkpoint_is_a_hodor_checkpoint(toy, plugin_policy, tmp_path
     config = json.loads((tmp_path / "policy" / "config.json").read_text())
     assert config["type"] == "hodor" and config["format"] == "hodor-policy"
     assert PolicyConfig.from_dict(config["policy"]) == policy.model.config
-    loaded = hodor_policy.HodorPolicy.from_pretrained(tmp_path / "policy")
+    loaded = hodor_policy.SlotTreePolicy.from_pretrained(tmp_path / "policy")
     for name, tensor in policy.model.state_dict().items():
         assert torch.equal(loaded.state_dict()[name], tensor), name
     # Read back by LeRobot, the hodor keys are set aside and the settings are as saved.

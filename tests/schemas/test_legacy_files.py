@@ -35,9 +35,9 @@ def test_legacy_cache_opens_and_trains(cli, tmp_path):
 
 def test_legacy_checkpoint_tracked_by_the_earlier_propagation_is_refused_online():
     from hodor_pre.online import OnlineEncoder
-    from hodor_train.policy import HodorPolicy
+    from hodor_train.policy import SlotTreePolicy
 
-    policy = HodorPolicy.from_pretrained(LEGACY / "checkpoint")
+    policy = SlotTreePolicy.from_pretrained(LEGACY / "checkpoint")
     record = EncoderRecord.from_dict(policy.metadata["encoder"])
     assert record.entities == ("red block", "blue bowl", "green block") and record.tracker == "propagate"
     with pytest.raises(HodorError, match="earlier, patch-level label propagation.*precompute the cache again"):

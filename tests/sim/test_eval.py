@@ -191,11 +191,11 @@ def test_a_state_only_checkpoint_runs_without_frames_or_encoder(tmp_path, monkey
     from hodor_bench.evaluate import evaluate
     from hodor_sim.kitchen import ACTION_DIM, STATE_DIM, KitchenConfig, KitchenEnv
     from hodor_train.config import PolicyConfig
-    from hodor_train.policy import HodorPolicy
+    from hodor_train.policy import SlotTreePolicy
 
     record = EncoderRecord(config={}, models={}, entities=(), cameras=(), max_parts=0, mask_size=(8, 8), feature_dims={},
                            simulator=KitchenConfig(task=TASK, image_size=64).as_dict())
-    policy = HodorPolicy(PolicyConfig(cameras=(), num_objects=0, action_dim=ACTION_DIM, state_dim=STATE_DIM, width=32, heads=2))
+    policy = SlotTreePolicy(PolicyConfig(cameras=(), num_objects=0, action_dim=ACTION_DIM, state_dim=STATE_DIM, width=32, heads=2))
     policy.save_pretrained(tmp_path / "ckpt", {"encoder": record.to_dict()})
 
     def nothing_seen(*args, **kwargs):
@@ -222,7 +222,7 @@ def test_online_encoder_computes_only_the_slots_the_policy_reads(tmp_path, cli):
     from hodor_schemas import EncoderRecord, open_cache, spec_from_cache
     from hodor_sim.kitchen import KitchenEnv
     from hodor_train.config import InputsConfig, policy_config_for_cache
-    from hodor_train.policy import HodorPolicy
+    from hodor_train.policy import SlotTreePolicy
 
     ds, cache = tmp_path / "ds", tmp_path / "c.zarr"
     assert cli("sim", "record", "--task", TASK, "--episodes", "1", "--seed", "7", "--out", ds, "--image-size", "64")[0] == 0
@@ -237,7 +237,7 @@ def test_online_encoder_computes_only_the_slots_the_policy_reads(tmp_path, cli):
     k = record.entities.index(TASK)
     assert read == tuple(i == k for i in range(len(record.entities)))
     assert not any(policy_config_for_cache(spec_from_cache(open_cache(cache)), InputsConfig(levels="scene")).object_slots_read(len(record.entities)))
-    policy = HodorPolicy(config).eval()
+    policy = SlotTreePolicy(config).eval()
 
     env = KitchenEnv(task=TASK, image_size=64, camera=record.simulator["camera"])
     obs = env.reset(seed=123)

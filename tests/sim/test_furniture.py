@@ -117,7 +117,7 @@ def test_the_oracle_is_trained_on_the_recorded_offset_and_handed_the_episodes_ow
     from hodor_schemas import open_cache
     from hodor_bench.agents import load_policy
     from hodor_bench.evaluate import evaluate
-    from hodor_train.policy import HodorPolicy
+    from hodor_train.policy import SlotTreePolicy
 
     table = LeRobotDataset("r", root=random_recording).hf_dataset.select_columns(["sim.state", "sim.layout_offset", "episode_index"])
     table = table.with_format("numpy", dtype=np.float64)[:]
@@ -137,8 +137,8 @@ def test_the_oracle_is_trained_on_the_recorded_offset_and_handed_the_episodes_ow
     loaded = load_policy(run)
     assert loaded.policy.config.privileged_dim == 2 and loaded.encoder is None
     seen = []
-    act = HodorPolicy.select_action
-    monkeypatch.setattr(HodorPolicy, "select_action", lambda self, trees, state, privileged=None, envs=None: seen.append(privileged[0]) or act(self, trees, state, privileged, envs))
+    act = SlotTreePolicy.select_action
+    monkeypatch.setattr(SlotTreePolicy, "select_action", lambda self, trees, state, privileged=None, envs=None: seen.append(privileged[0]) or act(self, trees, state, privileged, envs))
     env_cfg = loaded.env_config(TASK)
     evaluate(lambda _env: loaded.agent(), env_cfg, episodes=2, seed=11, max_steps=2)
     expected = []

@@ -19,7 +19,7 @@ from hodor_cli.base import app
 from hodor_schemas import HodorError
 from hodor_train.data import BatchOrder, CacheData, open_training_cache, rank_rows
 from hodor_train.distributed import Ranks, data_parallel
-from hodor_train.policy import HodorPolicy
+from hodor_train.policy import SlotTreePolicy
 from hodor_train.train import load_run, train
 
 BIN = Path(sys.executable).parent
@@ -107,7 +107,7 @@ def test_every_ablation_trains_in_ddp(small_cache, tmp_path, configs, random_bat
     # DDP waits for the gradient of every trainable parameter: one that the loss does not reach stops the
     # second step with an error. Ranks(0, 2) makes data_parallel wrap the policy as under torchrun.
     _, policy_cfg = configs(small_cache, tmp_path, levels=levels, policy=policy)
-    model = data_parallel(HodorPolicy(policy_cfg), Ranks(0, 2), torch.device("cpu"))
+    model = data_parallel(SlotTreePolicy(policy_cfg), Ranks(0, 2), torch.device("cpu"))
     assert isinstance(model, DistributedDataParallel)
     for seed in range(2):
         loss, _ = model(random_batch(policy_cfg, seed=seed))
@@ -156,7 +156,7 @@ def actions(run, rows):
     """The single-process code's actions (B, H, A) from a run's last checkpoint for the cache frames `rows`."""
     cfg, policy_cfg = load_run(run)
     with CacheData(open_training_cache(cfg.cache), policy_cfg, cfg) as data:
-        return HodorPolicy.from_pretrained(run).predict_action_chunk(data.frames_batch(rows))
+        return SlotTreePolicy.from_pretrained(run).predict_action_chunk(data.frames_batch(rows))
 
 
 @pytest.mark.slow
@@ -172,8 +172,8 @@ def test_two_cpu_processes_train_as_one_and_resume(small_cache, tmp_path):
     assert {p.name for p in (two / "checkpoints").iterdir()} == {p.name for p in (one / "checkpoints").iterdir()}
 
     # The checkpoint is the single-process one: the same tensor names (no DDP `module.` prefix), the same actions.
-    loaded = HodorPolicy.from_pretrained(two)
-    assert loaded.state_dict().keys() == HodorPolicy.from_pretrained(one).state_dict().keys()
+    loaded = SlotTreePolicy.from_pretrained(two)
+    assert loaded.state_dict().keys() == SlotTreePolicy.from_pretrained(one).state_dict().keys()
     rows = np.arange(0, 64, 3)
     torch.testing.assert_close(actions(two, rows), actions(one, rows), rtol=RTOL, atol=RTOL)
 

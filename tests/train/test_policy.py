@@ -6,7 +6,7 @@ import torch
 
 from hodor_schemas import HodorError, SlotTree
 from hodor_train.config import CameraInput, PolicyConfig
-from hodor_train.policy import HodorPolicy
+from hodor_train.policy import SlotTreePolicy
 
 CAMERAS = (
     CameraInput("observation.images.top", ("scene", "objects", "parts"), scene_dim=12, slot_dim=8),
@@ -20,7 +20,7 @@ def make_policy(head="concat", seed=0, **kw):
     kw = {"horizon": 1, "temporal_ensemble": False, **kw}
     cfg = PolicyConfig(cameras=kw.pop("cameras", CAMERAS), num_objects=3, action_dim=7, state_dim=kw.pop("state_dim", 7), width=32, heads=2,
                        head=head, head_hidden=(32,), dropout=0.0, **kw)
-    policy = HodorPolicy(cfg).eval()
+    policy = SlotTreePolicy(cfg).eval()
     rng = np.random.default_rng(seed)
     stats = {"mean": rng.normal(size=7), "std": rng.uniform(0.5, 2, 7), "min": -np.ones(7), "max": np.ones(7)}
     policy.action_norm.set_stats(stats, "mean_std")
@@ -34,7 +34,7 @@ def test_save_and_load_are_bit_exact(tmp_path, random_batch):
     batch = random_batch(policy.config)
     policy.save_pretrained(tmp_path / "run" / "checkpoints" / "last", {"for_results": False, "encoder": {"preset": "tiny-random"}})
     for path in (tmp_path / "run", tmp_path / "run" / "checkpoints" / "last"):
-        loaded = HodorPolicy.from_pretrained(path)
+        loaded = SlotTreePolicy.from_pretrained(path)
         assert loaded.config == policy.config
         assert loaded.metadata["encoder"] == {"preset": "tiny-random"}
         for (name, a), (_, b) in zip(policy.state_dict().items(), loaded.state_dict().items()):
@@ -44,7 +44,7 @@ def test_save_and_load_are_bit_exact(tmp_path, random_batch):
 
 def test_from_pretrained_rejects_a_folder_without_checkpoint(tmp_path):
     with pytest.raises(HodorError, match="holds no model.safetensors"):
-        HodorPolicy.from_pretrained(tmp_path)
+        SlotTreePolicy.from_pretrained(tmp_path)
 
 
 def _permute_parts(batch, perm):
@@ -169,8 +169,8 @@ def test_object_slots_read_one_object_of_a_larger_cache(random_batch):
     # only that object (its parts renumbered as object 0's).
     torch.manual_seed(0)
     common = dict(cameras=CAMERAS, action_dim=7, state_dim=7, width=32, heads=2, head_hidden=(32,), dropout=0.0)
-    subset = HodorPolicy(PolicyConfig(num_objects=1, object_slots=(1,), parts_per_object=3, **common)).eval()
-    alone = HodorPolicy(PolicyConfig(num_objects=1, **common)).eval()
+    subset = SlotTreePolicy(PolicyConfig(num_objects=1, object_slots=(1,), parts_per_object=3, **common)).eval()
+    alone = SlotTreePolicy(PolicyConfig(num_objects=1, **common)).eval()
     alone.load_state_dict(subset.state_dict())
     full = random_batch(PolicyConfig(num_objects=3, **common), B=5, seed=3)
     single = {"trees": {}, "state": full["state"]}
@@ -195,7 +195,7 @@ def test_state_only_policy_saves_loads_bit_exactly_and_acts_without_trees(tmp_pa
     assert policy.head_tokens() == 2 and policy.box_proj is None  # CLS and state
     batch = random_batch(policy.config, B=1)
     policy.save_pretrained(tmp_path / "last")
-    loaded = HodorPolicy.from_pretrained(tmp_path / "last")
+    loaded = SlotTreePolicy.from_pretrained(tmp_path / "last")
     assert loaded.config == policy.config and loaded.config.cameras == ()
     assert policy.state_dict().keys() == loaded.state_dict().keys()
     for (name, a), (_, b) in zip(policy.state_dict().items(), loaded.state_dict().items()):
@@ -226,7 +226,7 @@ def test_the_oracle_reads_its_privileged_state_and_round_trips(tmp_path):
     assert policy.head_tokens() == 3  # CLS, state, privileged state
     state, offset = np.linspace(-1, 1, 7).astype(np.float32), np.array([0.05, -0.03], np.float32)
     policy.save_pretrained(tmp_path / "last")
-    loaded = HodorPolicy.from_pretrained(tmp_path / "last")
+    loaded = SlotTreePolicy.from_pretrained(tmp_path / "last")
     assert loaded.config.privileged_dim == 2
     for (name, a), (_, b) in zip(policy.state_dict().items(), loaded.state_dict().items()):
         assert torch.equal(a, b), name

@@ -15,7 +15,7 @@ from safetensors.torch import load_file
 from hodor_schemas import HodorError
 from hodor_testing.synthetic_cache import make_synthetic_cache
 from hodor_train.ema import ema_decay
-from hodor_train.policy import HodorPolicy
+from hodor_train.policy import SlotTreePolicy
 from hodor_train.train import load_run, lr_at, train
 
 quiet = {"progress": False, "log": lambda message: None}
@@ -54,7 +54,7 @@ def test_run_folder_holds_metrics_checkpoints_and_provenance(small_cache, tmp_pa
     assert config["encoder"]["config"]["synthetic"]["seed"] == 0 and config["encoder"]["models"]["backbone"]["id"] == "synthetic"
     assert config["encoder"]["entities"] == ["eggplant", "pot", "spoon"]
     assert (run / "NOT_A_RESULT.txt").is_file()
-    policy = HodorPolicy.from_pretrained(run)
+    policy = SlotTreePolicy.from_pretrained(run)
     assert policy.metadata["step"] == 20 and policy.metadata["for_results"] is False
     assert_same_weights(policy.state_dict(), weights(run))
 
@@ -117,7 +117,7 @@ def test_checkpoints_hold_the_average_of_the_raw_weights_and_with_no_ema_the_raw
     off = train(*configs(small_cache, tmp_path / "off", steps=6, save_every=1, val_every=3, ema=False), **quiet)
     cfg, policy_cfg = configs(small_cache, tmp_path / "on", steps=6, save_every=1, val_every=3)
     on = train(cfg, policy_cfg, **quiet)
-    parameters = dict(HodorPolicy(policy_cfg).named_parameters()).keys()
+    parameters = dict(SlotTreePolicy(policy_cfg).named_parameters()).keys()
 
     # The average does not change training: the raw weights of both runs are the same, and --no-ema saves them.
     assert not (off / "checkpoints" / "last" / "training_state" / "weights.safetensors").exists()
@@ -151,14 +151,14 @@ def test_a_run_older_than_the_ema_resumes_with_the_average_starting_at_its_weigh
         config = json.loads(path.read_text())
         config["train"] = {k: v for k, v in config["train"].items() if not k.startswith("ema")}
         path.write_text(json.dumps(config))
-    assert_same_weights(HodorPolicy.from_pretrained(old).state_dict(), weights(off, "step-4"))
+    assert_same_weights(SlotTreePolicy.from_pretrained(old).state_dict(), weights(off, "step-4"))
 
     cfg, policy_cfg = load_run(old)
     assert cfg.ema
     cfg.steps = 8
     train(cfg, policy_cfg, resume=True, **quiet)
     assert_same_weights(raw_weights(old), weights(off))
-    parameters = dict(HodorPolicy(policy_cfg).named_parameters()).keys()
+    parameters = dict(SlotTreePolicy(policy_cfg).named_parameters()).keys()
     history = {step: weights(off, f"step-{step}") for step in range(4, 9)}
     assert_close_weights(weights(old), average_by_hand(history, parameters))
 
@@ -234,7 +234,7 @@ def test_existing_run_folder_needs_resume_or_overwrite(small_cache, tmp_path, co
 ])
 def test_ablations_train_from_the_same_cache(small_cache, tmp_path, levels, policy, configs):
     run = train(*configs(small_cache, tmp_path / "run", levels=levels, policy=policy, steps=3), **quiet)
-    loaded = HodorPolicy.from_pretrained(run)
+    loaded = SlotTreePolicy.from_pretrained(run)
     assert {c.key: c.levels for c in loaded.config.cameras}["observation.images.wrist"] == (("scene",) if "camera_levels" in policy else tuple(levels.split(",")))
 
 
@@ -268,7 +268,7 @@ def test_the_scene_alone_fits_when_the_scene_feature_carries_the_box(tmp_path, c
 def test_a_cache_without_state_trains_and_acts_without_it(tmp_path, configs):
     cache = make_synthetic_cache(tmp_path / "stateless.zarr", lengths=(6, 5, 7), state_dim=0)
     run = train(*configs(cache, tmp_path / "run", steps=3), **quiet)
-    policy = HodorPolicy.from_pretrained(run)
+    policy = SlotTreePolicy.from_pretrained(run)
     assert policy.config.state_dim == 0 and policy.state_proj is None
     from hodor_schemas import open_cache, read_tree
 
@@ -289,7 +289,7 @@ def test_a_checkpoint_normalises_with_the_statistics_of_its_episodes(small_cache
     assert root["episodes/index"][:].tolist() == list(range(6))  # dataset episode i is at position i
     starts, lengths = root["episodes/start"][:], root["episodes/length"][:]
     rows = np.concatenate([np.arange(starts[e], starts[e] + lengths[e]) for e in episodes or range(6)])
-    policy = HodorPolicy.from_pretrained(run)
+    policy = SlotTreePolicy.from_pretrained(run)
     for name, norm in (("action", policy.action_norm), ("state", policy.state_norm)):
         frames = root[f"frames/{name}"][:].astype(np.float64)
         x = frames[rows]
@@ -316,7 +316,7 @@ def test_state_only_policy_learns_actions_of_the_state(tmp_path, configs):
     rows = metrics(run)
     assert rows[-1]["loss"] < 0.5 * rows[0]["loss"]
     assert rows[-1]["val_loss"] < 0.5 * rows[-1]["val_mean_action_loss"]
-    policy = HodorPolicy.from_pretrained(run)
+    policy = SlotTreePolicy.from_pretrained(run)
     assert policy.config.cameras == () and not any(k.startswith(("scene_proj", "slot_proj")) for k in policy.state_dict())
     assert policy.select_action(state=np.zeros(7, np.float32)).shape == (7,)
 
