@@ -1,10 +1,9 @@
 """A setting an error names (`image_size`) reaches each surface as that surface's own option."""
 
-import sys
-
 import lerobot_env_hodor_kitchen  # noqa: F401  (installs the plugins' error hook with the env's fields)
 import lerobot_policy_hodor  # noqa: F401
 from hodor_schemas.errors import HodorError, name_settings
+from lerobot_policy_hodor.errors import excepthook
 
 
 def test_known_settings_become_options_and_the_others_keep_their_name():
@@ -21,5 +20,5 @@ def test_the_hodor_cli_names_the_flag_of_the_command_that_ran(cli, tmp_path):
 
 
 def test_the_lerobot_plugins_name_their_options(capsys):
-    sys.excepthook(HodorError, HodorError("`max_steps` 0 must be positive; lower `lr`, not `steps_taken`"), None)
+    excepthook(HodorError, HodorError("`max_steps` 0 must be positive; lower `lr`, not `steps_taken`"), None)
     assert capsys.readouterr().err.strip() == "error: --env.max_steps 0 must be positive; lower --policy.lr, not `steps_taken`"

@@ -16,23 +16,23 @@ from hodor_schemas.errors import name_settings
 
 FLAGS: dict[str, str] = {}
 """Setting name -> LeRobot's option for it, from every plugin that installed the hook."""
-_installed = False
+_previous = None
+"""The hook `excepthook` replaced, which prints every other exception."""
+
+
+def excepthook(kind, exc, tb) -> None:
+    """Print a HodorError as `error: MESSAGE`, with the settings it names as LeRobot's options (`FLAGS`); every
+    other exception (and a HodorError under HODOR_DEBUG=1) as the hook it replaced prints it."""
+    if issubclass(kind, HodorError) and not os.environ.get("HODOR_DEBUG"):
+        print(f"error: {name_settings(str(exc), FLAGS)}", file=sys.stderr)
+    else:
+        (_previous or sys.__excepthook__)(kind, exc, tb)
 
 
 def install_error_hook(prefix: str, fields: list[str]) -> None:
-    """Print an uncaught HodorError as `error: MESSAGE`, each of `fields` it names written `--PREFIX.FIELD`; every
-    other exception as before. Each plugin calls it with its own config's fields; the hook is installed once."""
-    global _installed
+    """Make `excepthook` the process's, naming each of `fields` `--PREFIX.FIELD`; each plugin calls it with its own
+    config's fields, and the hook is installed once."""
+    global _previous
     FLAGS.update({name: f"--{prefix}.{name}" for name in fields})
-    if _installed:
-        return
-    _installed = True
-    previous = sys.excepthook
-
-    def hook(kind, exc, tb) -> None:
-        if issubclass(kind, HodorError) and not os.environ.get("HODOR_DEBUG"):
-            print(f"error: {name_settings(str(exc), FLAGS)}", file=sys.stderr)
-        else:
-            previous(kind, exc, tb)
-
-    sys.excepthook = hook
+    if sys.excepthook is not excepthook:
+        _previous, sys.excepthook = sys.excepthook, excepthook

@@ -152,12 +152,12 @@ def test_a_workers_user_error_comes_back_as_itself(ray_cluster, small_dataset, t
 @pytest.mark.parametrize(
     "settings, needles",
     [
-        ({"executor": "dask"}, ["--executor", "local, ray", "'dask'"]),
-        ({"address": "auto"}, ["--address", "--executor ray"]),
-        ({"workers": 2}, ["--workers", "--executor ray"]),
-        ({"gpus_per_worker": 1}, ["--gpus-per-worker", "--executor ray"]),
-        ({"executor": "ray", "workers": 0}, ["--workers", "at least 1"]),
-        ({"executor": "ray", "gpus_per_worker": -1}, ["--gpus-per-worker", "0 or more"]),
+        ({"executor": "dask"}, ["`executor`", "local, ray", "'dask'"]),
+        ({"address": "auto"}, ["`address`", "`executor` ray"]),
+        ({"workers": 2}, ["`workers`", "`executor` ray"]),
+        ({"gpus_per_worker": 1}, ["`gpus_per_worker`", "`executor` ray"]),
+        ({"executor": "ray", "workers": 0}, ["`workers`", "at least 1"]),
+        ({"executor": "ray", "gpus_per_worker": -1}, ["`gpus_per_worker`", "0 or more"]),
     ],
 )
 def test_bad_executor_settings(settings, needles):
