@@ -1,7 +1,7 @@
 """Where does behaviour cloning reach the kitchen's experts? The oracle and blind policies, without rendering.
 
 The bench's two brackets need no camera: the state-only policy reads the joint state, the oracle the joint
-state plus the episode's furniture offset (what vision has to find). Both are `HodorPolicy` (the bench's own
+state plus the episode's furniture offset (what vision has to find). Both are `SlotTreePolicy` (the bench's own
 model, `--levels none`, with `--privileged` for the oracle), trained with `hodor train`'s optimiser, schedule
 and moving average, and evaluated closed loop with `hodor eval`'s agent and step caps, from the bench's
 evaluation seeds. Only the data path differs: demonstrations are collected in-process without rendering
@@ -35,7 +35,7 @@ from hodor_sim.record import RecordConfig
 from hodor_train.config import PolicyConfig, TrainConfig
 from hodor_train.data import action_targets
 from hodor_train.ema import EMA
-from hodor_train.policy import HodorPolicy
+from hodor_train.policy import SlotTreePolicy
 from hodor_train.train import lr_at, make_optimizer, seed_everything
 
 
@@ -59,15 +59,25 @@ class Cell:
     layout_range: float = 0.10
     action_noise: float = RecordConfig.ACTION_NOISE
     integral_gain: float = ControllerConfig.integral_gain
+    """The demonstrating expert's integral gain, given explicitly: ControllerConfig's, which the cells were measured
+    with, also where `hodor sim record`'s expert now has its own (the bottom burner's 0, found by these cells)."""
     rollouts: int = 20
+    max_steps: int | None = None
+    """The rollouts' step cap; None: `hodor eval`'s (twice the expert's mean episode length on the task)."""
 
     @property
     def key(self) -> str:
-        return json.dumps(asdict(self), sort_keys=True)
+        return json.dumps(_record(self), sort_keys=True)
 
     @property
     def demo_key(self) -> str:
         return f"{self.task.replace(' ', '-')}-r{self.layout_range}-n{self.action_noise}-i{self.integral_gain}"
+
+
+def _record(cell: Cell) -> dict:
+    """The cell as cells.jsonl records it; a step cap left to `hodor eval` is not written, as in the cells run
+    before the cap could be set."""
+    return {k: v for k, v in asdict(cell).items() if not (k == "max_steps" and v is None)}
 
 
 def collect(cell: Cell, folder: Path, count: int) -> list[dict[str, np.ndarray]]:
@@ -108,7 +118,7 @@ def collect(cell: Cell, folder: Path, count: int) -> list[dict[str, np.ndarray]]
     return episodes
 
 
-def train_policy(cell: Cell, episodes: list[dict[str, np.ndarray]]) -> HodorPolicy:
+def train_policy(cell: Cell, episodes: list[dict[str, np.ndarray]]) -> SlotTreePolicy:
     """The cell's policy trained as `hodor train` trains one (AdamW, warm-up and cosine, clipping, EMA); returns
     the moving average, which is what a checkpoint holds."""
     seed_everything(cell.seed)
@@ -122,7 +132,7 @@ def train_policy(cell: Cell, episodes: list[dict[str, np.ndarray]]) -> HodorPoli
                           horizon=cell.horizon, n_action_steps=cell.n_action_steps,
                           temporal_ensemble=cell.temporal_ensemble_coeff is not None,
                           temporal_ensemble_coeff=cell.temporal_ensemble_coeff or 0.0)
-    policy = HodorPolicy(config)
+    policy = SlotTreePolicy(config)
     policy.action_norm.set_stats(frame_stats(action), config.normalization)
     policy.state_norm.set_stats(frame_stats(state), config.normalization)
     if cell.privileged:
@@ -155,8 +165,9 @@ def run_cell(cell: Cell, out: Path) -> dict:
     policy = train_policy(cell, episodes)
     evaluated = time.perf_counter()
     env_cfg = KitchenConfig(task=cell.task, render=False, layout="random", layout_range=cell.layout_range)
-    result = evaluate(lambda _env: PolicyAgent(policy, None, ""), env_cfg, cell.rollouts, EVAL_SEED)
-    return {"cell": asdict(cell), "success_rate": result.success_rate, "successes": [e.success for e in result.per_episode],
+    result = evaluate(lambda _env: PolicyAgent(policy, None, ""), env_cfg, cell.rollouts, EVAL_SEED, max_steps=cell.max_steps)
+    return {"cell": _record(cell), "success_rate": result.success_rate, "successes": [e.success for e in result.per_episode],
+            "steps": [e.steps for e in result.per_episode], "max_steps": result.max_steps,
             "seconds": {"demos": trained - start, "train": evaluated - trained, "eval": time.perf_counter() - evaluated}}
 
 
@@ -197,6 +208,13 @@ PLANS: dict[str, list[Cell]] = {
     "burner-noise": [replace(TUNED, task="bottom burner", seed=s, integral_gain=0.0, action_noise=0.2) for s in (0, 1)],
     # Without the integral term on every task, both brackets: labels that are a function of what the policy sees.
     "no-integral": [replace(TUNED, task=t, seed=s, privileged=p, integral_gain=0.0) for t in TASKS for p in (True, False) for s in (0, 1)],
+    # Without the integral term the experts take 92, 134 and 67 steps on the three tasks (expert_check.py, seeds
+    # 5-14, +-10 cm, no action noise; 87, 102 and 74 with it): both brackets with caps of twice those.
+    "no-integral-caps": [replace(TUNED, task=t, seed=s, privileged=p, integral_gain=0.0, max_steps=cap)
+                         for t, cap in (("hinge cabinet", 268), ("bottom burner", 134), ("microwave", 184))
+                         for p in (True, False) for s in (0, 1)],
+    # The hinge cabinet's oracle stays at 0.80 / 0.75 without the integral term; 20 000 steps had lifted it with it.
+    "no-integral-longer": [replace(TUNED, task="hinge cabinet", seed=s, integral_gain=0.0, max_steps=268, steps=20_000) for s in (0, 1)],
 }
 """Every cell of docs/results.md's regime table is in one of these (the runs went in the order the table's
 questions came up, several plans side by side)."""

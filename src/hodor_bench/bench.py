@@ -55,7 +55,7 @@ class Profile:
     seeds: tuple[int, ...]
     """Training seeds per (representation, demonstration count)."""
     steps: int
-    """Training steps of every run."""
+    """Training steps of every run, except on the tasks of `task_steps`."""
     checkpoints: int
     """Evenly spaced checkpoints evaluated per run (the last is the final one)."""
     rollouts: int
@@ -80,6 +80,8 @@ class Profile:
     out of its slot (`hodor diagnose invariance`), `pooled` is the paper's."""
     crop_size: int | None = None
     """Side of the square the backbone sees each masked crop at (`PrecomputeConfig.crop_size`; None: input_size)."""
+    task_steps: tuple[tuple[str, int], ...] = ()
+    """(task, steps) of the tasks whose runs train for other than `steps`."""
     eval_envs: int = 4
     """Environments each evaluation steps in lockstep (`hodor eval --num-envs`): one batched encoder and policy
     call per step for all of them. 4 was the fastest of 1, 4 and 8 on 2 CPU cores (README, the kitchen in
@@ -92,9 +94,14 @@ class Profile:
         reads_all = any(REPRESENTATIONS[r]["objects"] == "all" and REPRESENTATIONS[r]["levels"] != "none" for r in self.representations)
         return "all" if reads_all else None
 
-    @property
-    def checkpoint_steps(self) -> list[int]:
-        return [round(self.steps * (i + 1) / self.checkpoints) for i in range(self.checkpoints)]
+    def steps_of(self, task: str) -> int:
+        """Training steps of the runs on `task`."""
+        return dict(self.task_steps).get(task, self.steps)
+
+    def checkpoint_steps(self, task: str) -> list[int]:
+        """The steps of the checkpoints evaluated per run on `task`, evenly spaced, the last one final."""
+        steps = self.steps_of(task)
+        return [round(steps * (i + 1) / self.checkpoints) for i in range(self.checkpoints)]
 
     def __post_init__(self) -> None:
         unknown = [name for name in self.representations if name not in REPRESENTATIONS]
@@ -124,10 +131,11 @@ PROFILES = {
                      rollouts=20, scenes=("ind",), workers=2, representations=("hodor", *BRACKETS), **ENCODER, **KITCHEN),
     # Planned for up to 8 hours on 2 CPU cores (not yet run): the three headline tasks, success against
     # demonstrations, HODOR and the scene vector between the brackets, 2 seeds x 25 starts: 300 paired rollouts per
-    # representation pooled, which detect about 0.15 at the design effects measured so far (1.4-2.1).
+    # representation pooled, which detect about 0.15 at the design effects measured so far (1.4-2.1). The hinge
+    # cabinet trains 20 000 steps: at 10 000 one seed in two of its oracle falls to 0.70 (docs/results.md, the regime).
     "standard": Profile("standard", tasks=("microwave", "hinge cabinet", "bottom burner"), demo_counts=(25, 100),
-                        seeds=(0, 1), steps=10_000, checkpoints=1, rollouts=25, scenes=("ind",), workers=2,
-                        representations=("hodor", "scene-only", *BRACKETS), **ENCODER, **KITCHEN),
+                        seeds=(0, 1), steps=10_000, task_steps=(("hinge cabinet", 20_000),), checkpoints=1, rollouts=25,
+                        scenes=("ind",), workers=2, representations=("hodor", "scene-only", *BRACKETS), **ENCODER, **KITCHEN),
     # The paper's scale, for a machine with many cores or a GPU.
     "full": Profile("full", tasks=("slide cabinet", "microwave", "hinge cabinet", "light switch", "bottom burner"),
                     demo_counts=(5, 10, 25, 40), seeds=(0, 1, 2), steps=5000, checkpoints=5, rollouts=50,
@@ -163,16 +171,17 @@ def _single_thread() -> None:
 
 
 def train_job(run: Run, cache: str, out: str, profile: Profile) -> float:
-    """Train one run to `profile.steps` (resuming an interrupted one); returns seconds spent."""
+    """Train one run to its task's steps (resuming an interrupted one); returns seconds spent."""
     start = time.perf_counter()
     folder = run.path(Path(out))
     last = folder / "checkpoints" / "last" / CONFIG_NAME
-    if last.is_file() and json.loads(last.read_text())["step"] >= profile.steps:
+    steps = profile.steps_of(run.task)
+    if last.is_file() and json.loads(last.read_text())["step"] >= steps:
         return 0.0
     policy_cfg = policy_config(run.representation, run.task, spec_from_cache(open_training_cache(cache)))
     cfg = TrainConfig(
-        cache=cache, out=str(folder), steps=profile.steps, seed=run.seed, val_fraction=0.0,
-        episodes=tuple(range(run.demos)), save_every=profile.checkpoint_steps[0], val_every=profile.steps,
+        cache=cache, out=str(folder), steps=steps, seed=run.seed, val_fraction=0.0,
+        episodes=tuple(range(run.demos)), save_every=profile.checkpoint_steps(run.task)[0], val_every=steps,
         log_every=50, device="cpu", read_workers=0,
     )
     train(cfg, policy_cfg, resume=last.is_file(), overwrite=not last.is_file(), progress=False, log=lambda *_: None)
@@ -188,7 +197,7 @@ def eval_job(run: Run, out: str, profile: Profile) -> float:
     folder = run.path(Path(out))
     encoder = None
     results: dict[str, dict] = {}
-    for step in profile.checkpoint_steps:
+    for step in profile.checkpoint_steps(run.task):
         # The same cache, so the same encoder, for every checkpoint: the first one's is passed on.
         loaded = load_policy(folder / "checkpoints" / f"step-{step}", encoder=encoder)
         encoder = loaded.encoder

@@ -313,4 +313,4 @@ def write_report(profile, evals: list[dict], out: Path, timings: dict) -> dict:
 def _profile_dict(profile) -> dict:
     from dataclasses import asdict
 
-    return {**asdict(profile), "checkpoint_steps": profile.checkpoint_steps}
+    return {**asdict(profile), "checkpoint_steps": {task: profile.checkpoint_steps(task) for task in profile.tasks}}

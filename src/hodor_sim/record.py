@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import json
 import shutil
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -141,7 +141,8 @@ def record(cfg: RecordConfig, out: str | Path, overwrite: bool = False, progress
         "camera": kitchen.camera.as_dict(), "image_size": kitchen.image_size, "seed": kitchen.seed, "init_noise": kitchen.init_noise,
         "action_noise": kitchen.action_noise, "layout": kitchen.layout, "layout_range": kitchen.layout_range, "video_crf": cfg.video_crf, "episode_seeds": summary.seeds,
         "episode_steps": summary.steps, "attempts": summary.attempts, "state_spec": "mjSTATE_PHYSICS" + ("+layout_offset" if kitchen.layout == "random" else ""),
-        "fps": KITCHEN_FPS, "env_dt": env.dt, "versions": _versions(),
+        "fps": KITCHEN_FPS, "env_dt": env.dt,
+        "controller": asdict(expert.controller.config), "versions": _versions(),
     }
     (scratch / SIM_META).write_text(json.dumps(meta, indent=2))
     scratch.rename(out)

@@ -12,7 +12,9 @@ def test_tiny_bench_writes_the_report_and_resumes(tmp_path, cli, monkeypatch):
     from hodor_bench import bench
     from hodor_bench.bench import Profile, run_bench
 
-    profile = Profile("tiny", tasks=("light switch",), demo_counts=(1, 2), seeds=(0,), steps=4, checkpoints=2, rollouts=1,
+    # The task trains 6 steps, not the profile's 4: its checkpoints are steps 3 and 6.
+    profile = Profile("tiny", tasks=("light switch",), demo_counts=(1, 2), seeds=(0,), steps=4, task_steps=(("light switch", 6),),
+                      checkpoints=2, rollouts=1,
                       scenes=("ind", "recolored"), input_size=224, workers=2, max_steps=2, slot_features="masked-crop",
                       crop_size=64, representations=("hodor", "no-parts", "scene-only", "state-only", "hodor-no-state"))
     monkeypatch.setitem(bench.PROFILES, "tiny", profile)
@@ -34,6 +36,9 @@ def test_tiny_bench_writes_the_report_and_resumes(tmp_path, cli, monkeypatch):
     assert {r["representation"] for r in rows} == set(profile.representations)
     assert {r["scene"] for r in rows} == {"ind", "recolored"} and {r["demos"] for r in rows} == {1, 2}
     assert all(r["final"]["trials"] == 1 for r in rows)
+    assert results["profile_settings"]["checkpoint_steps"] == {"light switch": [3, 6]}
+    run = json.loads(next((tmp_path / "b" / "evals").rglob("*.json")).read_text())
+    assert set(run["checkpoints"]) == {"3", "6"}
     assert {(c["a"], c["b"]) for c in results["comparisons"]} >= {("hodor", "scene-only"), ("hodor", "no-parts")}
     # A rerun finds every piece done and only rewrites the report.
     stamp = {p: p.stat().st_mtime_ns for p in (tmp_path / "b" / "evals").rglob("*.json")}

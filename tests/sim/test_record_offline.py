@@ -1,5 +1,6 @@
 """Recording kitchen demonstrations as a LeRobot dataset, and the offline preset's simulator masks."""
 
+import dataclasses
 import json
 import os
 
@@ -8,6 +9,7 @@ import pytest
 
 from hodor_cli.app import HODOR_ERROR_EXIT
 from hodor_schemas import open_cache
+from hodor_sim.experts import EXPERTS
 
 TASK = "light switch"  # the shortest expert episodes (about 41 steps)
 
@@ -38,8 +40,9 @@ def test_recording_opens_as_a_lerobot_dataset(recorded):
     assert set(meta) == {
         "env", "task", "task_text", "camera_key", "camera", "image_size", "seed", "init_noise", "action_noise", "layout",
         "layout_range", "video_crf",
-        "episode_seeds", "episode_steps", "attempts", "state_spec", "fps", "env_dt", "versions",
+        "episode_seeds", "episode_steps", "attempts", "state_spec", "fps", "env_dt", "controller", "versions",
     }
+    assert meta["controller"] == dataclasses.asdict(EXPERTS[TASK].controller_config)  # the gains its labels were made with
     # Only successes are kept: each episode ends on its first successful step.
     success = ds.hf_dataset.with_format("numpy")[:]["next.success"].ravel()
     ends = np.cumsum(ds.meta.episodes["length"]) - 1

@@ -75,16 +75,18 @@ class ScriptedExpert:
         limit; starting from an IK solution of the first target fixes the branch.
       * `posture`: 7 joint angles the redundant degree of freedom is pulled towards during
         Cartesian phases, which keeps the arm on that branch.
+      * `controller_config`: the controller's gains when none are given (ControllerConfig's by default).
     """
 
     task: ClassVar[str]
     ready: ClassVar[tuple[float, ...] | None] = None
     posture: ClassVar[tuple[float, ...] | None] = None
+    controller_config: ClassVar[ControllerConfig] = ControllerConfig()
 
     def __init__(self, env: KitchenEnv, controller: ControllerConfig | None = None) -> None:
         # The script reads its own task's objects, whatever task the env scores, so experts chain.
         self.env = env
-        self.controller = CartesianController(env, controller)
+        self.controller = CartesianController(env, controller or self.controller_config)
         self._posture = None if self.posture is None else np.array(self.posture)
         self.phases = self._phases()
         if self.ready is not None:

@@ -19,7 +19,7 @@ from hodor_sim.experts.base import (
     heading,
     rotation_about_z,
 )
-from hodor_sim.experts.controller import gripper_rotation
+from hodor_sim.experts.controller import ControllerConfig, gripper_rotation
 
 FORWARD = np.pi / 2  # yaw of a gripper pointing at the kitchen (world +y)
 
@@ -260,6 +260,12 @@ class BottomBurnerExpert(ScriptedExpert):
     task = "bottom burner"
     ready = (0.17, -0.23, 0.39, -2.41, -2.3, 0.8, -0.58)
     posture = ready
+    # No integral term: its accumulated error is state a policy cannot see, and on this task the labels it shapes
+    # are what held the oracle back (0.50 / 0.40 with it, 0.95 / 0.90 without, at 100 demonstrations; the failed
+    # rollouts reached the knob 2-8 cm too high or low; docs/results.md, the regime). The script still succeeds
+    # from every start, in 53 steps on the fixed layout against 70. The other tasks keep it: the hinge cabinet's
+    # oracle does not gain from its removal (0.80 / 0.75 against 0.70 / 0.95), and its expert slows by a third.
+    controller_config = ControllerConfig(integral_gain=0.0)
     grasp_roll = -np.pi
     turn = 1.0  # rad; the knob lags the hand and must pass about -0.58
     turn_rate = 0.1  # rad per step
