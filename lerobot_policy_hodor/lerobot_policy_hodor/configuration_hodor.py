@@ -23,6 +23,7 @@ from torch.optim import Optimizer
 from torch.optim.lr_scheduler import LambdaLR
 
 from hodor_schemas import CacheSpec, HodorError
+from hodor_schemas.errors import name_settings
 from hodor_schemas.settings import POLICY, default_of, settings
 from hodor_train.config import NO_LEVELS, InputsConfig, PolicyConfig, TrainConfig, parse_levels, policy_config_for_cache
 from hodor_train.policy import FORMAT, FORMAT_VERSION
@@ -119,9 +120,14 @@ class HodorConfig(PreTrainedConfig):
             self.cache_spec = record["spec"]
             for name, value in settings_of(PolicyConfig.from_dict(self.policy), CacheSpec.from_dict(self.cache_spec)).items():
                 setattr(self, name, value)
-        # Settings that need no cache are checked now, before lerobot opens the dataset.
-        parse_levels(self.levels)
-        self.train_config()
+        # Settings that need no cache are checked now, before lerobot opens the dataset. draccus reports an error of
+        # a config's own checks inside its message of the value it could not decode, past the error hook
+        # (errors.py), so the settings the error names are written as LeRobot's options here.
+        try:
+            parse_levels(self.levels)
+            self.train_config()
+        except HodorError as error:
+            raise HodorError(name_settings(str(error), {f.name: f"--policy.{f.name}" for f in dataclasses.fields(self)})) from None
         if self.normalization_mapping:
             raise HodorError("--policy.normalization_mapping must stay empty: the policy normalises with the cache's "
                              "statistics; choose how with --policy.normalization=mean_std|min_max")

@@ -201,6 +201,8 @@ PLANS: dict[str, list[Cell]] = {
     # The oracle's seed-to-seed spread on the hinge cabinet and the burner (0.70 / 0.95, 0.90 / 0.60): does it
     # come from too few updates, or from noisy ones?
     "longer": [replace(TUNED, task=t, seed=s, steps=20_000) for t in TASKS[1:] for s in (0, 1)],
+    # The hinge cabinet's blind policy where its oracle now trains (20 000 steps).
+    "longer-blind": [replace(TUNED, task="hinge cabinet", seed=s, steps=20_000, privileged=False) for s in (0, 1)],
     "bigger-batch": [replace(TUNED, task=t, seed=s, batch_size=256) for t in TASKS[1:] for s in (0, 1)],
     # The burner's failed rollouts reach the knob 3-8 cm off in height, which the layout does not move: is it the
     # label's hidden integral term, or too few states off the expert's path to learn the way back from?

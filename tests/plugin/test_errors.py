@@ -51,6 +51,9 @@ def test_settings_refused_before_the_dataset_opens():
         lerobot_policy_hodor.HodorConfig(levels="objects,hands", device="cpu")
     with pytest.raises(HodorError, match="normalization_mapping must stay empty"):
         lerobot_policy_hodor.HodorConfig(normalization_mapping={"STATE": "MEAN_STD"}, device="cpu")
+    # draccus shows these inside its own message, past the error hook: they name LeRobot's options themselves.
+    with pytest.raises(HodorError, match=r"^--policy\.lr must be positive and --policy\.min_lr_ratio in \[0, 1\]$"):
+        lerobot_policy_hodor.HodorConfig(lr=-1.0, device="cpu")
 
 
 def test_settings_the_checkpoint_cannot_rebuild(toy, plugin_policy, tmp_path):
