@@ -15,9 +15,11 @@ fi
 # System libraries: OSMesa renders MuJoCo offscreen without a GPU or display; the FFmpeg libraries let
 # torchcodec (lerobot's fast video decoder) load instead of falling back to PyAV with a long warning.
 SYSTEM_LIBS=(libosmesa6 libavutil57 libavcodec59 libavformat59 libavdevice59 libavfilter8 libswscale6 libswresample4)
+# grep reads the whole listing (no -q): under pipefail, a grep that stops at the first match can leave ldconfig
+# killed by SIGPIPE, and the library would count as missing.
 missing_libs() {
-    ldconfig -p | grep -q libOSMesa.so || echo libosmesa6
-    ldconfig -p | grep -q libavcodec.so.59 || echo "${SYSTEM_LIBS[@]:1}"
+    ldconfig -p | grep libOSMesa.so >/dev/null || echo libosmesa6
+    ldconfig -p | grep libavcodec.so.59 >/dev/null || echo "${SYSTEM_LIBS[@]:1}"
 }
 if [ -n "$(missing_libs)" ]; then
     if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
