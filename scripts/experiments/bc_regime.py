@@ -215,6 +215,8 @@ PLANS: dict[str, list[Cell]] = {
     "no-integral-caps": [replace(TUNED, task=t, seed=s, privileged=p, integral_gain=0.0, max_steps=cap)
                          for t, cap in (("hinge cabinet", 268), ("bottom burner", 134), ("microwave", 184))
                          for p in (True, False) for s in (0, 1)],
+    # How few demonstrations keep the burner's oracle at 0.9 without the integral term.
+    "no-integral-scale": [replace(TUNED, task="bottom burner", seed=s, integral_gain=0.0, demos=50) for s in (0, 1)],
     # The hinge cabinet's oracle stays at 0.80 / 0.75 without the integral term; 20 000 steps had lifted it with it.
     "no-integral-longer": [replace(TUNED, task="hinge cabinet", seed=s, integral_gain=0.0, max_steps=268, steps=20_000) for s in (0, 1)],
 }
