@@ -4,12 +4,10 @@ LeRobot's scripts import this package at start-up (they import every installed `
 which registers the config. The kitchen follows the checkpoint's recording (`env_config`); `gym_env` steps it.
 """
 
-import dataclasses
-
 from lerobot_policy_hodor.errors import install_error_hook
 
 from .env_config import HodorKitchenEnv
 
-install_error_hook("env", [f.name for f in dataclasses.fields(HodorKitchenEnv)])
+install_error_hook("env", HodorKitchenEnv)
 
 __all__ = ["HodorKitchenEnv"]

@@ -5,11 +5,9 @@ LeRobot imports this package at start-up (it imports every installed `lerobot_po
 registers the config; LeRobot finds `modeling_hodor.HodorPolicy` and `processor_hodor` by their names.
 """
 
-import dataclasses
-
 from .configuration_hodor import HodorConfig
 from .errors import install_error_hook
 
-install_error_hook("policy", [f.name for f in dataclasses.fields(HodorConfig)])
+install_error_hook("policy", HodorConfig)
 
 __all__ = ["HodorConfig"]

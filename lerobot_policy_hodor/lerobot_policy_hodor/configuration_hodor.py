@@ -29,6 +29,8 @@ from hodor_train.config import NO_LEVELS, InputsConfig, PolicyConfig, TrainConfi
 from hodor_train.policy import FORMAT, FORMAT_VERSION
 from hodor_train.train import ADAM_BETAS, lr_at
 
+from .errors import lerobot_flags
+
 SETTINGS = {cls: tuple(f.name for f, _, s in settings(cls) if s.lerobot == POLICY) for cls in (InputsConfig, PolicyConfig, TrainConfig)}
 """The settings of hodor train's configs that `--policy.NAME` takes (`hodor_schemas.settings`), per config."""
 _TRAIN = {f.name: f.default for f in dataclasses.fields(TrainConfig)}
@@ -38,9 +40,9 @@ def with_settings(cls: type) -> type:
     """Add to the class, before it becomes a dataclass, one field per setting of `SETTINGS`, with the setting's type,
     default and help. draccus reads a field's help from its source docstring, which a made field has none of: it
     takes `custom_args`, argparse's own keywords, instead (argparse formats help with %, so a % is doubled)."""
-    for config, names in SETTINGS.items():
+    for config in SETTINGS:
         for field, kind, setting in settings(config):
-            if field.name in names:
+            if setting.lerobot == POLICY:
                 cls.__annotations__[field.name] = kind
                 setattr(cls, field.name, dataclasses.field(
                     default=default_of(field), metadata={"custom_args": {"help": setting.help.replace("%", "%%")}}))
@@ -127,7 +129,7 @@ class HodorConfig(PreTrainedConfig):
             parse_levels(self.levels)
             self.train_config()
         except HodorError as error:
-            raise HodorError(name_settings(str(error), {f.name: f"--policy.{f.name}" for f in dataclasses.fields(self)})) from None
+            raise HodorError(name_settings(str(error), lerobot_flags("policy", type(self)))) from None
         if self.normalization_mapping:
             raise HodorError("--policy.normalization_mapping must stay empty: the policy normalises with the cache's "
                              "statistics; choose how with --policy.normalization=mean_std|min_max")

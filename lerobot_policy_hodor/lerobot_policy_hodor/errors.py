@@ -8,6 +8,7 @@ the traceback as well.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import sys
 
@@ -29,10 +30,15 @@ def excepthook(kind, exc, tb) -> None:
         (_previous or sys.__excepthook__)(kind, exc, tb)
 
 
-def install_error_hook(prefix: str, fields: list[str]) -> None:
-    """Make `excepthook` the process's, naming each of `fields` `--PREFIX.FIELD`; each plugin calls it with its own
-    config's fields, and the hook is installed once."""
+def lerobot_flags(prefix: str, config: type) -> dict[str, str]:
+    """Field name -> LeRobot's option for it (`--PREFIX.FIELD`) of every field of the dataclass `config`."""
+    return {f.name: f"--{prefix}.{f.name}" for f in dataclasses.fields(config)}
+
+
+def install_error_hook(prefix: str, config: type) -> None:
+    """Make `excepthook` the process's, naming each field of `config` `--PREFIX.FIELD`; each plugin calls it with its
+    own config, and the hook is installed once."""
     global _previous
-    FLAGS.update({name: f"--{prefix}.{name}" for name in fields})
+    FLAGS.update(lerobot_flags(prefix, config))
     if sys.excepthook is not excepthook:
         _previous, sys.excepthook = sys.excepthook, excepthook

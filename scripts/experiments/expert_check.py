@@ -14,10 +14,11 @@ from __future__ import annotations
 import argparse
 import itertools
 import time
+from dataclasses import replace
 
 import numpy as np
 
-from hodor_sim.experts import ControllerConfig, make_expert
+from hodor_sim.experts import EXPERTS, make_expert
 from hodor_sim.kitchen import ARM_DOF, OBS_ELEMENT_INDICES, TASKS, KitchenConfig, KitchenEnv
 from hodor_sim.furniture import LAYOUTS
 from hodor_sim.scenes import SCENES
@@ -55,8 +56,8 @@ def main() -> None:
     parser.add_argument("--layout", default="fixed", choices=LAYOUTS, help="fixed, or random furniture offsets")
     parser.add_argument("--range", type=float, nargs="+", default=[KitchenConfig.layout_range], metavar="M",
                         help="half-widths (m) of the random layout's offset, one row each")
-    parser.add_argument("--integral-gain", type=float, default=ControllerConfig.integral_gain,
-                        help="the experts' controller's integral gain (hodor_sim.experts.ControllerConfig)")
+    parser.add_argument("--integral-gain", type=float, default=None,
+                        help="the experts' controller's integral gain (default: each expert's own controller_config)")
     parser.add_argument("--verbose", action="store_true", help="print every episode")
     args = parser.parse_args()
 
@@ -70,7 +71,8 @@ def main() -> None:
                                    action_noise=action_noise, scene=scene, layout=args.layout,
                                    layout_range=layout_range)
             with KitchenEnv(config) as env:
-                expert = make_expert(task, env, ControllerConfig(integral_gain=args.integral_gain))
+                own = EXPERTS[task].controller_config
+                expert = make_expert(task, env, own if args.integral_gain is None else replace(own, integral_gain=args.integral_gain))
                 results, times = [], []
                 for seed in seeds:
                     start = time.perf_counter()
