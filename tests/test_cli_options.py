@@ -1,68 +1,68 @@
 """Options made from config fields (`hodor_cli.options`, the plugin's config): their defaults and help are the fields' own."""
 
 import dataclasses
-import importlib
-import inspect
-import re
 import typing
 
 import pytest
 import typer.main
 from typer.testing import CliRunner
 
-from hodor_cli import precompute_cmd, train_cmd  # noqa: F401  (registers the train command)
+from hodor_cli import precompute_cmd, train_cmd  # noqa: F401  (registers the commands)
 from hodor_cli.base import app
-from hodor_cli.options import ConfigOptions, SettingValues, setting_options
-from hodor_schemas.settings import POLICY, default_of, setting, settings
+from hodor_cli.options import SettingValues, setting_options
+from hodor_pre.precompute_config import ExecutorConfig, PrecomputeConfig, resolve_config
+from hodor_pre.stage_configs import AutoMaskConfig, PartRules
+from hodor_schemas import HodorError
+from hodor_schemas.settings import POLICY, default_of, setting, setting_of, settings
 from hodor_train.config import InputsConfig, PolicyConfig, TrainConfig
 from lerobot_policy_hodor.configuration_hodor import HodorConfig
 
-PRECOMPUTE = ("hodor_pre.precompute_config:PrecomputeConfig", "hodor_pre.precompute_config:ExecutorConfig")
+PRECOMPUTE_SETTINGS = (PrecomputeConfig, AutoMaskConfig, PartRules, ExecutorConfig)
 TRAIN_SETTINGS = (InputsConfig, PolicyConfig, TrainConfig)
-
-
-def imported(path: str) -> type:
-    module, cls = path.split(":")
-    return getattr(importlib.import_module(module), cls)
-
-
-def docstring(cls: type, name: str) -> str | None:
-    """Field `name`'s attribute docstring, found in the class's source text (by a pattern, not the options' ast)."""
-    match = re.search(rf'^[ \t]+{name}: [^\n]*\n[ \t]+"""(.*?)"""', inspect.getsource(cls), re.M | re.S)
-    return " ".join(match[1].split()) if match else None
 
 
 def click_params(command: str) -> dict:
     return {p.name: p for p in typer.main.get_command(app).commands[command].params}
 
 
-def test_precompute_options_have_their_fields_defaults_and_help():
+def test_every_precompute_setting_is_an_option_with_its_help_and_each_presets_default():
     params = click_params("precompute")
-    rows = [(params[name], p.default.config_field) for name, p in inspect.signature(precompute_cmd.precompute).parameters.items()
-            if getattr(p.default, "config_field", None) is not None]
-    assert len(rows) > 10
-    for option, source in rows:
-        cls = imported(f"{source.module}:{source.cls}")
-        field = {f.name: f for f in dataclasses.fields(cls)}[source.name]
-        required = field.default is dataclasses.MISSING
-        if source.default_from_field:
-            assert option.required == required and (required or option.default == field.default), option.name
-        else:
-            assert option.default is None, option.name  # unset: the preset's value
-        if source.help_from_field:
-            doc = docstring(cls, source.name)
-            assert doc and option.help == (doc if source.extra_help is None else f"{doc} {source.extra_help}"), option.name
-        else:
-            assert docstring(cls, source.name) is None, f"{option.name}: the field has a docstring, use it"
+    rows = [(cls, field, setting) for cls in PRECOMPUTE_SETTINGS for field, _, setting in settings(cls)]
+    assert len(rows) > 25
+    for cls, field, setting in rows:
+        option = params[field.name]
+        assert option.help.startswith(setting.help) and setting.help, field.name
+        if cls is ExecutorConfig or field.name == "preset":
+            assert option.default == field.default and option.help == setting.help, field.name
+        else:  # left out, the preset gives it: the help says what each preset gives
+            assert option.default in (None, False) and "Default: " in option.help, field.name
+    assert params["input_size"].help.endswith("Default: 224 (paper, tiny-random), 448 (offline).")
+    assert params["inside"].opts == ["--part-inside"] and params["boxes_file"].opts == ["--boxes"]
+    # precompute's own options named like a field: --device, which may be auto (resolved by the CLI)
+    fields = {f.name for cls in PRECOMPUTE_SETTINGS for f in dataclasses.fields(cls) if setting_of(f) is None}
+    assert {name for name in params if name in fields} == {"device"}
 
 
-def test_precompute_options_named_like_fields_are_made_from_them():
-    fields = {f.name for path in PRECOMPUTE for f in dataclasses.fields(imported(path))}
-    hand_written = [
-        name for name, p in inspect.signature(precompute_cmd.precompute).parameters.items()
-        if name in fields and name != "device" and getattr(p.default, "config_field", None) is None
-    ]  # precompute's --device may be auto, resolved by the CLI
-    assert not hand_written
+def test_precompute_takes_the_presets_values_except_those_given(cli, monkeypatch, tmp_path):
+    import hodor_pre.precompute
+
+    configs = []
+
+    def stop(dataset, out, cfg, executor, **kwargs):
+        configs.append((cfg, executor))
+        raise HodorError("stop here")
+
+    monkeypatch.setattr(hodor_pre.precompute, "run_precompute", stop)
+    run = ("precompute", "--dataset", tmp_path, "--out", tmp_path / "c.zarr", "--preset", "offline")
+    cli(*run)
+    cli(*run, "--mask-size", "64", "--max-parts", "3", "--points-per-object", "2", "--store-dense", "--part-inside", "0.25")
+    (plain, local), (given, _) = configs
+    assert plain == resolve_config("offline", {"device": plain.device}) and local == ExecutorConfig()
+    assert (plain.input_size, plain.parts.max_parts, plain.store_dense, plain.mask_size) == ((448, 448), 6, False, (112, 112))
+    assert given == resolve_config("offline", {
+        "device": plain.device, "mask_size": (64, 64), "store_dense": True,
+        "parts": {"max_parts": 3, "inside": 0.25}, "auto_masks": {"points_per_object": 2},
+    })
 
 
 def test_every_training_setting_is_an_option_of_hodor_train_and_of_the_plugin():
@@ -118,12 +118,35 @@ def test_a_new_setting_reaches_a_command_by_its_declaration_alone():
     assert bad.exit_code != 0 and "--widths '4,x' is not a list of integers" in str(bad.exception)
 
 
-def test_what_the_source_cannot_give_must_be_given():
-    options = ConfigOptions("hodor_pre.precompute_config", "PrecomputeConfig")
-    with pytest.raises(ValueError, match="no docstring"):
-        options("preset")
-    with pytest.raises(ValueError, match="not a literal"):
-        options("backbone")
-    with pytest.raises(LookupError):
-        options("no_such_field")
-    assert options("backbone", default=None).config_field.default_from_field is False
+def test_a_preset_setting_is_none_unless_given_and_only_picks_settings():
+    @dataclasses.dataclass
+    class Knobs:
+        speed: float = setting(0.5, help="How fast.")
+        loud: bool = setting(False, flag="--loud", help="Say more.")
+        other: int = setting(1, help="Not taken.")
+
+    seen = {}
+    toy = typer.Typer()
+
+    @toy.command()
+    @setting_options(Knobs, only=frozenset({"speed", "loud"}), preset_note=lambda cls, name: f"Default: the preset's {name}.")
+    def run(settings: SettingValues) -> None:
+        seen.update(settings.values)
+
+    runner = CliRunner()
+    assert "How fast. Default: the preset's speed." in " ".join(runner.invoke(toy, ["--help"], terminal_width=300).output.split())
+    assert runner.invoke(toy, []).exit_code == 0 and seen == {"speed": None, "loud": None}
+    assert runner.invoke(toy, ["--speed", "2", "--loud"]).exit_code == 0 and seen == {"speed": 2.0, "loud": True}
+    assert runner.invoke(toy, ["--other", "3"]).exit_code != 0
+    with pytest.raises(TypeError, match="missing is no setting of Knobs"):
+        setting_options(Knobs, only=frozenset({"speed", "missing"}))(lambda settings: None)
+
+
+def test_the_cli_builds_its_options_without_importing_torch():
+    """Every command's options come from imported config dataclasses: none of them may pull in torch (`hodor --help`)."""
+    import subprocess
+    import sys
+
+    code = "import sys, hodor_cli.app; assert 'torch' not in sys.modules, 'torch imported'"
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr

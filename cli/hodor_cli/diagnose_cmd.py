@@ -7,15 +7,19 @@ from typing import Optional
 
 import typer
 
+from hodor_pre.precompute_config import PrecomputeConfig
 from hodor_schemas.devices import resolve_device
 
 from .base import app, parse_episodes
-from .options import ConfigOptions
+from .options import SettingValues, setting_options
+from .precompute_cmd import precompute_config, preset_note
 
 diagnose_app = typer.Typer(help="Diagnostics of the slot encoder.", no_args_is_help=True)
 app.add_typer(diagnose_app, name="diagnose")
 
-PRECOMPUTE = ConfigOptions("hodor_pre.precompute_config", "PrecomputeConfig")
+ENCODER = frozenset({"backbone", "input_size", "slot_features", "crop_size"})
+"""The precompute settings of the encoder the invariance diagnostic takes; the offline preset gives the others. The
+tracker's diagnostic takes the first two (its tracker settings are its own `--setting`)."""
 
 
 def _show(text: str, report, out: Optional[Path]) -> None:
@@ -29,7 +33,9 @@ def _show(text: str, report, out: Optional[Path]) -> None:
 
 
 @diagnose_app.command("invariance")
+@setting_options(PrecomputeConfig, only=ENCODER, preset_note=preset_note)
 def invariance_cmd(
+    settings: SettingValues,
     task: str = typer.Option(..., help="microwave, slide cabinet, hinge cabinet, light switch or bottom burner."),
     starts: int = typer.Option(3, help="Seeded expert episodes whose states are rendered (seeds seed, seed + 1, ...)."),
     frames: int = typer.Option(10, help="States per episode, evenly spaced from its first to its last."),
@@ -38,28 +44,19 @@ def invariance_cmd(
     episodes: Optional[str] = typer.Option(None, help="With --dataset: episodes like 0,2,5-7 (default: all)."),
     scenes: Optional[str] = typer.Option(None, help="Comma-separated OoD scenes (default: all of them)."),
     image_size: int = typer.Option(224, help="Square camera frames of the expert's states, pixels (a recording keeps its own)."),
-    preset: str = PRECOMPUTE("preset", default="offline", help="Precompute preset of the encoder; it needs simulator masks (offline)."),
-    backbone: Optional[str] = PRECOMPUTE("backbone", default=None),
-    input_size: Optional[int] = PRECOMPUTE("input_size", default=None, extra_help="Given here as one side: a square."),
-    slot_features: Optional[str] = PRECOMPUTE("slot_features", default=None),
-    crop_size: Optional[int] = PRECOMPUTE("crop_size", default=None, extra_help="Given here as one side: a square."),
+    preset: str = typer.Option("offline", help="Precompute preset of the encoder; it needs simulator masks (offline)."),
     device: str = typer.Option("auto", help="cpu, cuda, cuda:N, or auto."),
     out: Optional[Path] = typer.Option(None, help="Also write the report as JSON here."),
 ) -> None:
     """Render the same physics states in ind and in each OoD scene, encode them, and report per slot the relative
     change of its feature (mean and max over the frames on which the slot is valid in both)."""
-    from hodor_pre.precompute_config import resolve_config
     from hodor_schemas import HodorError
     from hodor_bench.invariance import OOD_SCENES, check_ood_scenes, expert_record, expert_states, format_report, recording_states, run_invariance
     from hodor_sim.kitchen import check_task
 
     if starts < 1 or frames < 1:
         raise HodorError("--starts and --frames must be at least 1")
-    cfg = resolve_config(preset, {
-        "backbone": backbone, "input_size": None if input_size is None else (input_size, input_size),
-        "slot_features": slot_features, "crop_size": None if crop_size is None else (crop_size, crop_size),
-        "device": str(resolve_device(device)),
-    })
+    cfg = precompute_config(preset, settings, device)
     chosen = check_ood_scenes(tuple(s.strip() for s in scenes.split(",")) if scenes else OOD_SCENES)
     if dataset is None:
         record, states = expert_record(check_task(task), image_size), expert_states(task, starts, frames, seed)
@@ -72,15 +69,15 @@ def invariance_cmd(
 
 
 @diagnose_app.command("tracker")
+@setting_options(PrecomputeConfig, only=frozenset({"backbone", "input_size"}), preset_note=preset_note)
 def tracker_cmd(
+    settings: SettingValues,
     dataset: str = typer.Option(..., help="A hodor sim record recording (its stored states give the true masks)."),
     tracker: str = typer.Option("propagate", help="Tracker by name: propagate (label propagation over the backbone's patch features)."),
     objects: Optional[str] = typer.Option(None, help="Comma-separated kitchen objects, or all (default: the recording's task object)."),
     setting: list[str] = typer.Option([], "--setting", help="A tracker setting NAME=VALUE, for example radius=6 (repeatable)."),
     episodes: Optional[str] = typer.Option(None, help="Episodes like 0,2,5-7 (default: all)."),
     frames: str = typer.Option("dataset", help="dataset (the recording's decoded video) or render (frames rendered from its states)."),
-    backbone: Optional[str] = PRECOMPUTE("backbone", default=None, extra_help="Default: the offline preset's (MobileNetV2)."),
-    input_size: Optional[int] = PRECOMPUTE("input_size", default=None, extra_help="Given here as one side: a square. Default: the offline preset's."),
     device: str = typer.Option("auto", help="cpu, cuda, cuda:N, or auto."),
     out: Optional[Path] = typer.Option(None, help="Also write the report as JSON here."),
 ) -> None:
@@ -100,8 +97,8 @@ def tracker_cmd(
 
     try:
         report = diagnose_tracker(
-            dataset, tracker, parse_settings(setting), names, backbone,
-            None if input_size is None else (input_size, input_size), frames, parse_episodes(episodes),
+            dataset, tracker, parse_settings(setting), names, settings["backbone"], settings["input_size"], frames,
+            parse_episodes(episodes),
             str(resolve_device(device)), progress=progress,
         )
     finally:

@@ -5,88 +5,70 @@ from typing import Optional
 
 import typer
 
+from hodor_pre.precompute_config import ExecutorConfig, PrecomputeConfig, preset_values, resolve_config
+from hodor_pre.stage_configs import AutoMaskConfig, PartRules
 from hodor_schemas.devices import resolve_device
 
 from .base import app, parse_episodes
-from .options import ConfigOptions
+from .options import SettingValues, setting_options
 
-# An option left out (None) keeps the preset's value. --device is the CLI's own: auto resolves to cuda or cpu.
-PRECOMPUTE = ConfigOptions("hodor_pre.precompute_config", "PrecomputeConfig")
-AUTO_MASKS = ConfigOptions("hodor_pre.segmentation", "AutoMaskConfig")
-PARTS = ConfigOptions("hodor_pre.parts", "PartRules")
-EXECUTOR = ConfigOptions("hodor_pre.precompute_config", "ExecutorConfig")
+def preset_note(cls: type, name: str) -> str | None:
+    """What an option of a precompute setting says of its default: each preset's value, or None for a setting that
+    no preset sets (the executor's, the preset itself)."""
+    if cls is ExecutorConfig or name == "preset":
+        return None
+    presets: dict[str, list[str]] = {}
+    for preset, value in preset_values(cls, name).items():
+        presets.setdefault(_shown(value), []).append(preset)
+    if len(presets) == 1:
+        return f"Default: {next(iter(presets))}."
+    return "Default: " + ", ".join(f"{value} ({', '.join(names)})" for value, names in presets.items()) + "."
+
+
+def _shown(value) -> str:
+    """A preset's value as the command line gives it: a square as its side, a flag as on or off."""
+    if isinstance(value, bool):
+        return "on" if value else "off"
+    if isinstance(value, tuple) and len(set(value)) == 1:
+        return str(value[0])
+    return "none" if value is None else str(value)
+
+
+def precompute_config(preset: str, settings: SettingValues, device: str) -> PrecomputeConfig:
+    """The preset's config with the settings given on the command line (`setting_options` with `preset_note`)."""
+    given = {name: value for name, value in settings.of(PrecomputeConfig).items() if name != "preset"}
+    return resolve_config(preset, {
+        **given, "device": str(resolve_device(device)),
+        "auto_masks": settings.of(AutoMaskConfig), "parts": settings.of(PartRules),
+    })
 
 
 @app.command("precompute")
+@setting_options(PrecomputeConfig, AutoMaskConfig, PartRules, ExecutorConfig, preset_note=preset_note)
 def precompute(
+    settings: SettingValues,
     dataset: str = typer.Option(..., help="LeRobot dataset folder (format v3.0), or a hub repo id."),
     out: Optional[str] = typer.Option(None, help="Zarr cache to write (resumed if it exists with the same settings): a local path or an fsspec URL such as s3://bucket/prefix/cache.zarr, with credentials and endpoint from the environment (AWS_ACCESS_KEY_ID, AWS_ENDPOINT_URL, ...). Default: DATASET_ROOT/hodor/PRESET.zarr, where lerobot-train --policy.type=hodor finds it."),
     root: Optional[Path] = typer.Option(None, help="Local folder of a hub dataset given by repo id (default: LeRobot's, HF_LEROBOT_HOME/REPO_ID)."),
-    preset: str = PRECOMPUTE("preset", help="paper (the paper's models), tiny-random (random tiny models, plumbing only), offline (simulator datasets)."),
     episodes: Optional[str] = typer.Option(None, help="Episodes to cache, like 0,2,5-7 (default: all)."),
     cameras: Optional[str] = typer.Option(None, help="Comma-separated camera keys (default: every observation.images.*)."),
-    objects: Optional[str] = PRECOMPUTE("objects"),
-    max_objects: Optional[int] = PRECOMPUTE("max_objects", default=None),
-    entity_model: Optional[str] = PRECOMPUTE("entity_model"),
-    trust_remote_code: bool = PRECOMPUTE("trust_remote_code", "--trust-remote-code"),
-    boxes: Optional[Path] = PRECOMPUTE("boxes_file", default=None),
-    frames: Optional[str] = PRECOMPUTE("frames", default=None, extra_help="The offline preset's default is render."),
-    backbone: Optional[str] = PRECOMPUTE("backbone", default=None),
-    input_size: Optional[int] = PRECOMPUTE("input_size", default=None, extra_help="Given here as one side."),
-    detector: Optional[str] = PRECOMPUTE("detector", default=None),
-    box_threshold: Optional[float] = PRECOMPUTE("box_threshold", default=None),
-    sam: Optional[str] = PRECOMPUTE("sam", default=None),
-    points_per_side: Optional[int] = AUTO_MASKS("points_per_side", default=None, extra_help="Of SAM's automatic masks."),
-    points_per_object: Optional[int] = AUTO_MASKS("points_per_object", default=None, extra_help="Of SAM's automatic masks, which propose the part candidates."),
-    max_parts: Optional[int] = PARTS("max_parts", default=None),
-    part_inside: Optional[float] = PARTS("inside", default=None),
-    tracker: Optional[str] = PRECOMPUTE("tracker", default=None, extra_help="Default: sam2 with the paper preset, propagate with the others."),
-    sam2_model: Optional[str] = PRECOMPUTE("sam2_model", default=None),
-    redetect_every: Optional[int] = PRECOMPUTE("redetect_every", default=None),
-    mask_size: Optional[int] = PRECOMPUTE("mask_size", default=None, extra_help="Given here as one side: a square."),
-    store_dense: bool = PRECOMPUTE("store_dense", "--store-dense"),
-    slot_features: Optional[str] = PRECOMPUTE("slot_features", default=None),
-    crop_size: Optional[int] = PRECOMPUTE("crop_size", default=None, extra_help="Given here as one side: a square."),
-    batch_size: Optional[int] = PRECOMPUTE("batch_size", default=None),
     device: str = typer.Option("auto", help="cpu, cuda, cuda:N, or auto."),
-    precision: Optional[str] = PRECOMPUTE("precision", default=None),
-    seed: Optional[int] = PRECOMPUTE("seed", default=None),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing cache made with other settings."),
-    executor: str = EXECUTOR("executor"),
-    address: Optional[str] = EXECUTOR("address"),
-    workers: Optional[int] = EXECUTOR("workers"),
-    gpus_per_worker: float = EXECUTOR("gpus_per_worker"),
 ) -> None:
     """Encode every frame and camera of a LeRobot dataset into a three-level slot tree (scene, objects, parts)."""
-    from hodor_pre.precompute_config import ExecutorConfig, resolve_config
     from hodor_pre.precompute import run_precompute
 
-    executor_config = ExecutorConfig(executor, address, workers, gpus_per_worker)
-    square = lambda n: None if n is None else (n, n)  # noqa: E731
-    cfg = resolve_config(
-        preset,
-        {
-            "objects": objects, "max_objects": max_objects, "entity_model": entity_model,
-            "trust_remote_code": trust_remote_code or None,
-            "boxes_file": str(boxes) if boxes else None, "frames": frames, "backbone": backbone, "input_size": input_size,
-            "detector": detector, "box_threshold": box_threshold, "sam": sam, "tracker": tracker, "sam2_model": sam2_model,
-            "redetect_every": redetect_every,
-            "mask_size": square(mask_size), "store_dense": store_dense or None, "slot_features": slot_features,
-            "crop_size": square(crop_size), "batch_size": batch_size,
-            "device": str(resolve_device(device)), "precision": precision, "seed": seed,
-            "auto_masks": {"points_per_side": points_per_side, "points_per_object": points_per_object},
-            "parts": {"max_parts": max_parts, "inside": part_inside},
-        },
-    )
+    executor = ExecutorConfig(**settings.of(ExecutorConfig))
+    cfg = precompute_config(settings["preset"], settings, device)
     if out is None:
         from hodor_pre.lerobot_io import dataset_root
         from hodor_schemas.storage import dataset_cache
 
-        out = str(dataset_cache(dataset_root(dataset, root), preset))
+        out = str(dataset_cache(dataset_root(dataset, root), cfg.preset))
     summary = run_precompute(
         dataset, out, cfg, root=str(root) if root else None, episodes=parse_episodes(episodes),
         cameras=[c.strip() for c in cameras.split(",")] if cameras else None, overwrite=overwrite, echo=typer.echo,
-        executor=executor_config,
+        executor=executor,
     )
     _print_summary(summary, out, cfg)
 

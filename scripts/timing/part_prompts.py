@@ -30,7 +30,7 @@ def load(name: str, device: str):
     """(SAM model, whether its weights are random)."""
     from segment_anything import sam_model_registry
 
-    from hodor_pre.models import TINY
+    from hodor_pre.model_ids import TINY
     from hodor_pre.segmentation import load_sam
 
     if name == RANDOM_VIT_B:
@@ -64,7 +64,8 @@ def kitchen_frames(task: str, objects: str, frames: int, size: int, seed: int):
 
 def parts_found(whole: torch.Tensor, inside: torch.Tensor, masks: torch.Tensor, valid: torch.Tensor) -> tuple[int, int]:
     """(parts the whole-frame candidates give, how many of them the grid over the boxes finds at IoU > 0.9)."""
-    from hodor_pre.parts import PartRules, assign_parts
+    from hodor_pre.parts import assign_parts
+    from hodor_pre.stage_configs import PartRules
 
     a, b = (assign_parts(masks, valid, c, PartRules()) for c in (whole, inside))
     if not a.valid.any():
@@ -76,7 +77,8 @@ def parts_found(whole: torch.Tensor, inside: torch.Tensor, masks: torch.Tensor, 
 
 
 def main() -> None:
-    from hodor_pre.segmentation import AutoMaskConfig, FrameSegmenter
+    from hodor_pre.segmentation import FrameSegmenter
+    from hodor_pre.stage_configs import AutoMaskConfig
     from hodor_sim.objects import TASK_TEXT
 
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)

@@ -19,17 +19,16 @@ import torch
 
 def build_pipeline(device: str, points_per_side: int, points_per_object: int, batch_size: int):
     from segment_anything import sam_model_registry
-    from transformers import Dinov2Config, Dinov2Model, GroundingDinoConfig, GroundingDinoForObjectDetection
-    from transformers import GroundingDinoImageProcessor, GroundingDinoProcessor
+    from transformers import Dinov2Config, Dinov2Model, GroundingDinoConfig, GroundingDinoForObjectDetection, GroundingDinoImageProcessor, GroundingDinoProcessor
 
     from hodor_pre.backbone import Dinov2Backbone
     from hodor_pre.detection import GroundingDinoDetector, char_wordpiece_tokenizer
     from hodor_pre.encoder import SlotTreeEncoder
-    from hodor_pre.source_types import StageTimer
     from hodor_pre.models import Provenance
-    from hodor_pre.parts import PartRules
-    from hodor_pre.segmentation import AutoMaskConfig, FrameSegmenter
+    from hodor_pre.segmentation import FrameSegmenter
+    from hodor_pre.source_types import StageTimer
     from hodor_pre.sources import SamTrackSource
+    from hodor_pre.stage_configs import AutoMaskConfig, PartRules
     from hodor_pre.tracking import LabelPropagationTracker
 
     torch.manual_seed(0)

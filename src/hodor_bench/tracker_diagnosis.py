@@ -28,17 +28,17 @@ import torch
 
 from hodor_pre import lerobot_io
 from hodor_pre.backbone import Backbone, load_backbone
-from hodor_pre.precompute_config import resolve_config
-from hodor_pre.source_types import FrameInput
+from hodor_pre.precompute_config import TRACKERS, resolve_config
 from hodor_pre.simulators import STATE_KEY, find_recording
-from hodor_pre.trackers import TRACKERS, Tracker
-from hodor_pre.trackers import build_tracker
-from hodor_pre.tracking import TrackerConfig, mask_iou
+from hodor_pre.source_types import FrameInput
+from hodor_pre.stage_configs import TrackerConfig
+from hodor_pre.trackers import Tracker, build_tracker
+from hodor_pre.tracking import mask_iou
 from hodor_schemas import HodorError
 
 from hodor_sim.kitchen import ENV_ID
-from hodor_sim.objects import KITCHEN_OBJECTS
 from hodor_sim.kitchen_replay import KitchenReplay
+from hodor_sim.objects import KITCHEN_OBJECTS
 
 FRAME_SOURCES = ("dataset", "render")
 

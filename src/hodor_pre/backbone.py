@@ -26,7 +26,8 @@ import torch.nn.functional as F
 
 from hodor_schemas import HodorError
 
-from .models import MOBILENET_V2, TINY, Provenance, build_tiny, file_sha256, hf_from_pretrained, hf_provenance
+from .model_ids import MOBILENET_V2, TINY
+from .models import Provenance, build_tiny, file_sha256, hf_from_pretrained, hf_provenance
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)

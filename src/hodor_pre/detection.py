@@ -22,10 +22,8 @@ import torch
 
 from hodor_schemas import HodorError
 
-from .models import TINY, Provenance, build_tiny, hf_from_pretrained, hf_provenance
-
-TINY_OWLV2 = "tiny-random-owlv2"
-
+from .model_ids import TINY, TINY_OWLV2
+from .models import Provenance, build_tiny, hf_from_pretrained, hf_provenance
 
 @dataclass
 class Detections:

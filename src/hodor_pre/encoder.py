@@ -20,9 +20,10 @@ from hodor_schemas import SlotTree
 
 from .backbone import Backbone, BackboneOutput
 from .crops import masked_crop_features
-from .parts import PartRules, assign_parts
+from .parts import assign_parts
 from .pooling import masks_to_boxes, pool_masks, resize_masks
 from .source_types import EpisodeStart, FrameInput, ObjectSource, StageTimer
+from .stage_configs import PartRules
 
 
 class SlotTreeEncoder:

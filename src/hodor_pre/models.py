@@ -17,12 +17,6 @@ import torch
 from hodor_schemas import HodorError
 from hodor_schemas.errors import describe
 
-TINY = "tiny-random"
-
-DINOV2_BASE = "facebook/dinov2-base"
-GROUNDING_DINO_TINY = "IDEA-Research/grounding-dino-tiny"
-OWLV2_BASE = "google/owlv2-base-patch16-ensemble"
-MOBILENET_V2 = "mobilenet_v2-imagenet"
 
 @dataclass(frozen=True)
 class Provenance:

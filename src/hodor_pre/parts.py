@@ -11,25 +11,9 @@ from dataclasses import dataclass
 
 import torch
 
-from hodor_schemas import HodorError
+from .stage_configs import PartRules
 
 
-@dataclass(frozen=True)
-class PartRules:
-    inside: float = 0.5
-    """Fraction of a candidate's area that must lie inside an object's mask."""
-    same_iou: float = 0.9
-    """IoU with the object above which a candidate is the object itself."""
-    max_parts: int = 4
-    """M: part slots per object (the `offline` preset's is 6: see above)."""
-
-    def __post_init__(self) -> None:
-        if not 0 <= self.inside < 1:
-            raise HodorError(f"`part_inside` {self.inside:g} must be in [0, 1): the fraction of a part that lies inside its object")
-        if not 0 < self.same_iou <= 1:
-            raise HodorError(f"part rule same_iou {self.same_iou:g} must be in (0, 1]")
-        if self.max_parts < 0:
-            raise HodorError(f"`max_parts` {self.max_parts} must be 0 (no part slots) or more")
 
 
 @dataclass

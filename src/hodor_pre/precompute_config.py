@@ -7,7 +7,7 @@ Presets:
   used XMem, like SAM 2 a memory-based video object segmenter.
 - `tiny-random`: small randomly initialised models of the same classes, built from configs; for smoke
   tests and plumbing only. Caches made with it are stamped `for_results: false`. It tracks by label
-  propagation, which keeps the smoke runs and tests built on it fast; `--tracker sam2` tracks with a tiny SAM 2.
+  propagation, which keeps the smoke runs and tests built on it fast; tracker `sam2` tracks with a tiny SAM 2.
 - `offline`: for datasets recorded by `hodor sim record`: exact object and part masks from the simulator's
   segmentation rendering, features from MobileNetV2 with ImageNet weights (the one real pretrained backbone
   that installs offline), at 448 px input so that its stride-16 grid puts 8 x 8-pixel cells on a 224 px
@@ -26,16 +26,16 @@ import hashlib
 import importlib.util
 import json
 from dataclasses import dataclass, field
+from typing import Any
 
 from hodor_schemas import HodorError, to_jsonable
 
-from .detection import TINY_OWLV2
-from .models import DINOV2_BASE, GROUNDING_DINO_TINY, MOBILENET_V2, TINY
-from .parts import PartRules
-from .segmentation import AutoMaskConfig
-from .trackers import SAM2_BASE_PLUS, TRACKERS
-from .tracking import TrackerConfig
+from .model_ids import DINOV2_BASE, GROUNDING_DINO_TINY, MOBILENET_V2, SAM2_BASE_PLUS, TINY, TINY_OWLV2
+from .stage_configs import AutoMaskConfig, PartRules, TrackerConfig, precompute_setting
 
+
+TRACKERS = ("propagate", "sam2")
+"""Tracker names (`PrecomputeConfig.tracker`; trackers.py builds them)."""
 
 SLOT_FEATURES = ("pooled", "masked-crop")
 """How object and part slots get their features (`PrecomputeConfig.slot_features`)."""
@@ -48,79 +48,77 @@ PRECISIONS = ("float32", "bfloat16")
 class PrecomputeConfig:
     """Everything that decides the content of a cache (and so its fingerprint)."""
 
-    preset: str = "paper"
+    preset: str = precompute_setting("paper", help="""`paper` (the paper's models), `tiny-random` (random tiny models,
+        plumbing only) or `offline` (simulator recordings): what every setting not given takes.""")
     masks: str = "sam"
     """`sam`: detector (or boxes, or proposals) + SAM on the first frame, tracked, SAM automatic masks as
     part candidates; `simulator`: masks re-rendered from the simulator state each frame stores."""
-    frames: str = "dataset"
-    """`dataset`: the dataset's camera frames (decoded video or images); `render`: frames re-rendered from the
-    simulator state each frame stores (simulator recordings only), which are exactly the frames the online
-    encoder renders during evaluation, where decoded video differs from them by the codec's loss."""
-    backbone: str = DINOV2_BASE
-    """DINOv2 hub id or local directory, `mobilenet_v2-imagenet`, or `tiny-random`."""
-    input_size: int | tuple[int, int] = 224
-    """What the backbone sees: one side, the short side of each camera's frames, the long side keeping the camera's
-    aspect ratio rounded to the backbone's patch multiple (224 gives DINOv2-B/14 a 16 x 16 patch grid on square
-    frames, 16 x 21 at 224 x 294 on 640 x 480 ones); or an exact (h, w). Each camera's size is recorded with the
-    cache (`feature_dims`), and the online encoder sees frames at it."""
-    detector: str = GROUNDING_DINO_TINY
-    """Grounding DINO or OWLv2 hub id or local directory, `tiny-random` or `tiny-random-owlv2`."""
-    box_threshold: float | None = None
-    """Minimum detector score for an entity to count as found; None: the detector's own, 0.35 for Grounding DINO
-    (its demo's) and 0.1 for OWLv2 (transformers' OWLv2 example), whose scores run much lower."""
-    sam: str = "vit_b"
-    """`vit_b` / `vit_l` / `vit_h` (official checkpoint, looked up in $HODOR_MODEL_DIR) or a checkpoint path."""
+    frames: str = precompute_setting("dataset", help="""`dataset`: the dataset's camera frames (decoded video or
+        images); `render`: frames re-rendered from the simulator state each frame stores (simulator recordings only),
+        which are exactly the frames the online encoder renders during evaluation, where decoded video differs from them
+        by the codec's loss.""")
+    backbone: str = precompute_setting(DINOV2_BASE, help="""DINOv2 hub id or local directory, `mobilenet_v2-imagenet`,
+        or `tiny-random`.""")
+    input_size: int | tuple[int, int] = precompute_setting(224, help="""What the backbone sees: one side, the short side
+        of each camera's frames, the long side keeping the camera's aspect ratio rounded to the backbone's patch
+        multiple (224 gives DINOv2-B/14 a 16 x 16 patch grid on square frames, 16 x 21 at 224 x 294 on 640 x 480 ones);
+        or an exact (h, w). Each camera's size is recorded with the cache (`feature_dims`), and the online encoder sees
+        frames at it.""")
+    detector: str = precompute_setting(GROUNDING_DINO_TINY, help="""Grounding DINO or OWLv2 hub id or local directory,
+        `tiny-random` or `tiny-random-owlv2`.""")
+    box_threshold: float | None = precompute_setting(None, help="""Minimum detector score for an entity to count as
+        found; None: the detector's own, 0.35 for Grounding DINO (its demo's) and 0.1 for OWLv2 (transformers' OWLv2
+        example), whose scores run much lower.""")
+    sam: str = precompute_setting("vit_b", help="""`vit_b` / `vit_l` / `vit_h` (official checkpoint, looked up in
+        $HODOR_MODEL_DIR) or a checkpoint path.""")
     auto_masks: AutoMaskConfig = field(default_factory=AutoMaskConfig)
     parts: PartRules = field(default_factory=PartRules)
-    tracker: str = "propagate"
-    """How object masks are carried from the first frame through the episode: `propagate` (label propagation over the
-    backbone's patch features, no weights of its own) or `sam2` (SAM 2's video predictor; the paper preset's)."""
+    tracker: str = precompute_setting("propagate", help="""How object masks are carried from the first frame through the
+        episode: `propagate` (label propagation over the backbone's patch features, no weights of its own) or `sam2`
+        (SAM 2's video predictor; the paper preset's).""")
     propagation: TrackerConfig = field(default_factory=TrackerConfig)
     """Label propagation's settings (`tracker = propagate`). Records written before the tracker was a choice hold
     them under `tracker`."""
-    sam2_model: str = SAM2_BASE_PLUS
-    """SAM 2 video checkpoint (`tracker = sam2`): hub id (facebook/sam2.1-hiera-tiny, -small, -base-plus, -large) or
-    local directory, or `tiny-random`."""
-    redetect_every: int = 0
-    """Re-run the detector every k frames and replace tracked masks with its detections (0: never); SAM 2 takes
-    them as new prompts on their frame."""
-    objects: str | None = None
-    """None: entities from each episode's task text; `all`: every object SAM proposes on the first frame
-    (no task conditioning); otherwise a comma-separated list of entity names."""
-    max_objects: int = 8
-    """K for `objects = all`."""
-    entity_model: str | None = None
-    """Instruction-tuned LLM (hub id or path) that names task-relevant objects; None: built-in rules."""
-    trust_remote_code: bool = False
-    """Let the entity model's checkpoint run its own Python code (transformers' trust_remote_code), for an LLM
-    whose architecture transformers does not ship; only for a checkpoint you trust."""
-    boxes_file: str | None = None
-    """JSON file of hand-annotated first-frame boxes (see boxes.py) used instead of the detector."""
-    mask_size: tuple[int, int] = (112, 112)
-    """(h, w) at which masks are stored for drawing."""
-    store_dense: bool = False
-    """Also store the backbone's patch grid (the paper's dense-feature baseline)."""
-    slot_features: str = "pooled"
-    """`pooled` (the paper's, the default): object and part features average the whole frame's patch features
-    over each mask; `masked-crop` (not in the paper): each object and part is encoded from its own crop with
-    everything outside its mask set to the ImageNet mean, so nothing else in the frame reaches its feature."""
-    crop_size: tuple[int, int] | None = None
-    """(h, w) the backbone sees each masked crop at (`masked-crop` only); None: `input_size`. A crop holds one
-    object or part, so it needs fewer pixels than the whole frame: half the side costs a quarter per slot."""
-    batch_size: int = 8
-    """Frames per backbone / SAM encoder call."""
+    sam2_model: str = precompute_setting(SAM2_BASE_PLUS, help="""SAM 2 video checkpoint (`tracker = sam2`): hub id
+        (facebook/sam2.1-hiera-tiny, -small, -base-plus, -large) or local directory, or `tiny-random`.""")
+    redetect_every: int = precompute_setting(0, help="""Re-run the detector every k frames and replace tracked masks
+        with its detections (0: never); SAM 2 takes them as new prompts on their frame.""")
+    objects: str | None = precompute_setting(None, help="""None: entities from each episode's task text; `all`: every
+        object SAM proposes on the first frame (no task conditioning); otherwise a comma-separated list of entity
+        names.""")
+    max_objects: int = precompute_setting(8, help="K for `objects = all`.")
+    entity_model: str | None = precompute_setting(None, help="""Instruction-tuned LLM (hub id or path) that names
+        task-relevant objects; None: built-in rules.""")
+    trust_remote_code: bool = precompute_setting(False, flag="--trust-remote-code", help="""Let the entity model's
+        checkpoint run its own Python code (transformers' trust_remote_code), for an LLM whose architecture transformers
+        does not ship; only for a checkpoint you trust.""")
+    boxes_file: str | None = precompute_setting(None, flag="--boxes", help="""JSON file of hand-annotated first-frame
+        boxes (see boxes.py) used instead of the detector.""")
+    mask_size: int | tuple[int, int] = precompute_setting((112, 112), help="""(h, w) at which masks are stored for
+        drawing; one side: a square.""")
+    store_dense: bool = precompute_setting(False, flag="--store-dense", help="""Also store the backbone's patch grid
+        (the paper's dense-feature baseline).""")
+    slot_features: str = precompute_setting("pooled", help="""`pooled` (the paper's, the default): object and part
+        features average the whole frame's patch features over each mask; `masked-crop` (not in the paper): each object
+        and part is encoded from its own crop with everything outside its mask set to the ImageNet mean, so nothing else
+        in the frame reaches its feature.""")
+    crop_size: int | tuple[int, int] | None = precompute_setting(None, help="""(h, w) the backbone sees each masked crop
+        at (`masked-crop` only), one side for a square; None: `input_size`. A crop holds one object or part, so it needs
+        fewer pixels than the whole frame: half the side costs a quarter per slot.""")
+    batch_size: int = precompute_setting(8, help="Frames per backbone / SAM encoder call.")
     device: str = "cpu"
     """Where the models run. Not part of a cache's identity: a cache started on one device resumes on another."""
-    precision: str = "float32"
-    """`float32` or `bfloat16` (autocast): what the backbone and SAM's image encoder compute in, on any device.
-    Recorded with the cache, so the online encoder computes the features training saw wherever it runs;
-    bfloat16 roughly halves DINOv2's and SAM's time on a recent GPU."""
-    seed: int = 0
-    """Seeds tiny-random model weights and any sampling."""
+    precision: str = precompute_setting("float32", help="""`float32` or `bfloat16` (autocast): what the backbone and
+        SAM's image encoder compute in, on any device. Recorded with the cache, so the online encoder computes the
+        features training saw wherever it runs; bfloat16 roughly halves DINOv2's and SAM's time on a recent GPU.""")
+    seed: int = precompute_setting(0, help="Seeds tiny-random model weights and any sampling.")
     video_backend: str = "pyav"
     """lerobot decoder; fixed so that a cache does not depend on which decoder a machine happens to have."""
 
     def __post_init__(self) -> None:
+        # One side stands for a square, so that a command line gives these as one number.
+        self.mask_size = (self.mask_size, self.mask_size) if isinstance(self.mask_size, int) else self.mask_size
+        self.crop_size = (self.crop_size, self.crop_size) if isinstance(self.crop_size, int) else self.crop_size
         if self.masks not in ("sam", "simulator"):
             raise HodorError(f"masks must be 'sam' or 'simulator', not {self.masks!r}")
         if self.frames not in ("dataset", "render"):
@@ -226,6 +224,13 @@ def resolve_config(preset: str, overrides: dict) -> PrecomputeConfig:
     return PrecomputeConfig(**values)
 
 
+def preset_values(cls: type, name: str) -> dict[str, Any]:
+    """Preset -> the value it gives setting `name` of `cls`: PrecomputeConfig, or one of the stage configs it nests."""
+    nested = {AutoMaskConfig: "auto_masks", PartRules: "parts", TrackerConfig: "propagation"}
+    configs = {preset: resolve_config(preset, {}) for preset in PRESETS}
+    return {preset: getattr(getattr(cfg, nested[cls]) if cls in nested else cfg, name) for preset, cfg in configs.items()}
+
+
 EXECUTORS = ("local", "ray")
 """What encodes a precompute's episodes (`ExecutorConfig.executor`)."""
 
@@ -235,18 +240,17 @@ class ExecutorConfig:
     """Where a precompute's episodes are encoded. Not part of a cache's identity: a cache started with one executor
     resumes with another, and every executor writes the same cache."""
 
-    executor: str = "local"
-    """`local`: one episode after another in this process; `ray`: Ray actors, each loading the models once and encoding
-    whole episodes (a worker that dies is restarted and its episode encoded again). Ray is the `scale` extra."""
-    address: str | None = None
-    """Ray cluster to connect to (as ray.init(address=...): auto, or ray://HEAD:10001), whose nodes have hodor installed,
-    the dataset at the same path and the cache at the same path or URL (its credentials in their environment); default:
-    start Ray on this machine."""
-    workers: int | None = None
-    """Ray actors, each holding one CPU, at most one per episode left to encode. Default: as many as the cluster's CPUs
-    (with --gpus-per-worker, its GPUs) hold; a Ray started here has this machine's CPUs."""
-    gpus_per_worker: float = 0.0
-    """GPUs each Ray actor holds (a fraction shares a GPU); above 0 its models run on cuda, at 0 on the CPU."""
+    executor: str = precompute_setting("local", help="""`local`: one episode after another in this process; `ray`: Ray
+        actors, each loading the models once and encoding whole episodes (a worker that dies is restarted and its
+        episode encoded again). Ray is the `scale` extra.""")
+    address: str | None = precompute_setting(None, help="""Ray cluster to connect to (as ray.init(address=...): auto, or
+        ray://HEAD:10001), whose nodes have hodor installed, the dataset at the same path and the cache at the same path
+        or URL (its credentials in their environment); default: start Ray on this machine.""")
+    workers: int | None = precompute_setting(None, help="""Ray actors, each holding one CPU, at most one per episode
+        left to encode. Default: as many as the cluster's CPUs (with `gpus_per_worker`, its GPUs) hold; a Ray started
+        here has this machine's CPUs.""")
+    gpus_per_worker: float = precompute_setting(0.0, help="""GPUs each Ray actor holds (a fraction shares a GPU); above
+        0 its models run on cuda, at 0 on the CPU.""")
 
     def __post_init__(self) -> None:
         if self.executor not in EXECUTORS:

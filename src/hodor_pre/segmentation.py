@@ -36,8 +36,10 @@ import torch
 from hodor_schemas import HodorError
 from hodor_schemas.errors import describe
 
-from .models import TINY, Provenance, build_tiny, file_sha256, hub_offline, model_dir
+from .model_ids import TINY
+from .models import Provenance, build_tiny, file_sha256, hub_offline, model_dir
 from .pooling import masks_to_boxes
+from .stage_configs import AutoMaskConfig
 
 # Official segment-anything checkpoints (file name, download address, MD5). Each file's name ends with the first
 # six hex digits of its MD5 (sam_vit_b_01ec64: 01ec64...), the only digest the project gives; the full MD5s,
@@ -162,30 +164,6 @@ def load_sam(name: str, device: str, seed: int = 0):
     return sam.to(device).eval(), Provenance(id=f"sam-{model_type}", sha256=file_sha256(path))
 
 
-@dataclass(frozen=True)
-class AutoMaskConfig:
-    """Settings of the automatic mask generator (segment-anything's defaults unless stated)."""
-
-    points_per_side: int = 32
-    """Point grid density over the whole frame: where `--objects all` proposes objects, and where the part candidates
-    come from with points_per_object 0; the cost grows with its square."""
-    points_per_object: int = 8
-    """Points per side of the grid laid over each object's box for its part candidates (0: the whole frame's grid, the
-    paper's). 8 gives 64 prompts per object, one decoder batch, whatever its size: the whole frame's density of 32
-    for a box a quarter of the frame's side, more for a smaller one, less for a larger one (whose parts are larger)."""
-    points_per_batch: int = 64
-    pred_iou_thresh: float = 0.88
-    stability_score_thresh: float = 0.95
-    stability_score_offset: float = 1.0
-    box_nms_thresh: float = 0.7
-
-    def __post_init__(self) -> None:
-        if self.points_per_side < 1:
-            raise HodorError(f"`points_per_side` {self.points_per_side} must be at least 1")
-        if self.points_per_object < 0:
-            raise HodorError(f"`points_per_object` {self.points_per_object} must be 0 (the whole frame's grid) or more")
-        if self.points_per_batch < 1:
-            raise HodorError(f"automatic-mask points_per_batch {self.points_per_batch} must be at least 1")
 
 
 def box_point_grid(boxes: np.ndarray, n_per_side: int) -> np.ndarray:

@@ -24,15 +24,12 @@ import torch
 
 from hodor_schemas import HodorError
 
+from .model_ids import SAM2_BASE_PLUS, TINY
+from .models import Provenance, build_tiny, hf_from_pretrained, hf_provenance
+from .precompute_config import TRACKERS
 from .source_types import FrameInput
-from .models import TINY, Provenance, build_tiny, hf_from_pretrained, hf_provenance
-from .tracking import LabelPropagationTracker, TrackerConfig
-
-TRACKERS = ("propagate", "sam2")
-"""Tracker names (`PrecomputeConfig.tracker`)."""
-
-SAM2_BASE_PLUS = "facebook/sam2.1-hiera-base-plus"
-"""SAM 2.1 Hiera base+, transformers weights; facebook/sam2.1-hiera-tiny, -small and -large are its siblings."""
+from .stage_configs import TrackerConfig
+from .tracking import LabelPropagationTracker
 
 
 class Tracker(Protocol):

@@ -4,10 +4,10 @@ entities' prompts find the same box (hand-made detections)."""
 import pytest
 import torch
 
-from hodor_pre.precompute_config import PrecomputeConfig, resolve_config
-from hodor_pre.detection import TINY_OWLV2, best_boxes, load_detector
-from hodor_pre.models import TINY
+from hodor_pre.detection import best_boxes, load_detector
+from hodor_pre.model_ids import TINY, TINY_OWLV2
 from hodor_pre.pipeline import EntityPlan, Pipeline
+from hodor_pre.precompute_config import PrecomputeConfig, resolve_config
 
 FRAME, SCALE = (100, 100), (100.0, 100.0)
 A = [0.30, 0.30, 0.20, 0.20]  # cx, cy, w, h: pixels 20..40

@@ -6,12 +6,12 @@ import pytest
 from hodor_pre.backbone import load_backbone
 from hodor_pre.detection import load_detector
 from hodor_pre.encoder import SlotTreeEncoder, encode_lockstep
+from hodor_pre.segmentation import FrameSegmenter, load_sam
 from hodor_pre.source_types import EpisodeStart
-from hodor_pre.parts import PartRules
-from hodor_pre.segmentation import AutoMaskConfig, FrameSegmenter, load_sam
 from hodor_pre.sources import SamTrackSource
-from hodor_testing.toy_dataset import draw_scene
+from hodor_pre.stage_configs import AutoMaskConfig, PartRules
 from hodor_pre.tracking import LabelPropagationTracker
+from hodor_testing.toy_dataset import draw_scene
 
 ENTITIES = ["red block", "blue bowl"]
 

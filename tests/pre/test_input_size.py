@@ -6,20 +6,20 @@ import pytest
 import torch
 
 from hodor_pre.backbone import MobileNetV2Backbone, load_backbone, resolve_input_size
-from hodor_pre.precompute_config import PrecomputeConfig, resolve_config
 from hodor_pre.detection import load_detector
 from hodor_pre.encoder import SlotTreeEncoder
-from hodor_pre.source_types import EpisodeStart
 from hodor_pre.models import Provenance
 from hodor_pre.online import OnlineEncoder
-from hodor_pre.parts import PartRules
 from hodor_pre.pooling import pool_masks
 from hodor_pre.precompute import _camera_spec
-from hodor_pre.segmentation import AutoMaskConfig, FrameSegmenter, load_sam
+from hodor_pre.precompute_config import PrecomputeConfig, resolve_config
+from hodor_pre.segmentation import FrameSegmenter, load_sam
+from hodor_pre.source_types import EpisodeStart
 from hodor_pre.sources import SamTrackSource
-from hodor_testing.toy_dataset import draw_scene
+from hodor_pre.stage_configs import AutoMaskConfig, PartRules
 from hodor_pre.tracking import LabelPropagationTracker
 from hodor_schemas import CacheSpec, EncoderRecord
+from hodor_testing.toy_dataset import draw_scene
 
 CAM = "observation.images.top"
 

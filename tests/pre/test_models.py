@@ -8,8 +8,9 @@ import torch
 
 from hodor_pre.backbone import load_backbone
 from hodor_pre.detection import best_boxes, load_detector
-from hodor_pre.parts import PartRules, assign_parts
-from hodor_pre.segmentation import AutoMaskConfig, FrameSegmenter, box_point_grid, load_sam
+from hodor_pre.parts import assign_parts
+from hodor_pre.segmentation import FrameSegmenter, box_point_grid, load_sam
+from hodor_pre.stage_configs import AutoMaskConfig, PartRules
 
 
 @pytest.fixture(scope="module")

@@ -12,12 +12,12 @@ import pytest
 import torch
 
 from hodor_pre import lerobot_io
-from hodor_pre.precompute_config import PrecomputeConfig, resolve_config
+from hodor_pre.model_ids import SAM2_BASE_PLUS
 from hodor_pre.online import OnlineEncoder
-from hodor_testing.toy_dataset import ToyDatasetConfig, write_toy_dataset
-from hodor_pre.trackers import SAM2_BASE_PLUS
-from hodor_pre.tracking import TrackerConfig
+from hodor_pre.precompute_config import PrecomputeConfig, resolve_config
+from hodor_pre.stage_configs import TrackerConfig
 from hodor_schemas import EncoderRecord, open_cache, read_tree
+from hodor_testing.toy_dataset import ToyDatasetConfig, write_toy_dataset
 
 TOP, WRIST = "observation.images.top", "observation.images.wrist"
 ARGS = ["--preset", "tiny-random", "--tracker", "sam2", "--objects", "red block,blue bowl", "--redetect-every", "2"]

@@ -8,10 +8,11 @@ import numpy as np
 import pytest
 import torch
 
-from hodor_pre.source_types import FrameInput
 from hodor_pre.models import file_sha256
-from hodor_pre.tracking import LabelPropagationTracker, TrackerConfig
+from hodor_pre.source_types import FrameInput
+from hodor_pre.stage_configs import TrackerConfig
 from hodor_pre.trackers import Sam2Tracker, build_tracker, load_sam2_video
+from hodor_pre.tracking import LabelPropagationTracker
 from hodor_schemas import HodorError
 
 H, W, K = 40, 56, 3

@@ -3,8 +3,9 @@
 import pytest
 import torch
 
-from hodor_pre.parts import PartRules, assign_parts
+from hodor_pre.parts import assign_parts
 from hodor_pre.pooling import mask_weights, masks_to_boxes, pool_masks, resize_masks
+from hodor_pre.stage_configs import PartRules
 
 
 def test_pool_weights_patches_by_covered_area():

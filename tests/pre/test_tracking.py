@@ -13,7 +13,8 @@ import torch
 import torch.nn.functional as F
 
 from hodor_pre.source_types import FrameInput
-from hodor_pre.tracking import LabelPropagationTracker, TrackerConfig, mask_iou
+from hodor_pre.stage_configs import TrackerConfig
+from hodor_pre.tracking import LabelPropagationTracker, mask_iou
 from hodor_schemas import HodorError
 
 GRID, DIM, NOISE = 16, 32, 0.3
