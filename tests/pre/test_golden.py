@@ -3,11 +3,14 @@
 Any change that moves a feature, a box, a mask or a slot's validity fails here, whatever it was meant to do. When
 a change moves them on purpose, regenerate the golden arrays and say why in the commit:
 
-    .venv/bin/python tests/pre/test_golden.py
+    .venv/bin/python tests/pre/test_golden.py [NAME ...]   (default: every one of COMMANDS)
 
-Input: `tests/data/legacy_v1/dataset` (a stored two-episode toy LeRobot dataset: 4 + 3 frames, 40 px, so its
-video decodes the same whatever recorder this code has). Output: `tests/data/golden/<name>.npz`, every array of
-the cache, packed.
+Inputs, stored so that they are the same whatever recorder or simulator this code has:
+- `tests/data/legacy_v1/dataset`: a two-episode toy LeRobot dataset (4 + 3 frames, 40 px), for tiny-random;
+- `tests/data/kitchen/light-switch`: one kitchen demonstration, for offline (the simulator's masks and frames
+  rendered from its stored states, MobileNetV2's ImageNet weights), made by
+  `hodor sim record --task "light switch" --episodes 1 --seed 7 --image-size 64 --out tests/data/kitchen/light-switch`.
+Output: `tests/data/golden/<name>.npz`, every array of the cache, packed.
 """
 
 import sys
@@ -18,12 +21,13 @@ import pytest
 import zarr
 
 DATA = Path(__file__).parent.parent / "data"
-DATASET = DATA / "legacy_v1" / "dataset"
 GOLDEN = DATA / "golden"
 COMMANDS = {
-    "tiny-random": ["--preset", "tiny-random", "--cameras", "observation.images.top", "--mask-size", "8", "--seed", "0"],
+    "tiny-random": (DATA / "legacy_v1" / "dataset",
+                    ["--preset", "tiny-random", "--cameras", "observation.images.top", "--mask-size", "8", "--seed", "0"]),
+    "offline": (DATA / "kitchen" / "light-switch", ["--preset", "offline", "--input-size", "112", "--mask-size", "8"]),
 }
-"""The precompute settings of each golden cache."""
+"""The dataset and precompute settings of each golden cache."""
 MASK_TOLERANCE = 0.01
 """Share of mask pixels that may differ: a mask is a threshold of model outputs, where another CPU's last bit can
 flip a pixel on the edge."""
@@ -44,7 +48,8 @@ def precompute(name: str, out: Path) -> Path:
     from hodor_cli.app import main
 
     argv = sys.argv
-    sys.argv = ["hodor", "precompute", "--dataset", str(DATASET), "--out", str(out), *COMMANDS[name]]
+    dataset, settings = COMMANDS[name]
+    sys.argv = ["hodor", "precompute", "--dataset", str(dataset), "--out", str(out), *settings]
     try:
         main()
     except SystemExit as exc:
@@ -54,7 +59,7 @@ def precompute(name: str, out: Path) -> Path:
     return out
 
 
-@pytest.mark.parametrize("name", sorted(COMMANDS))
+@pytest.mark.parametrize("name", ["tiny-random", pytest.param("offline", marks=pytest.mark.slow)])  # offline renders 42 frames
 def test_precompute_gives_the_golden_cache(name, tmp_path):
     made = cache_arrays(precompute(name, tmp_path / "cache.zarr"))
     with np.load(GOLDEN / f"{name}.npz") as stored:
@@ -75,7 +80,7 @@ if __name__ == "__main__":
     import tempfile
 
     GOLDEN.mkdir(exist_ok=True)
-    for name in COMMANDS:
+    for name in sys.argv[1:] or COMMANDS:
         with tempfile.TemporaryDirectory() as folder:
             np.savez_compressed(GOLDEN / f"{name}.npz", **cache_arrays(precompute(name, Path(folder) / "cache.zarr")))
         print(f"wrote {GOLDEN / name}.npz")
