@@ -12,6 +12,7 @@ finished cache, which re-encodes the episodes whose rows a damaged chunk holds).
 
 from __future__ import annotations
 
+import asyncio
 import itertools
 import math
 from dataclasses import dataclass
@@ -58,11 +59,16 @@ def _arrays(root: zarr.Group) -> list[tuple[str, zarr.Array]]:
     return sorted((name, a) for name, a in root.members(max_depth=None) if isinstance(a, zarr.Array))
 
 
-def _stored_keys(root: zarr.Group, name: str) -> set[str]:
-    async def collect() -> set[str]:
+def _stored_keys(root: zarr.Group, names: list[str]) -> dict[str, set[str]]:
+    """Array name -> the chunk keys the store holds for it: every array's listing at once, so that on object storage
+    the round trips overlap (one listing per array, each a LIST request per 1000 keys)."""
+    async def collect(name: str) -> set[str]:
         return {key async for key in root.store.list_prefix(f"{name}/c/")}
 
-    return zarr_sync(collect())
+    async def collect_all() -> list[set[str]]:
+        return await asyncio.gather(*(collect(name) for name in names))
+
+    return dict(zip(names, zarr_sync(collect_all())))
 
 
 def chunk_damage(root: zarr.Group, positions: list[int] | None = None, read: bool = False) -> list[Damage]:
@@ -71,17 +77,16 @@ def chunk_damage(root: zarr.Group, positions: list[int] | None = None, read: boo
     (positions in episodes/index) and skip the arrays not per frame; None: the whole cache."""
     starts, lengths = root["episodes/start"][:], root["episodes/length"][:]
     rows = None if positions is None else np.concatenate([np.arange(starts[p], starts[p] + lengths[p]) for p in positions] or [np.zeros(0, int)])
+    arrays = [(name, array) for name, array in _arrays(root) if positions is None or name.startswith(PER_FRAME)]
+    listed = _stored_keys(root, [name for name, _ in arrays])
     damage = []
-    for name, array in _arrays(root):
+    for name, array in arrays:
         per_frame = name.startswith(PER_FRAME)
-        if positions is not None and not per_frame:
-            continue
         grid = [range(math.ceil(s / c)) for s, c in zip(array.shape, array.chunks)]
         if positions is not None:
             grid[0] = sorted(set((rows // array.chunks[0]).tolist()))
         encode = array.metadata.chunk_key_encoding.encode_chunk_key
-        stored = _stored_keys(root, name)
-        missing = [c for c in itertools.product(*grid) if f"{name}/{encode(c)}" not in stored]
+        missing = [c for c in itertools.product(*grid) if f"{name}/{encode(c)}" not in listed[name]]
         bad, what = missing, "missing chunks"
         if not missing and read:
             bad, what = _unreadable(array, grid)

@@ -1,10 +1,12 @@
-"""Benchmark of a cache on object storage: training samples per second streamed from an S3 store against local disk.
+"""Benchmark of a cache on object storage: training samples per second streamed from an S3 store against local disk,
+and the integrity listing that opening a cache for training makes.
 
 Builds a packed synthetic cache shaped like a real one (two cameras, DINOv2-base widths, 4 objects of up to 8
 parts, as scripts/timing/training.py does) on local disk, copies it to s3://BUCKET/bench/cache.zarr, then measures
-the loader of `hodor train --load stream` (`CacheData.train_batches`, training.loader_rate) on each copy in
-turn, `--rounds` times, so that both see the same load on a shared machine; prints every round, the medians
-and the ratio S3 / local.
+on each copy in turn, `--rounds` times, so that both see the same load on a shared machine: the loader of `hodor
+train --load stream` (`CacheData.train_batches`, training.loader_rate), and the listing of every chunk key that
+`open_cache` checks before training reads the cache (hodor_schemas.integrity.chunk_damage, one listing per array,
+no chunk read). Prints every round, the medians and the ratios S3 / local.
 
 The store is the one the environment names, as for `hodor train --cache s3://...`: for a local S3-compatible
 server start moto's first,
@@ -18,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import statistics
 import tempfile
@@ -25,10 +28,24 @@ import time
 from pathlib import Path
 
 import torch
+import zarr
 
 from training import loader_rate  # scripts/ is the first entry of sys.path when a script runs
 from hodor_schemas import locate, pack_cache
+from hodor_schemas.integrity import chunk_damage
 from hodor_testing.synthetic_cache import make_synthetic_cache
+
+
+def listing(cache: str) -> tuple[float, int, int]:
+    """(seconds, arrays, chunk keys) of the integrity listing of a cache (chunk_damage, as open_cache makes it)."""
+    root = zarr.open_group(locate(cache).store(read_only=True), mode="r")
+    start = time.perf_counter()
+    damage = chunk_damage(root)
+    seconds = time.perf_counter() - start
+    assert not damage, damage
+    arrays = [a for _, a in root.members(max_depth=None) if isinstance(a, zarr.Array)]
+    keys = sum(math.prod(math.ceil(s / c) for s, c in zip(a.shape, a.chunks)) for a in arrays)
+    return seconds, len(arrays), keys
 
 
 def main() -> None:
@@ -61,20 +78,26 @@ def main() -> None:
               f"({time.perf_counter() - start:.0f} s to write and copy)")
 
         rates: dict[str, list[float]] = {"local": [], "s3": []}
+        lists: dict[str, list[float]] = {"local": [], "s3": []}
         for round_ in range(args.rounds):
             for name, cache in (("local", str(local)), ("s3", remote.url)):
                 rates[name].append(loader_rate(cache, args.batch_size, "stream", args.seconds, args.read_workers))
-            print(f"round {round_ + 1}: local {rates['local'][-1]:8.0f} samples/s, s3 {rates['s3'][-1]:8.0f} samples/s")
+                seconds, arrays, keys = listing(cache)
+                lists[name].append(seconds)
+            print(f"round {round_ + 1}: local {rates['local'][-1]:8.0f} samples/s, listing {lists['local'][-1]:.3f} s; "
+                  f"s3 {rates['s3'][-1]:8.0f} samples/s, listing {lists['s3'][-1]:.3f} s")
 
     medians = {name: statistics.median(values) for name, values in rates.items()}
+    listed = {name: statistics.median(values) for name, values in lists.items()}
     ratio = medians["s3"] / medians["local"]
     print(f"batch size {args.batch_size}, read workers {args.read_workers}, streamed; medians of {args.rounds} rounds of {args.seconds:.0f} s:")
-    print(f"local disk: {medians['local']:8.0f} samples/s")
-    print(f"S3 store:   {medians['s3']:8.0f} samples/s  ({os.environ['AWS_ENDPOINT_URL']})")
-    print(f"S3 / local: {ratio:.2f}")
+    print(f"local disk: {medians['local']:8.0f} samples/s, integrity listing {listed['local']:.3f} s")
+    print(f"S3 store:   {medians['s3']:8.0f} samples/s, integrity listing {listed['s3']:.3f} s  ({os.environ['AWS_ENDPOINT_URL']})")
+    print(f"S3 / local: {ratio:.2f} (loader), {listed['s3'] / listed['local']:.1f} (listing of {keys} chunk keys in {arrays} arrays)")
     if args.json:
         args.json.write_text(json.dumps({"rounds": rates, "medians": medians, "s3_over_local": ratio, "batch_size": args.batch_size,
                                          "read_workers": args.read_workers, "episodes": args.episodes,
+                                         "listing_rounds": lists, "listing_medians": listed, "chunk_keys": keys, "arrays": arrays,
                                          "endpoint": os.environ["AWS_ENDPOINT_URL"]}, indent=2) + "\n")
 
 
