@@ -2,7 +2,7 @@
 
 `hodor_pre.online.OnlineEncoder` encodes one camera; a policy reading several cameras gets one per camera,
 each rebuilt from the cache's EncoderRecord restricted to its camera (precompute, too, encodes each camera's
-episode on its own). Its models are loaded once per camera.
+episode on its own). The models are loaded once, by the first camera's, and the others use them.
 """
 
 from __future__ import annotations
@@ -26,7 +26,10 @@ class ObservationEncoder:
                 "this policy's cache took its masks from a simulator's state, which LeRobot observations do not carry: "
                 "evaluate it with `hodor eval --env kitchen`, or train on a cache made with --preset paper"
             )
-        self.encoders = {cam: OnlineEncoder(replace(record, cameras=(cam,)), device=device, read_objects=read_objects) for cam in cameras}
+        self.encoders: dict[str, OnlineEncoder] = {}
+        for cam in cameras:
+            first = next(iter(self.encoders.values()), None)
+            self.encoders[cam] = OnlineEncoder(replace(record, cameras=(cam,)), device, read_objects, models_of=first)
         self._started = False
 
     def reset(self) -> None:

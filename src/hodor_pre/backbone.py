@@ -18,6 +18,7 @@ resized frame; or as an exact (h, w).
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 
 import numpy as np
@@ -71,6 +72,12 @@ class Backbone:
     def size_multiple(self) -> int:
         """What the long side of a one-side input size is rounded to, so that the patch grid tiles the input."""
         raise NotImplementedError
+
+    def resized(self, input_size: int | tuple[int, int]) -> "Backbone":
+        """This backbone seen at another input size, on the same model (its weights are not copied)."""
+        other = copy.copy(self)
+        other.input_size = input_size
+        return other
 
     def input_size_for(self, frame_size: tuple[int, int]) -> tuple[int, int]:
         """(h, w) the network sees frames of `frame_size` (H, W) at."""

@@ -70,11 +70,12 @@ class SlotTreeEncoder:
         (tree,) = self._encode_batch(frame[None], [extras or {}], None)
         return tree
 
-    def fork(self) -> "SlotTreeEncoder":
+    def fork(self, backbone: Backbone | None = None) -> "SlotTreeEncoder":
         """An encoder over the same models (backbone, detector, SAM, tracker weights) for another episode
-        encoded alongside this one (`encode_lockstep`): its source's episode state is its own."""
+        encoded alongside this one (`encode_lockstep`), or another camera's: its source's episode state is its own.
+        backbone: this encoder's backbone at another input size (`Backbone.resized`), for a camera seen at another."""
         return SlotTreeEncoder(
-            self.backbone, self.source.fork(), self.num_objects, self.parts, self.mask_size, self.store_dense, self.timer,
+            backbone or self.backbone, self.source.fork(), self.num_objects, self.parts, self.mask_size, self.store_dense, self.timer,
             self.slot_features, self.crop_size, None if self.read_objects is None else tuple(self.read_objects.tolist()),
         )
 

@@ -29,10 +29,13 @@ def _earlier_propagation(config: dict) -> bool:
 
 
 class OnlineEncoder:
-    def __init__(self, record: EncoderRecord, device: str = "cpu", read_objects: tuple[bool, ...] | None = None):
+    def __init__(self, record: EncoderRecord, device: str = "cpu", read_objects: tuple[bool, ...] | None = None,
+                 models_of: "OnlineEncoder | None" = None):
         """record: the encoder record of a checkpoint (`EncoderRecord.from_dict(policy.metadata["encoder"])`);
         read_objects: per entity, whether the policy reads its object or part slots
-        (`PolicyConfig.object_slots_read`): only those get features, the others stay invalid. None: all."""
+        (`PolicyConfig.object_slots_read`): only those get features, the others stay invalid. None: all.
+        models_of: the encoder of another camera of the same record, whose models this one uses instead of
+        loading its own (a camera's encoder differs only by the size its backbone sees it at)."""
         cfg = PrecomputeConfig.from_dict(record.config)
         cfg.device = str(device)
         if cfg.boxes_file and not cfg.redetect_every:
@@ -51,11 +54,16 @@ class OnlineEncoder:
         # The size precompute saw this camera at: frames of another size online still give training's patch grid.
         cfg.input_size = record.input_size_of(self.camera) or cfg.input_size
         # Online, frames come from the live simulator: the replay only renders masks.
-        replay = open_replay(record.simulator) if cfg.masks == "simulator" else None
-        self.pipeline = Pipeline(cfg, EntityPlan(self.entities, {}, record.objects_mode), replay, read_objects)
+        if models_of is None:
+            replay = open_replay(record.simulator) if cfg.masks == "simulator" else None
+            self.pipeline = Pipeline(cfg, EntityPlan(self.entities, {}, record.objects_mode), replay, read_objects)
+            first = self.pipeline.encoder
+        else:
+            self.pipeline = models_of.pipeline
+            first = self.pipeline.encoder.fork(self.pipeline.backbone.resized(cfg.input_size))
         self._named: dict[str, list[str]] = {task: list(names) for task, names in (record.task_entities or {}).items()}
         self._extract = None  # built for the first task precompute never saw
-        self._encoders = {0: self.pipeline.encoder}  # per environment slot (forks share the models)
+        self._encoders = {0: first}  # per environment slot (forks share the models)
 
     def active_for(self, task: str) -> np.ndarray:
         """(K,) bool: the slots a task involves. A task of the dataset gets the entities precompute named for it;
@@ -86,7 +94,7 @@ class OnlineEncoder:
         extras = extras or [{} for _ in envs]
         for slot in envs:
             if slot not in self._encoders:
-                self._encoders[slot] = self.pipeline.encoder.fork()
+                self._encoders[slot] = self._encoders[0].fork()
         starts = [None if task is None else EpisodeStart(task=task, active=self.active_for(task)) for task in tasks]
         trees = encode_lockstep([self._encoders[slot] for slot in envs], frames, extras, starts)
         return [{self.camera: tree} for tree in trees]

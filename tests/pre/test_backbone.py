@@ -60,3 +60,16 @@ def test_plain_dinov2_checkpoint_still_loads(tmp_path):
     bb = load_backbone(str(tmp_path), "cpu", (56, 56))
     assert type(bb.model) is Dinov2Model and bb.grid_for((40, 40)) == (4, 4)
     assert bb(np.zeros((1, 40, 40, 3), np.uint8)).patches.shape == (1, 4, 4, 32)
+
+
+def test_a_resized_backbone_sees_frames_at_its_size_on_the_same_weights():
+    frames = np.random.default_rng(0).integers(0, 256, (2, 40, 60, 3), dtype=np.uint8)
+    wide = load_backbone("tiny-random", "cpu", (28, 42), seed=3)
+    resized = load_backbone("tiny-random", "cpu", 56, seed=3).resized((28, 42))
+    assert resized.input_size == (28, 42) and resized.input_size_for((40, 60)) == (28, 42)
+    got, want = resized(frames), wide(frames)
+    assert got.patches.shape == want.patches.shape == (2, 2, 3, resized.slot_dim)  # 28 x 42 at patch 14
+    torch.testing.assert_close(got.patches, want.patches)
+    torch.testing.assert_close(got.scene, want.scene)
+    original = load_backbone("tiny-random", "cpu", 56, seed=3)
+    assert original.resized(28).model is original.model and original.input_size == 56  # shared, the original unchanged
