@@ -38,6 +38,7 @@ listing cached by another instance would miss its objects: packing and resuming 
 CREDENTIALS = {
     "s3": "AWS_ACCESS_KEY_ID and AWS_SECRET_ACCESS_KEY (or AWS_PROFILE), and AWS_ENDPOINT_URL for an S3-compatible store other than AWS",
     "gs": "GOOGLE_APPLICATION_CREDENTIALS",
+    "hf": "HF_TOKEN for a private repository, with the hub reachable (HF_HUB_OFFLINE unset)",
 }
 """What to set, per protocol, when a store cannot be reached."""
 
@@ -74,8 +75,12 @@ class Location:
 
     @property
     def bucket(self) -> str:
-        """The first component of a remote path: the bucket (or container) an object store holds it in."""
-        return self.path.split("/", 1)[0]
+        """What holds a remote path: the bucket (or container) of an object store, its first component; on the
+        Hugging Face hub (hf://) the repository, `datasets/user/name` (or `user/name` for a model's)."""
+        parts = self.path.split("/")
+        if self.protocol == "hf":
+            return "/".join(parts[:3] if parts[0] in ("datasets", "spaces") else parts[:2])
+        return parts[0]
 
     def join(self, *parts: str) -> Location:
         """The location of `parts` (slash-separated names) inside this one."""

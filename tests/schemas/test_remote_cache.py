@@ -135,3 +135,15 @@ def test_a_url_fsspec_cannot_use_is_refused(url, needle):
     with pytest.raises(HodorError) as refused:
         open_cache(url)
     _one_line(refused, needle)
+
+
+def test_a_hub_url_is_held_by_its_repository(monkeypatch):
+    """hf:// (huggingface_hub's filesystem) names a repository, not a bucket: that is what is checked first."""
+    import huggingface_hub.constants
+
+    place = locate("hf://datasets/user/kitchen/caches/c.zarr")
+    assert place.bucket == "datasets/user/kitchen" and place.path == "datasets/user/kitchen/caches/c.zarr"
+    assert locate("hf://user/model/c.zarr").bucket == "user/model"
+    monkeypatch.setattr(huggingface_hub.constants, "HF_HUB_OFFLINE", True)  # the hub is not reached from here
+    with pytest.raises(HodorError, match=r"^cannot reach hf://datasets/user/kitchen/caches/c.zarr \(.*\): .*HF_TOKEN"):
+        place.exists()
