@@ -21,7 +21,7 @@ import json
 import os
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from multiprocessing import get_context
 from pathlib import Path
 
@@ -102,6 +102,14 @@ class Profile:
         """The steps of the checkpoints evaluated per run on `task`, evenly spaced, the last one final."""
         steps = self.steps_of(task)
         return [round(steps * (i + 1) / self.checkpoints) for i in range(self.checkpoints)]
+
+    def only(self, tasks: tuple[str, ...]) -> "Profile":
+        """The profile narrowed to some of its tasks, in its own order: a long profile run a task at a time (each
+        run's evals/ kept), whose last run, over every task, reuses the others' evaluations."""
+        unknown = [task for task in tasks if task not in self.tasks]
+        if unknown or not tasks:
+            raise HodorError(f"profile {self.name}: tasks {', '.join(unknown) or 'none'}: choose among {', '.join(self.tasks)}")
+        return replace(self, tasks=tuple(t for t in self.tasks if t in tasks))
 
     def __post_init__(self) -> None:
         unknown = [name for name in self.representations if name not in REPRESENTATIONS]

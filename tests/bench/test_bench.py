@@ -77,3 +77,18 @@ def test_each_representation_reads_its_inputs_and_profiles_choose_theirs(tmp_pat
     with pytest.raises(HodorError, match="representations hodr: choose among hodor"):
         Profile("typo", tasks=("light switch",), demo_counts=(1,), seeds=(0,), steps=1, checkpoints=1, rollouts=1,
                 scenes=("ind",), input_size=224, workers=1, representations=("hodr",))
+
+
+def test_a_profile_runs_a_task_at_a_time(cli, tmp_path):
+    """`--tasks` narrows the profile to some of its tasks, kept in its order; a task it does not hold is refused
+    by name before anything is written."""
+    from hodor_bench.bench import PROFILES
+
+    standard = PROFILES["standard"]
+    narrowed = standard.only(("bottom burner", "microwave"))
+    assert narrowed.tasks == ("microwave", "bottom burner") and narrowed.demo_counts == standard.demo_counts
+    assert narrowed.representations == standard.representations and narrowed.steps_of("hinge cabinet") == 20_000
+    code, _, err = cli("bench", "kitchen", "--profile", "standard", "--tasks", "microwave,kettle", "--out", tmp_path / "b")
+    assert code == 2 and err.strip() == ("error: profile standard: tasks kettle: choose among microwave, hinge cabinet, "
+                                         "bottom burner"), err
+    assert not (tmp_path / "b").exists()
