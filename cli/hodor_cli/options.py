@@ -60,7 +60,8 @@ def setting_options(*classes: type, optional: frozenset[str] = frozenset(), only
         own = inspect.signature(command)
         hints = typing.get_type_hints(command)
         # typer hands a parameter annotated typer.Context the command's context, which tells what the user gave.
-        params = [inspect.Parameter("settings_context", inspect.Parameter.KEYWORD_ONLY, annotation=typer.Context)]
+        context = inspect.Parameter("settings_context", inspect.Parameter.KEYWORD_ONLY, annotation=typer.Context)
+        params = []
         owners: dict[str, type] = {}
         converters: dict[str, Callable[[Any], Any]] = {}
         from_preset: set[str] = set()
@@ -88,9 +89,9 @@ def setting_options(*classes: type, optional: frozenset[str] = frozenset(), only
         if missing:
             raise TypeError(f"{command.__name__}: {', '.join(missing)} is no setting of {', '.join(c.__name__ for c in classes)}")
 
-        # The command's own options after the settings; keyword-only, as the settings are.
-        params += [p.replace(annotation=hints.get(p.name, p.annotation), kind=inspect.Parameter.KEYWORD_ONLY)
-                   for p in own.parameters.values() if p.name != "settings"]
+        # The command's own options (what it reads and writes) before the settings; keyword-only, as the settings are.
+        params = [context, *(p.replace(annotation=hints.get(p.name, p.annotation), kind=inspect.Parameter.KEYWORD_ONLY)
+                             for p in own.parameters.values() if p.name != "settings"), *params]
 
         @functools.wraps(command)
         def with_settings(**kwargs: Any) -> Any:

@@ -13,7 +13,7 @@ RESUMABLE = {"cache", "out", "steps", "log_every", "val_every", "save_every", "d
 
 
 @app.command("train")
-@setting_options(InputsConfig, PolicyConfig, TrainConfig, optional=frozenset({"cache"}))  # a resumed run has its own
+@setting_options(TrainConfig, InputsConfig, PolicyConfig, optional=frozenset({"cache"}))  # a resumed run has its own
 def train(
     settings: SettingValues,
     resume: bool = typer.Option(False, "--resume", help="Continue the run in --out where it stopped (optimizer, schedule, RNG and data order included)."),
