@@ -262,7 +262,9 @@ def run_bench(profile: Profile, out: str | Path, echo=print) -> dict:
         timings_path.write_text(json.dumps(timings, indent=1))
 
     runs = [Run(t, r, n, s) for t in profile.tasks for n in profile.demo_counts for s in profile.seeds for r in profile.representations]
-    todo_train = [r for r in runs if not r.eval_path(out).is_file()]
+    # The largest demonstration count trains first: a bench stopped before its end holds the runs where the bracket
+    # is widest, whose comparison says the most. (The report reads the evaluations in the profile's order.)
+    todo_train = sorted((r for r in runs if not r.eval_path(out).is_file()), key=lambda r: -r.demos)
     caches = {}
     # A task whose every run is evaluated needs neither its recording nor its cache: a bench resumed from its evals/
     # alone (copied to another machine, say) records and encodes only the tasks it still has to run.
@@ -273,8 +275,15 @@ def run_bench(profile: Profile, out: str | Path, echo=print) -> dict:
     bar = tqdm(total=2 * len(runs), initial=2 * (len(runs) - len(todo_train)), unit="job", desc="bench train+eval", dynamic_ncols=True)
     start = time.perf_counter()
     with ProcessPoolExecutor(profile.workers, mp_context=get_context("spawn"), initializer=_single_thread) as pool:
-        pending = {pool.submit(train_job, r, str(caches[r.task]), str(out), profile): ("train", r) for r in todo_train}
-        while pending:
+        # No more jobs in flight than workers, and a run's evaluation before the next run's training: a pool holding
+        # every training job at once would evaluate nothing until the last run had trained, and a bench stopped
+        # before then would leave no evaluation (the evals/ a later machine resumes from).
+        queue = list(todo_train)
+        pending: dict = {}
+        while queue or pending:
+            while queue and len(pending) < profile.workers:
+                run = queue.pop(0)
+                pending[pool.submit(train_job, run, str(caches[run.task]), str(out), profile)] = ("train", run)
             done, _ = wait(pending, return_when=FIRST_COMPLETED)
             for future in done:
                 kind, run = pending.pop(future)

@@ -37,6 +37,10 @@ def test_tiny_bench_writes_the_report_and_resumes(tmp_path, cli, monkeypatch):
     assert {r["scene"] for r in rows} == {"ind", "recolored"} and {r["demos"] for r in rows} == {1, 2}
     assert all(r["final"]["trials"] == 1 for r in rows)
     assert results["profile_settings"]["checkpoint_steps"] == {"light switch": [3, 6]}
+    # Each run is evaluated as soon as it has trained, not after every run has: a bench stopped early keeps evals/.
+    evals = sorted(p.stat().st_mtime_ns for p in (tmp_path / "b" / "evals").rglob("*.json"))
+    trained = sorted(p.stat().st_mtime_ns for p in (tmp_path / "b" / "runs").rglob("last/config.json"))
+    assert len(evals) == len(trained) == 10 and evals[0] < trained[-1]
     run = json.loads(next((tmp_path / "b" / "evals").rglob("*.json")).read_text())
     assert set(run["checkpoints"]) == {"3", "6"}
     assert {(c["a"], c["b"]) for c in results["comparisons"]} >= {("hodor", "scene-only"), ("hodor", "no-parts")}
