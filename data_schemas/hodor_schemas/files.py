@@ -58,9 +58,13 @@ def write_json_atomic(path: str | Path, obj: Any, indent: int = 2) -> None:
 
 
 def replace_dir(tmp: str | Path, dest: str | Path) -> None:
-    """Move a fully written folder into place, so an interrupted save never leaves a half-written one."""
+    """Move a fully written folder into place, so an interrupted save never leaves a half-written one. A kill at
+    any point leaves `dest` or `dest.old` complete (`settle_dir` puts the latter back)."""
     tmp, dest = Path(tmp), Path(dest)
     old = dest.with_name(dest.name + ".old")
+    # A `dest.old` still here is what a kill after the second rename left (whole or partly removed): `dest` has
+    # replaced it, and the rename below could not go over it.
+    shutil.rmtree(old, ignore_errors=True)
     if dest.exists():
         dest.rename(old)
     tmp.rename(dest)

@@ -14,6 +14,7 @@ from safetensors.torch import load_file
 
 from hodor_schemas import HodorError
 from hodor_testing.synthetic_cache import make_synthetic_cache
+from hodor_train.checkpoint import MODEL_NAME
 from hodor_train.ema import ema_decay
 from hodor_train.policy import SlotTreePolicy
 from hodor_train.train import load_run, lr_at, train
@@ -174,16 +175,36 @@ def test_resume_extends_a_finished_run_and_refuses_a_finished_one(small_cache, t
     assert json.loads((tmp_path / "run" / "config.json").read_text())["resumed"][0]["from_step"] == 20
 
 
-def test_a_save_killed_between_its_renames_still_resumes(small_cache, tmp_path, configs):
-    """A kill after checkpoints/last went to last.old and before .last.tmp took its place leaves no `last`:
-    --resume puts last.old back and continues from it, to the weights of a resume after a clean save."""
+def _killed_before_renames(folder):
+    shutil.copytree(folder / "last", folder / ".last.tmp")
+    (folder / ".last.tmp" / MODEL_NAME).unlink()  # the new checkpoint half written
+
+
+def _killed_between_renames(folder):
+    shutil.copytree(folder / "last", folder / ".last.tmp")
+    (folder / "last").rename(folder / "last.old")  # no `last` at all
+
+
+def _killed_after_renames(folder):
+    shutil.copytree(folder / "last", folder / "last.old")  # the replaced checkpoint not yet removed
+
+
+def _killed_removing_the_old(folder):
+    _killed_after_renames(folder)
+    (folder / "last.old" / MODEL_NAME).unlink()  # partly removed
+
+
+@pytest.mark.parametrize("kill", [_killed_before_renames, _killed_between_renames, _killed_after_renames, _killed_removing_the_old])
+def test_a_save_killed_at_any_point_still_resumes(small_cache, tmp_path, configs, kill):
+    """Whatever a kill during the save of checkpoints/last leaves (replace_dir: write .last.tmp, rename last to
+    last.old, rename .last.tmp to last, remove last.old), --resume continues from a complete checkpoint to the
+    weights of a resume after a clean save, and the next saves leave nothing behind."""
     for run in ("clean", "killed"):
         cfg, policy_cfg = configs(small_cache, tmp_path / run)
         train(cfg, policy_cfg, **quiet)  # 20 steps
         folder = tmp_path / run / "checkpoints"
         if run == "killed":
-            shutil.copytree(folder / "last", folder / ".last.tmp")
-            (folder / "last").rename(folder / "last.old")
+            kill(folder)
         train(replace(cfg, steps=25), policy_cfg, resume=True, **quiet)
     assert not (folder / "last.old").exists() and not (folder / ".last.tmp").exists()
     assert_same_weights(weights(tmp_path / "clean"), weights(tmp_path / "killed"))
