@@ -219,6 +219,9 @@ PLANS: dict[str, list[Cell]] = {
     "no-integral-scale": [replace(TUNED, task="bottom burner", seed=s, integral_gain=0.0, demos=50) for s in (0, 1)],
     # The hinge cabinet's oracle stays at 0.80 / 0.75 without the integral term; 20 000 steps had lifted it with it.
     "no-integral-longer": [replace(TUNED, task="hinge cabinet", seed=s, integral_gain=0.0, max_steps=268, steps=20_000) for s in (0, 1)],
+    # At 25 demonstrations the microwave's oracle stays at 0.40 / 0.20: do longer chunks (fewer decisions per
+    # episode for errors to compound over, as ACT argues) let fewer demonstrations suffice?
+    "small-data-chunks": [replace(TUNED, demos=25, seed=s, horizon=h) for h in (16, 32) for s in (0, 1)],
 }
 """Every cell of docs/results.md's regime table is in one of these (the runs went in the order the table's
 questions came up, several plans side by side)."""
