@@ -103,6 +103,10 @@ class Profile:
         steps = self.steps_of(task)
         return [round(steps * (i + 1) / self.checkpoints) for i in range(self.checkpoints)]
 
+    def runs(self) -> list["Run"]:
+        """Every training run of the profile, in its report's order."""
+        return [Run(t, r, n, s) for t in self.tasks for n in self.demo_counts for s in self.seeds for r in self.representations]
+
     def only(self, tasks: tuple[str, ...]) -> "Profile":
         """The profile narrowed to some of its tasks, in its own order: a long profile run a task at a time (each
         run's evals/ kept), whose last run, over every task, reuses the others' evaluations."""
@@ -261,7 +265,7 @@ def run_bench(profile: Profile, out: str | Path, echo=print) -> dict:
         timings[stage] = timings.get(stage, 0.0) + seconds
         timings_path.write_text(json.dumps(timings, indent=1))
 
-    runs = [Run(t, r, n, s) for t in profile.tasks for n in profile.demo_counts for s in profile.seeds for r in profile.representations]
+    runs = profile.runs()
     # The largest demonstration count trains first: a bench stopped before its end holds the runs where the bracket
     # is widest, whose comparison says the most. (The report reads the evaluations in the profile's order.)
     todo_train = sorted((r for r in runs if not r.eval_path(out).is_file()), key=lambda r: -r.demos)

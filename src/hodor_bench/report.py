@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import math
+import shlex
 from collections import defaultdict
 from pathlib import Path
 
@@ -301,8 +302,11 @@ def summary_lines(results: dict) -> list[str]:
             f"[{row['ci95'][0]:.2f}, {row['ci95'][1]:.2f}]" for row in results["pooled"]]
 
 
-def write_report(profile, evals: list[dict], out: Path, timings: dict) -> dict:
-    command = f"hodor bench kitchen --profile {profile.name} --out {out}"
+def write_report(profile, evals: list[dict], out: Path, timings: dict, command: str | None = None) -> dict:
+    """results.json, results.md and success_vs_demos.png of `evals` in `out`; `command`: what made them (default:
+    the bench command of `profile`, its tasks named, since `--tasks` may have narrowed it)."""
+    if command is None:
+        command = f"hodor bench kitchen --profile {profile.name} --tasks {shlex.quote(','.join(profile.tasks))} --out {out}"
     results = {**aggregate(profile, evals), "timings_s": timings, "command": command, "profile_settings": _profile_dict(profile)}
     write_text_atomic(out / "results.json", json.dumps(results, indent=1, allow_nan=False))
     write_text_atomic(out / "results.md", markdown(results, profile, timings, command))

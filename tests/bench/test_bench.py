@@ -86,12 +86,16 @@ def test_each_representation_reads_its_inputs_and_profiles_choose_theirs(tmp_pat
 def test_a_profile_runs_a_task_at_a_time(cli, tmp_path):
     """`--tasks` narrows the profile to some of its tasks, kept in its order; a task it does not hold is refused
     by name before anything is written."""
-    from hodor_bench.bench import PROFILES
+    from hodor_bench.bench import PROFILES, Run
 
     standard = PROFILES["standard"]
     narrowed = standard.only(("bottom burner", "microwave"))
     assert narrowed.tasks == ("microwave", "bottom burner") and narrowed.demo_counts == standard.demo_counts
     assert narrowed.representations == standard.representations and narrowed.steps_of("hinge cabinet") == 20_000
+    runs = narrowed.runs()  # tasks, then counts, then seeds, then representations: the report's order
+    assert len(runs) == 2 * len(standard.demo_counts) * len(standard.seeds) * len(standard.representations)
+    assert (runs[0].task, runs[0].demos, runs[0].seed, runs[1].representation) == ("microwave", 25, 0, "scene-only")
+    assert runs[-1] == Run("bottom burner", standard.representations[-1], 100, 1)
     code, _, err = cli("bench", "kitchen", "--profile", "standard", "--tasks", "microwave,kettle", "--out", tmp_path / "b")
     assert code == 2 and err.strip() == ("error: profile standard: tasks kettle: choose among microwave, hinge cabinet, "
                                          "bottom burner"), err

@@ -238,3 +238,18 @@ def test_gap_closure_places_each_representation_between_the_blind_policy_and_the
 def test_gap_closure_is_absent_without_both_brackets():
     results = aggregate(profile(seeds=(0,)), [evaluation("state-only", hits({0})), evaluation("hodor", hits({0, 1}))])
     assert results["gap_closures"] == [] and comparison(results, "state-only")["gap_closure"] == {"hodor": None}
+
+
+def test_the_report_names_the_command_that_made_it(tmp_path):
+    """A bench narrowed by `--tasks` says so in its command; a caller that is not the bench gives its own."""
+    from hodor_bench.bench import Profile
+    from hodor_bench.report import write_report
+
+    prof = Profile("hand", tasks=("microwave", "slide cabinet"), demo_counts=(5,), seeds=(0,), steps=1000, checkpoints=1,
+                   rollouts=len(STARTS), scenes=("ind",), input_size=224, workers=1, representations=("hodor",))
+    results = write_report(prof.only(("slide cabinet",)), [evaluation("hodor", HALF)], tmp_path, {})
+    assert results["command"] == f"hodor bench kitchen --profile hand --tasks 'slide cabinet' --out {tmp_path}"
+    assert json.loads((tmp_path / "results.json").read_text())["command"] == results["command"]
+    assert f"Command: `{results['command']}`" in (tmp_path / "results.md").read_text()
+    mine = write_report(prof.only(("slide cabinet",)), [evaluation("hodor", HALF)], tmp_path / "b", {}, "python report.py")
+    assert mine["command"] == "python report.py"
