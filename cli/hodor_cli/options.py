@@ -61,7 +61,7 @@ def setting_options(*classes: type, optional: frozenset[str] = frozenset(), only
         hints = typing.get_type_hints(command)
         # typer hands a parameter annotated typer.Context the command's context, which tells what the user gave.
         context = inspect.Parameter("settings_context", inspect.Parameter.KEYWORD_ONLY, annotation=typer.Context)
-        params = []
+        setting_params: list[inspect.Parameter] = []
         owners: dict[str, type] = {}
         converters: dict[str, Callable[[Any], Any]] = {}
         from_preset: set[str] = set()
@@ -84,14 +84,14 @@ def setting_options(*classes: type, optional: frozenset[str] = frozenset(), only
                     converters[field.name] = convert
                 option = typer.Option(default, decls, help=setting.help if note is None else f"{setting.help} {note}",
                                       show_default=note is None)
-                params.append(inspect.Parameter(field.name, inspect.Parameter.KEYWORD_ONLY, default=option, annotation=annotation))
+                setting_params.append(inspect.Parameter(field.name, inspect.Parameter.KEYWORD_ONLY, default=option, annotation=annotation))
         missing = sorted((only or set()) - set(owners))
         if missing:
             raise TypeError(f"{command.__name__}: {', '.join(missing)} is no setting of {', '.join(c.__name__ for c in classes)}")
 
         # The command's own options (what it reads and writes) before the settings; keyword-only, as the settings are.
         params = [context, *(p.replace(annotation=hints.get(p.name, p.annotation), kind=inspect.Parameter.KEYWORD_ONLY)
-                             for p in own.parameters.values() if p.name != "settings"), *params]
+                             for p in own.parameters.values() if p.name != "settings"), *setting_params]
 
         @functools.wraps(command)
         def with_settings(**kwargs: Any) -> Any:
