@@ -42,6 +42,9 @@ from .evaluate import evaluate
 from .report import write_report
 from .representations import REPRESENTATIONS, policy_config
 
+RESUME_EVERY = 1000
+"""Steps between a run's resume points: a bench killed without warning (a machine taken back) retrains at most
+these steps of each run in flight (a 20 000-step run takes about an hour on one core)."""
 EVAL_SEED = 100_000
 """First seed of the evaluation episodes; recordings use seeds from 0, so no evaluation start was demonstrated."""
 
@@ -194,6 +197,7 @@ def train_job(run: Run, cache: str, out: str, profile: Profile) -> float:
     cfg = TrainConfig(
         cache=cache, out=str(folder), steps=steps, seed=run.seed, val_fraction=0.0,
         episodes=tuple(range(run.demos)), save_every=profile.checkpoint_steps(run.task)[0], val_every=steps,
+        resume_every=RESUME_EVERY,
         log_every=50, device="cpu", read_workers=0,
     )
     train(cfg, policy_cfg, resume=last.is_file(), overwrite=not last.is_file(), progress=False, log=lambda *_: None)

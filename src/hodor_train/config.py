@@ -282,6 +282,9 @@ class TrainConfig:
         training loss since the previous row).""")
     val_every: int = setting(500, lerobot=None, help="Steps between validations; the last step is always validated.")
     save_every: int = setting(1000, lerobot="--save_freq", help="Steps between `checkpoints/step-N/`; the last step is always saved.")
+    resume_every: int = setting(0, lerobot=None, help="""Steps between updates of `checkpoints/last/` alone (what `--resume`
+        continues from) between the kept checkpoints, so that a run killed without warning (a machine taken back) loses
+        at most these steps; 0: only at `save_every`. Ctrl-C always saves.""")
     device: str = setting("auto", lerobot="--policy.device", help="""`auto` (CUDA when available), `cpu`, `cuda` or `cuda:N`;
         under torchrun CUDA is cuda:LOCAL_RANK.""")
     amp: bool = setting(True, lerobot="--policy.use_amp", help="Mixed precision (bfloat16 autocast) on CUDA; ignored on the CPU.")
@@ -308,6 +311,8 @@ class TrainConfig:
                 raise HodorError(f"`{name}` must be at least 1 (got {getattr(self, name)})")
         if self.lr <= 0 or not 0 <= self.min_lr_ratio <= 1:
             raise HodorError("`lr` must be positive and `min_lr_ratio` in [0, 1]")
+        if self.resume_every < 0:
+            raise HodorError(f"`resume_every` must be 0 (only at `save_every`) or more (got {self.resume_every})")
         if self.read_workers < -1:
             raise HodorError("`read_workers` must be -1 (automatic), 0 or more")
         if self.warmup_steps < -1 or self.weight_decay < 0 or self.grad_clip < 0:

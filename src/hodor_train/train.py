@@ -401,7 +401,8 @@ def _train(cfg: TrainConfig, policy_cfg: PolicyConfig, ranks: Ranks, device: tor
                 window_steps += 1
 
                 is_val = step % cfg.val_every == 0 or step == cfg.steps
-                is_save = step % cfg.save_every == 0 or step == cfg.steps or interrupted.is_set()
+                is_kept = step % cfg.save_every == 0 or step == cfg.steps
+                is_save = is_kept or interrupted.is_set() or (cfg.resume_every > 0 and step % cfg.resume_every == 0)
                 row = None
                 is_row = step == 1 or step % cfg.log_every == 0 or is_val
                 if (is_row or is_save) and int(diverged):
@@ -426,7 +427,7 @@ def _train(cfg: TrainConfig, policy_cfg: PolicyConfig, ranks: Ranks, device: tor
                 bar.update(step, row)
                 if is_save and ranks.is_main:
                     _save(out, step, evaluated, policy if ema else None, optimizer, metadata,
-                          {"loss_sum": float(loss_sum), "loss_count": loss_count}, keep_step=step % cfg.save_every == 0 or step == cfg.steps)
+                          {"loss_sum": float(loss_sum), "loss_count": loss_count}, keep_step=is_kept)
                 if is_save:
                     saved_step = step
                 if interrupted.is_set():

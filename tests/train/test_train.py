@@ -86,6 +86,32 @@ def test_same_seed_same_weights_and_resume_matches_an_uninterrupted_run(small_ca
     assert metrics(full) == [{**r, "steps_per_s": f["steps_per_s"]} for r, f in zip(metrics(tmp_path / "split"), metrics(full))]
 
 
+def test_a_run_killed_without_warning_resumes_from_its_last_resume_point(small_cache, tmp_path, monkeypatch, configs):
+    """resume_every updates checkpoints/last between the kept checkpoints: a run killed (no Ctrl-C, no save) during
+    step 15 resumes from step 12 to the weights of an uninterrupted run, and keeps no step-12 checkpoint."""
+    full = train(*configs(small_cache, tmp_path / "full"), **quiet)
+
+    class Killed(BaseException):
+        pass
+
+    def kill_at_15(step, cfg):
+        if step == 15:
+            raise Killed
+        return lr_at(step, cfg)
+
+    cfg, policy_cfg = configs(small_cache, tmp_path / "killed", resume_every=4)
+    with monkeypatch.context() as patch:
+        patch.setattr("hodor_train.train.lr_at", kill_at_15)
+        with pytest.raises(Killed):
+            train(cfg, policy_cfg, **quiet)
+    checkpoints = tmp_path / "killed" / "checkpoints"
+    assert json.loads((checkpoints / "last" / "config.json").read_text())["step"] == 12
+    assert sorted(p.name for p in checkpoints.iterdir()) == ["last", "step-10"]
+    train(cfg, policy_cfg, resume=True, **quiet)
+    assert_same_weights(weights(full), weights(tmp_path / "killed"))
+    assert_same_weights(raw_weights(full), raw_weights(tmp_path / "killed"))
+
+
 POWER, MAX_DECAY = 0.75, 0.9999
 """TrainConfig's EMA defaults, which the runs below use."""
 
