@@ -30,7 +30,7 @@ from hodor_schemas.cache_layout import frame_stats
 from hodor_bench.bench import EVAL_SEED
 from hodor_bench.evaluate import ExpertAgent, PolicyAgent, evaluate
 from hodor_sim.experts import ControllerConfig, make_expert
-from hodor_sim.kitchen import KitchenConfig, KitchenEnv
+from hodor_sim.kitchen import ACTION_DIM, KitchenConfig, KitchenEnv
 from hodor_sim.record import RecordConfig
 from hodor_train.config import PolicyConfig, TrainConfig
 from hodor_train.data import action_targets
@@ -58,6 +58,11 @@ class Cell:
     dropout: float = 0.1
     layout_range: float = 0.10
     action_noise: float = RecordConfig.ACTION_NOISE
+    noise_correlation: float = 0.0
+    """AR(1) coefficient of the demonstrations' execution noise (stationary standard deviation `action_noise`): 0 is
+    the recording's, independent at every step; near 1 it drifts the arm off the expert's path for several steps,
+    whose clean labels then show the way back (DART's argument), which independent noise of the same size
+    averages out within a step or two."""
     integral_gain: float = ControllerConfig.integral_gain
     """The demonstrating expert's integral gain, given explicitly: ControllerConfig's, which the cells were measured
     with, also where `hodor sim record`'s expert now has its own (the bottom burner's 0, found by these cells)."""
@@ -71,13 +76,14 @@ class Cell:
 
     @property
     def demo_key(self) -> str:
-        return f"{self.task.replace(' ', '-')}-r{self.layout_range}-n{self.action_noise}-i{self.integral_gain}"
+        correlated = f"-c{self.noise_correlation}" if self.noise_correlation else ""
+        return f"{self.task.replace(' ', '-')}-r{self.layout_range}-n{self.action_noise}{correlated}-i{self.integral_gain}"
 
 
 def _record(cell: Cell) -> dict:
-    """The cell as cells.jsonl records it; a step cap left to `hodor eval` is not written, as in the cells run
-    before the cap could be set."""
-    return {k: v for k, v in asdict(cell).items() if not (k == "max_steps" and v is None)}
+    """The cell as cells.jsonl records it; a step cap left to `hodor eval` and independent noise are not written,
+    as in the cells run before either could be set."""
+    return {k: v for k, v in asdict(cell).items() if not ((k == "max_steps" and v is None) or (k == "noise_correlation" and v == 0))}
 
 
 def collect(cell: Cell, folder: Path, count: int) -> list[dict[str, np.ndarray]]:
@@ -93,18 +99,23 @@ def collect(cell: Cell, folder: Path, count: int) -> list[dict[str, np.ndarray]]
         next_seed = 0
     if len(episodes) >= count:
         return episodes[:count]
+    correlated = cell.noise_correlation > 0
     env = KitchenEnv(KitchenConfig(task=cell.task, render=False, layout="random", layout_range=cell.layout_range,
-                                   action_noise=cell.action_noise))
+                                   action_noise=0.0 if correlated else cell.action_noise))
     expert = make_expert(cell.task, env, ControllerConfig(integral_gain=cell.integral_gain))
+    rho = cell.noise_correlation
     while len(episodes) < count:
         obs, states, actions = env.reset(seed=next_seed), [], []
+        noise_rng, noise = np.random.default_rng(next_seed), np.zeros(ACTION_DIM)
         next_seed += 1
         expert.reset()
         while True:
             action = expert.act(obs)
             states.append(obs["state"])
             actions.append(action)
-            obs, _, success, info = env.step(action)
+            if correlated:  # executed with the drifting noise, labelled with the clean action
+                noise = rho * noise + np.sqrt(1 - rho**2) * cell.action_noise * noise_rng.standard_normal(noise.shape)
+            obs, _, success, info = env.step(action + noise if correlated else action)
             if success or info["truncated"]:
                 break
         if success:
@@ -222,6 +233,17 @@ PLANS: dict[str, list[Cell]] = {
     # At 25 demonstrations the microwave's oracle stays at 0.40 / 0.20: do longer chunks (fewer decisions per
     # episode for errors to compound over, as ACT argues) let fewer demonstrations suffice?
     "small-data-chunks": [replace(TUNED, demos=25, seed=s, horizon=h) for h in (16, 32) for s in (0, 1)],
+    # 10 000 steps are 80 epochs of 100 demonstrations but 320 of 25: do fewer steps at the smaller counts (the same
+    # epochs as at 100) keep the oracle from fitting its few demonstrations too closely? And does 100 need 10 000?
+    "small-data-steps": [replace(TUNED, demos=n, seed=s, steps=k) for n, k in ((25, 2500), (50, 5000)) for s in (0, 1)],
+    # At 25 demonstrations: a smaller or larger model, and execution noise that drifts (DART-like) at the recording's
+    # size and twice it.
+    "small-data-knobs": [replace(TUNED, demos=25, seed=s, **knob) for knob in (
+        {"width": 128}, {"width": 512},
+        {"noise_correlation": 0.9}, {"noise_correlation": 0.9, "action_noise": 0.1},
+    ) for s in (0, 1)],
+    "fewer-steps": [replace(TUNED, task=t, seed=s, steps=5000, integral_gain=g)
+                    for t, g in (("microwave", TUNED.integral_gain), ("bottom burner", 0.0)) for s in (0, 1)],
 }
 """Every cell of docs/results.md's regime table is in one of these (the runs went in the order the table's
 questions came up, several plans side by side)."""
