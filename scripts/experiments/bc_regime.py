@@ -66,6 +66,9 @@ class Cell:
     integral_gain: float = ControllerConfig.integral_gain
     """The demonstrating expert's integral gain, given explicitly: ControllerConfig's, which the cells were measured
     with, also where `hodor sim record`'s expert now has its own (the bottom burner's 0, found by these cells)."""
+    motion: bool = False
+    """The state input also holds the joint state's change since the previous step (zero at an episode's first):
+    two frames of history, which show how fast the arm moves."""
     rollouts: int = 20
     max_steps: int | None = None
     """The rollouts' step cap; None: `hodor eval`'s (twice the expert's mean episode length on the task)."""
@@ -83,7 +86,8 @@ class Cell:
 def _record(cell: Cell) -> dict:
     """The cell as cells.jsonl records it; a step cap left to `hodor eval` and independent noise are not written,
     as in the cells run before either could be set."""
-    return {k: v for k, v in asdict(cell).items() if not ((k == "max_steps" and v is None) or (k == "noise_correlation" and v == 0))}
+    unset = {"max_steps": None, "noise_correlation": 0.0, "motion": False}
+    return {k: v for k, v in asdict(cell).items() if not (k in unset and v == unset[k])}
 
 
 def collect(cell: Cell, folder: Path, count: int) -> list[dict[str, np.ndarray]]:
@@ -129,11 +133,35 @@ def collect(cell: Cell, folder: Path, count: int) -> list[dict[str, np.ndarray]]
     return episodes
 
 
+def with_motion(states: np.ndarray) -> np.ndarray:
+    """(T, S) joint states of an episode -> (T, 2S): each with its change since the previous step (zero at the first)."""
+    return np.concatenate([states, states - np.concatenate([states[:1], states[:-1]])], axis=1)
+
+
+class MotionAgent(PolicyAgent):
+    """`hodor eval`'s agent for a policy whose state input holds the joint state's change as well (Cell.motion)."""
+
+    def __init__(self, policy):
+        super().__init__(policy, None, "")
+        self._previous: dict[int, np.ndarray] = {}
+
+    def reset(self, slot, obs, env):
+        super().reset(slot, obs, env)
+        self._previous.pop(slot, None)
+
+    def act(self, slots, obs, envs):
+        moved = []
+        for slot, o in zip(slots, obs):
+            moved.append({**o, "state": np.concatenate([o["state"], o["state"] - self._previous.get(slot, o["state"])])})
+            self._previous[slot] = o["state"]
+        return super().act(slots, moved, envs)
+
+
 def train_policy(cell: Cell, episodes: list[dict[str, np.ndarray]]) -> SlotTreePolicy:
     """The cell's policy trained as `hodor train` trains one (AdamW, warm-up and cosine, clipping, EMA); returns
     the moving average, which is what a checkpoint holds."""
     seed_everything(cell.seed)
-    state = np.concatenate([ep["state"] for ep in episodes])  # (T, 9)
+    state = np.concatenate([with_motion(ep["state"]) if cell.motion else ep["state"] for ep in episodes])  # (T, 9 or 18)
     privileged = np.concatenate([np.repeat(ep["privileged"][None], len(ep["state"]), 0) for ep in episodes])  # (T, 2)
     action = np.concatenate([ep["action"] for ep in episodes])  # (T, 9)
     lengths = np.array([len(ep["state"]) for ep in episodes])
@@ -176,7 +204,7 @@ def run_cell(cell: Cell, out: Path) -> dict:
     policy = train_policy(cell, episodes)
     evaluated = time.perf_counter()
     env_cfg = KitchenConfig(task=cell.task, render=False, layout="random", layout_range=cell.layout_range)
-    result = evaluate(lambda _env: PolicyAgent(policy, None, ""), env_cfg, cell.rollouts, EVAL_SEED, max_steps=cell.max_steps)
+    result = evaluate(lambda _env: MotionAgent(policy) if cell.motion else PolicyAgent(policy, None, ""), env_cfg, cell.rollouts, EVAL_SEED, max_steps=cell.max_steps)
     return {"cell": _record(cell), "success_rate": result.success_rate, "successes": [e.success for e in result.per_episode],
             "steps": [e.steps for e in result.per_episode], "max_steps": result.max_steps,
             "seconds": {"demos": trained - start, "train": evaluated - trained, "eval": time.perf_counter() - evaluated}}
@@ -242,6 +270,8 @@ PLANS: dict[str, list[Cell]] = {
         {"width": 128}, {"width": 512},
         {"noise_correlation": 0.9}, {"noise_correlation": 0.9, "action_noise": 0.1},
     ) for s in (0, 1)],
+    # Two frames of history (the joint state's change since the previous step) at 25 demonstrations.
+    "small-data-motion": [replace(TUNED, demos=25, seed=s, motion=True) for s in (0, 1)],
     "fewer-steps": [replace(TUNED, task=t, seed=s, steps=5000, integral_gain=g)
                     for t, g in (("microwave", TUNED.integral_gain), ("bottom burner", 0.0)) for s in (0, 1)],
 }
