@@ -23,13 +23,16 @@ import time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
+import mujoco
 import numpy as np
 import torch
 
 from hodor_schemas.cache_layout import frame_stats
 from hodor_bench.bench import EVAL_SEED
 from hodor_bench.evaluate import ExpertAgent, PolicyAgent, evaluate
-from hodor_sim.experts import ControllerConfig, make_expert
+from hodor_sim.experts import EXPERTS, CartesianController, ControllerConfig, make_expert
+from hodor_sim.experts.base import Command, JointCommand
+from hodor_sim.experts.controller import rotation_error
 from hodor_sim.kitchen import ACTION_DIM, KitchenConfig, KitchenEnv
 from hodor_sim.record import RecordConfig
 from hodor_train.config import PolicyConfig, TrainConfig
@@ -66,12 +69,26 @@ class Cell:
     integral_gain: float = ControllerConfig.integral_gain
     """The demonstrating expert's integral gain, given explicitly: ControllerConfig's, which the cells were measured
     with, also where `hodor sim record`'s expert now has its own (the bottom burner's 0, found by these cells)."""
+    actions: str = "joint"
+    """`joint`: the kitchen's joint velocities (9), the expert's action. `ee`: the expert's end-effector target
+    relative to the hand (position 3 m, rotation vector 3 rad, finger openings 2 m), executed by a Cartesian
+    controller with the expert's gains and posture, in the demonstrations as in the rollouts: a furniture offset
+    then shifts the target instead of changing the joint velocities nonlinearly across the arm's configuration."""
+    scripted_ready: bool = False
+    """The expert's joint-space move to its `ready` pose (a fixed pose, whatever the layout) runs scripted in the
+    demonstrations and the rollouts alike, as a reset to a home pose would: its steps are no training samples and
+    the policy takes over from the script's next phase. A Cartesian move there, which the `ee` action space would
+    make of it, leaves the microwave's arm on another branch in 16 of 26 episodes."""
     motion: bool = False
     """The state input also holds the joint state's change since the previous step (zero at an episode's first):
     two frames of history, which show how fast the arm moves."""
     rollouts: int = 20
     max_steps: int | None = None
     """The rollouts' step cap; None: `hodor eval`'s (twice the expert's mean episode length on the task)."""
+
+    def __post_init__(self) -> None:
+        if self.motion and self.scripted_ready:
+            raise ValueError("motion with scripted_ready: the change at the policy's first step would span the script's")
 
     @property
     def key(self) -> str:
@@ -80,19 +97,22 @@ class Cell:
     @property
     def demo_key(self) -> str:
         correlated = f"-c{self.noise_correlation}" if self.noise_correlation else ""
-        return f"{self.task.replace(' ', '-')}-r{self.layout_range}-n{self.action_noise}{correlated}-i{self.integral_gain}"
+        ee = "-ee" if self.actions == "ee" else ""
+        ready = "-ready" if self.scripted_ready else ""
+        return f"{self.task.replace(' ', '-')}-r{self.layout_range}-n{self.action_noise}{correlated}-i{self.integral_gain}{ee}{ready}"
 
 
 def _record(cell: Cell) -> dict:
     """The cell as cells.jsonl records it; a step cap left to `hodor eval` and independent noise are not written,
     as in the cells run before either could be set."""
-    unset = {"max_steps": None, "noise_correlation": 0.0, "motion": False}
+    unset = {"max_steps": None, "noise_correlation": 0.0, "motion": False, "actions": "joint", "scripted_ready": False}
     return {k: v for k, v in asdict(cell).items() if not (k in unset and v == unset[k])}
 
 
 def collect(cell: Cell, folder: Path, count: int) -> list[dict[str, np.ndarray]]:
     """`count` successful expert episodes of the cell's recording settings (seeds 0, 1, ...; failures skipped),
-    as {state (T, 9), privileged (2,), action (T, 9)}; kept in folder and extended when more are asked for."""
+    as {state (T, 9), privileged (2,), action (T, 9), or (T, 8) end-effector targets}; kept in folder and extended
+    when more are asked for. The seeds tried are kept too (`next_seed`), so the expert's rate shows."""
     path = folder / f"{cell.demo_key}.npz"
     episodes = []
     if path.is_file():
@@ -107,16 +127,26 @@ def collect(cell: Cell, folder: Path, count: int) -> list[dict[str, np.ndarray]]
     env = KitchenEnv(KitchenConfig(task=cell.task, render=False, layout="random", layout_range=cell.layout_range,
                                    action_noise=0.0 if correlated else cell.action_noise))
     expert = make_expert(cell.task, env, ControllerConfig(integral_gain=cell.integral_gain))
+    executor = EndEffectorExecutor(env, cell.integral_gain, type(expert).posture) if cell.actions == "ee" else None
     rho = cell.noise_correlation
     while len(episodes) < count:
         obs, states, actions = env.reset(seed=next_seed), [], []
         noise_rng, noise = np.random.default_rng(next_seed), np.zeros(ACTION_DIM)
         next_seed += 1
         expert.reset()
+        if executor is not None:
+            executor.reset()
         while True:
-            action = expert.act(obs)
-            states.append(obs["state"])
-            actions.append(action)
+            if cell.scripted_ready and expert.phase == "ready":
+                action = expert.act(obs)
+            else:
+                if executor is None:
+                    label = action = expert.act(obs)
+                else:
+                    label = executor.label(expert.next_command())
+                    action = executor.action(label)
+                states.append(obs["state"])
+                actions.append(label)
             if correlated:  # executed with the drifting noise, labelled with the clean action
                 noise = rho * noise + np.sqrt(1 - rho**2) * cell.action_noise * noise_rng.standard_normal(noise.shape)
             obs, _, success, info = env.step(action + noise if correlated else action)
@@ -133,28 +163,75 @@ def collect(cell: Cell, folder: Path, count: int) -> list[dict[str, np.ndarray]]
     return episodes
 
 
+class EndEffectorExecutor:
+    """The `ee` action space (Cell.actions): the expert's target as an (8,) action relative to the hand, and that
+    action turned into the kitchen's joint velocities by a Cartesian controller with the expert's gains and posture.
+    A joint-space phase of the script (the move to `ready`) becomes the hand's pose at its joint target, reached by
+    Cartesian control."""
+
+    def __init__(self, env: KitchenEnv, integral_gain: float, posture):
+        self.env = env
+        self.controller = CartesianController(env, ControllerConfig(integral_gain=integral_gain))
+        self.posture = None if posture is None else np.asarray(posture)
+        self._scratch = mujoco.MjData(env.model)
+
+    def reset(self) -> None:
+        self.controller.reset()
+
+    def label(self, command: Command | JointCommand) -> np.ndarray:
+        if isinstance(command, JointCommand):
+            self._scratch.qpos[:] = self.env.data.qpos
+            self._scratch.qpos[: len(command.joints)] = command.joints
+            mujoco.mj_kinematics(self.env.model, self._scratch)
+            site = self.controller.site_id
+            position, rotation = self._scratch.site_xpos[site].copy(), self._scratch.site_xmat[site].reshape(3, 3).copy()
+        else:
+            position, rotation = command.position, command.rotation
+        return np.concatenate([position - self.controller.position, rotation_error(rotation, self.controller.rotation),
+                               command.fingers]).astype(np.float32)  # (8,)
+
+    def action(self, label: np.ndarray) -> np.ndarray:
+        """(8,) end-effector action -> (9,) joint velocities."""
+        turn, rotation = np.empty(4), np.empty(9)
+        angle = float(np.linalg.norm(label[3:6]))
+        mujoco.mju_axisAngle2Quat(turn, label[3:6] / angle if angle > 0 else np.array([1.0, 0.0, 0.0]), angle)
+        mujoco.mju_quat2Mat(rotation, turn)
+        target = rotation.reshape(3, 3) @ self.controller.rotation
+        return self.controller.action(self.controller.position + label[:3], target, (float(label[6]), float(label[7])), self.posture)
+
+
 def with_motion(states: np.ndarray) -> np.ndarray:
     """(T, S) joint states of an episode -> (T, 2S): each with its change since the previous step (zero at the first)."""
     return np.concatenate([states, states - np.concatenate([states[:1], states[:-1]])], axis=1)
 
 
-class MotionAgent(PolicyAgent):
-    """`hodor eval`'s agent for a policy whose state input holds the joint state's change as well (Cell.motion)."""
+class ProbeAgent(PolicyAgent):
+    """`hodor eval`'s agent for a cell's policy: the state with its change (Cell.motion), the scripted move to
+    `ready` (Cell.scripted_ready), and the end-effector action executed (Cell.actions `ee`), one kitchen at a time."""
 
-    def __init__(self, policy):
+    def __init__(self, policy, cell: Cell):
         super().__init__(policy, None, "")
-        self._previous: dict[int, np.ndarray] = {}
+        self.cell, self._previous, self._experts, self._executors = cell, {}, {}, {}
 
     def reset(self, slot, obs, env):
         super().reset(slot, obs, env)
+        cell = self.cell
         self._previous.pop(slot, None)
+        if cell.scripted_ready:
+            self._experts[slot] = make_expert(cell.task, env, ControllerConfig(integral_gain=cell.integral_gain))
+        if cell.actions == "ee":
+            self._executors[slot] = EndEffectorExecutor(env, cell.integral_gain, EXPERTS[cell.task].posture)
 
     def act(self, slots, obs, envs):
-        moved = []
-        for slot, o in zip(slots, obs):
-            moved.append({**o, "state": np.concatenate([o["state"], o["state"] - self._previous.get(slot, o["state"])])})
-            self._previous[slot] = o["state"]
-        return super().act(slots, moved, envs)
+        (slot,), (o,) = slots, obs  # one kitchen at a time: the script and the policy take turns
+        expert = self._experts.get(slot)
+        if expert is not None and expert.phase == "ready":
+            return expert.act(o)[None]  # (1, 9)
+        if self.cell.motion:
+            o = {**o, "state": np.concatenate([o["state"], o["state"] - self._previous.get(slot, o["state"])])}
+            self._previous[slot] = obs[0]["state"]
+        action = np.asarray(super().act(slots, [o], envs))  # (1, 9), or (1, 8) in the ee action space
+        return self._executors[slot].action(action[0])[None] if self.cell.actions == "ee" else action
 
 
 def train_policy(cell: Cell, episodes: list[dict[str, np.ndarray]]) -> SlotTreePolicy:
@@ -204,7 +281,8 @@ def run_cell(cell: Cell, out: Path) -> dict:
     policy = train_policy(cell, episodes)
     evaluated = time.perf_counter()
     env_cfg = KitchenConfig(task=cell.task, render=False, layout="random", layout_range=cell.layout_range)
-    result = evaluate(lambda _env: MotionAgent(policy) if cell.motion else PolicyAgent(policy, None, ""), env_cfg, cell.rollouts, EVAL_SEED, max_steps=cell.max_steps)
+
+    result = evaluate(lambda _env: ProbeAgent(policy, cell), env_cfg, cell.rollouts, EVAL_SEED, max_steps=cell.max_steps)
     return {"cell": _record(cell), "success_rate": result.success_rate, "successes": [e.success for e in result.per_episode],
             "steps": [e.steps for e in result.per_episode], "max_steps": result.max_steps,
             "seconds": {"demos": trained - start, "train": evaluated - trained, "eval": time.perf_counter() - evaluated}}
@@ -272,6 +350,11 @@ PLANS: dict[str, list[Cell]] = {
     ) for s in (0, 1)],
     # Two frames of history (the joint state's change since the previous step) at 25 demonstrations.
     "small-data-motion": [replace(TUNED, demos=25, seed=s, motion=True) for s in (0, 1)],
+    # The end-effector action space against the joint velocities at 25 demonstrations, on the microwave (with the
+    # move to `ready` scripted in both, which its Cartesian execution cannot do) and on the burner.
+    "small-data-ee": [replace(TUNED, demos=25, seed=s, actions=a, **task) for task in (
+        {"task": "microwave", "scripted_ready": True}, {"task": "bottom burner", "integral_gain": 0.0},
+    ) for a in ("ee", "joint") for s in (0, 1)],
     "fewer-steps": [replace(TUNED, task=t, seed=s, steps=5000, integral_gain=g)
                     for t, g in (("microwave", TUNED.integral_gain), ("bottom burner", 0.0)) for s in (0, 1)],
 }

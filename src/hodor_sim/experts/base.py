@@ -111,13 +111,19 @@ class ScriptedExpert:
 
     def act(self, obs: dict | None = None) -> np.ndarray:
         """Next (9,) float32 action. The script reads the simulator, not `obs`."""
-        command = self._command()
-        self._steps_in_phase += 1
+        command = self.next_command()
         if isinstance(command, JointCommand):
             return self.controller.joint_action(command.joints, command.fingers)
         return self.controller.action(
             command.position, command.rotation, command.fingers, self._posture
         )
+
+    def next_command(self) -> Command | JointCommand:
+        """This step's target, the script advanced by a step: what `act` turns into an action (and what another
+        controller may execute instead)."""
+        command = self._command()
+        self._steps_in_phase += 1
+        return command
 
     def _command(self) -> Command | JointCommand:
         phase = self.phases[self._index]
