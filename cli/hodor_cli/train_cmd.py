@@ -8,7 +8,7 @@ from hodor_train.config import InputsConfig, PolicyConfig, TrainConfig
 from .base import app
 from .options import SettingValues, setting_options
 
-RESUMABLE = {"cache", "out", "steps", "log_every", "val_every", "save_every", "device", "load", "read_workers"}
+RESUMABLE = {"cache", "out", "steps", "log_every", "val_every", "save_every", "resume_every", "device", "load", "read_workers"}
 """The settings a resumed run may change; every other one is fixed by the run's config.json."""
 
 

@@ -30,11 +30,11 @@ def test_train_then_resume_from_the_command_line(small_cache, tmp_path):
     assert (run / "checkpoints" / "last" / "model.safetensors").is_file() and (run / "checkpoints" / "last" / "config.json").is_file()
     assert "already exists" in one_line_error("train", "--cache", small_cache, "--out", run, "--steps", 8)
     assert "--lr cannot change" in one_line_error("train", "--out", run, "--steps", 12, "--lr", "0.1", "--resume")
-    hodor("train", "--cache", small_cache, "--out", run, "--steps", 12, "--resume", "--no-progress")
+    hodor("train", "--cache", small_cache, "--out", run, "--steps", 12, "--resume-every", 2, "--resume", "--no-progress")
     rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
     assert rows[-1]["step"] == 12
     config = json.loads((run / "config.json").read_text())
-    assert config["train"]["steps"] == 12 and config["policy"]["cameras"][0]["levels"] == ["scene", "objects"]
+    assert config["train"]["steps"] == 12 and config["train"]["resume_every"] == 2 and config["policy"]["cameras"][0]["levels"] == ["scene", "objects"]
 
 
 def test_bad_input_gives_one_line_errors(tmp_path):
