@@ -103,8 +103,9 @@ class Cell:
 
 
 def _record(cell: Cell) -> dict:
-    """The cell as cells.jsonl records it; a step cap left to `hodor eval` and independent noise are not written,
-    as in the cells run before either could be set."""
+    """The cell as cells.jsonl records it; the settings added after the first cells (the step cap, the noise's
+    correlation, the action space, the scripted move to `ready`, the motion input) are not written at their defaults,
+    so that the cells run before them keep their keys."""
     unset = {"max_steps": None, "noise_correlation": 0.0, "motion": False, "actions": "joint", "scripted_ready": False}
     return {k: v for k, v in asdict(cell).items() if not (k in unset and v == unset[k])}
 
@@ -240,7 +241,7 @@ def train_policy(cell: Cell, episodes: list[dict[str, np.ndarray]]) -> SlotTreeP
     seed_everything(cell.seed)
     state = np.concatenate([with_motion(ep["state"]) if cell.motion else ep["state"] for ep in episodes])  # (T, 9 or 18)
     privileged = np.concatenate([np.repeat(ep["privileged"][None], len(ep["state"]), 0) for ep in episodes])  # (T, 2)
-    action = np.concatenate([ep["action"] for ep in episodes])  # (T, 9)
+    action = np.concatenate([ep["action"] for ep in episodes])  # (T, 9), or (T, 8) end-effector actions
     lengths = np.array([len(ep["state"]) for ep in episodes])
     rows, pad = action_targets(np.concatenate([[0], np.cumsum(lengths)[:-1]]), lengths, cell.horizon)  # (T, H)
     config = PolicyConfig(cameras=(), num_objects=0, action_dim=action.shape[1], state_dim=state.shape[1],
@@ -281,7 +282,6 @@ def run_cell(cell: Cell, out: Path) -> dict:
     policy = train_policy(cell, episodes)
     evaluated = time.perf_counter()
     env_cfg = KitchenConfig(task=cell.task, render=False, layout="random", layout_range=cell.layout_range)
-
     result = evaluate(lambda _env: ProbeAgent(policy, cell), env_cfg, cell.rollouts, EVAL_SEED, max_steps=cell.max_steps)
     return {"cell": _record(cell), "success_rate": result.success_rate, "successes": [e.success for e in result.per_episode],
             "steps": [e.steps for e in result.per_episode], "max_steps": result.max_steps,
@@ -340,7 +340,7 @@ PLANS: dict[str, list[Cell]] = {
     # episode for errors to compound over, as ACT argues) let fewer demonstrations suffice?
     "small-data-chunks": [replace(TUNED, demos=25, seed=s, horizon=h) for h in (16, 32) for s in (0, 1)],
     # 10 000 steps are 80 epochs of 100 demonstrations but 320 of 25: do fewer steps at the smaller counts (the same
-    # epochs as at 100) keep the oracle from fitting its few demonstrations too closely? And does 100 need 10 000?
+    # epochs as at 100) keep the oracle from fitting its few demonstrations too closely?
     "small-data-steps": [replace(TUNED, demos=n, seed=s, steps=k) for n, k in ((25, 2500), (50, 5000)) for s in (0, 1)],
     # At 25 demonstrations: a smaller or larger model, and execution noise that drifts (DART-like) at the recording's
     # size and twice it.
@@ -355,6 +355,7 @@ PLANS: dict[str, list[Cell]] = {
     "small-data-ee": [replace(TUNED, demos=25, seed=s, actions=a, **task) for task in (
         {"task": "microwave", "scripted_ready": True}, {"task": "bottom burner", "integral_gain": 0.0},
     ) for a in ("ee", "joint") for s in (0, 1)],
+    # Does 100 need 10 000 steps? Half the training would halve the bench.
     "fewer-steps": [replace(TUNED, task=t, seed=s, steps=5000, integral_gain=g)
                     for t, g in (("microwave", TUNED.integral_gain), ("bottom burner", 0.0)) for s in (0, 1)],
 }

@@ -44,7 +44,7 @@ from .representations import REPRESENTATIONS, policy_config
 
 RESUME_EVERY = 1000
 """Steps between a run's resume points: a bench killed without warning (a machine taken back) retrains at most
-these steps of each run in flight (a 20 000-step run takes about an hour on one core)."""
+these steps of each run in flight (a HODOR run of 20 000 steps takes about 40 minutes on one core)."""
 EVAL_SEED = 100_000
 """First seed of the evaluation episodes; recordings use seeds from 0, so no evaluation start was demonstrated."""
 
