@@ -324,6 +324,9 @@ PLANS: dict[str, list[Cell]] = {
     # The burner's failed rollouts reach the knob 3-8 cm off in height, which the layout does not move: is it the
     # label's hidden integral term, or too few states off the expert's path to learn the way back from?
     "burner-integral": [replace(TUNED, task="bottom burner", seed=s, integral_gain=0.0) for s in (0, 1)],
+    # The bench's burner oracle, trained by `hodor train` on the same demonstrations, gets 0.72 / 0.80 where these
+    # cells got 0.95 / 0.90: two more training seeds say how much of that is the seed.
+    "burner-seeds": [replace(TUNED, task="bottom burner", seed=s, integral_gain=0.0) for s in (2, 3)],
     "burner-noise": [replace(TUNED, task="bottom burner", seed=s, integral_gain=0.0, action_noise=0.2) for s in (0, 1)],
     # Without the integral term on every task, both brackets: labels that are a function of what the policy sees.
     "no-integral": [replace(TUNED, task=t, seed=s, privileged=p, integral_gain=0.0) for t in TASKS for p in (True, False) for s in (0, 1)],
