@@ -33,7 +33,7 @@ from hodor_bench.evaluate import ExpertAgent, PolicyAgent, evaluate
 from hodor_sim.experts import EXPERTS, CartesianController, ControllerConfig, make_expert
 from hodor_sim.experts.base import Command, JointCommand
 from hodor_sim.experts.controller import rotation_error
-from hodor_sim.kitchen import ACTION_DIM, KitchenConfig, KitchenEnv
+from hodor_sim.kitchen import ACTION_DIM, ACTION_HIGH, ACTION_LOW, ARM_DOF, KitchenConfig, KitchenEnv
 from hodor_sim.record import RecordConfig
 from hodor_train.config import PolicyConfig, TrainConfig
 from hodor_train.data import action_targets
@@ -60,6 +60,9 @@ class Cell:
     width: int = 256
     dropout: float = 0.1
     layout_range: float = 0.10
+    demo_range: float | None = None
+    """Half-width (m) of the demonstrations' layout offsets; None: `layout_range`, where the rollouts' are drawn. A
+    wider one puts the rollouts' corners inside the demonstrations' range instead of on its edge."""
     action_noise: float = RecordConfig.ACTION_NOISE
     noise_correlation: float = 0.0
     """AR(1) coefficient of the demonstrations' execution noise (stationary standard deviation `action_noise`): 0 is
@@ -73,7 +76,10 @@ class Cell:
     """`joint`: the kitchen's joint velocities (9), the expert's action. `ee`: the expert's end-effector target
     relative to the hand (position 3 m, rotation vector 3 rad, finger openings 2 m), executed by a Cartesian
     controller with the expert's gains and posture, in the demonstrations as in the rollouts: a furniture offset
-    then shifts the target instead of changing the joint velocities nonlinearly across the arm's configuration."""
+    then shifts the target instead of changing the joint velocities nonlinearly across the arm's configuration.
+    `compensated`: the joint velocities less the gravity feed-forward in them (`gravity_action`), which execution adds
+    back from the simulator's state, as a real arm's own gravity compensation would: the policy predicts where the
+    joints should go, not also the configuration-dependent offset that holds the arm up."""
     scripted_ready: bool = False
     """The expert's joint-space move to its `ready` pose (a fixed pose, whatever the layout) runs scripted in the
     demonstrations and the rollouts alike, as a reset to a home pose would: its steps are no training samples and
@@ -97,16 +103,17 @@ class Cell:
     @property
     def demo_key(self) -> str:
         correlated = f"-c{self.noise_correlation}" if self.noise_correlation else ""
-        ee = "-ee" if self.actions == "ee" else ""
+        ee = f"-{self.actions}" if self.actions != "joint" else ""
         ready = "-ready" if self.scripted_ready else ""
-        return f"{self.task.replace(' ', '-')}-r{self.layout_range}-n{self.action_noise}{correlated}-i{self.integral_gain}{ee}{ready}"
+        return f"{self.task.replace(' ', '-')}-r{self.demo_range or self.layout_range}-n{self.action_noise}{correlated}-i{self.integral_gain}{ee}{ready}"
 
 
 def _record(cell: Cell) -> dict:
     """The cell as cells.jsonl records it; the settings added after the first cells (the step cap, the noise's
     correlation, the action space, the scripted move to `ready`, the motion input) are not written at their defaults,
     so that the cells run before them keep their keys."""
-    unset = {"max_steps": None, "noise_correlation": 0.0, "motion": False, "actions": "joint", "scripted_ready": False}
+    unset = {"max_steps": None, "noise_correlation": 0.0, "motion": False, "actions": "joint", "scripted_ready": False,
+             "demo_range": None}
     return {k: v for k, v in asdict(cell).items() if not (k in unset and v == unset[k])}
 
 
@@ -125,7 +132,7 @@ def collect(cell: Cell, folder: Path, count: int) -> list[dict[str, np.ndarray]]
     if len(episodes) >= count:
         return episodes[:count]
     correlated = cell.noise_correlation > 0
-    env = KitchenEnv(KitchenConfig(task=cell.task, render=False, layout="random", layout_range=cell.layout_range,
+    env = KitchenEnv(KitchenConfig(task=cell.task, render=False, layout="random", layout_range=cell.demo_range or cell.layout_range,
                                    action_noise=0.0 if correlated else cell.action_noise))
     expert = make_expert(cell.task, env, ControllerConfig(integral_gain=cell.integral_gain))
     executor = EndEffectorExecutor(env, cell.integral_gain, type(expert).posture) if cell.actions == "ee" else None
@@ -143,6 +150,8 @@ def collect(cell: Cell, folder: Path, count: int) -> list[dict[str, np.ndarray]]
             else:
                 if executor is None:
                     label = action = expert.act(obs)
+                    if cell.actions == "compensated":
+                        label = action - gravity_action(env)
                 else:
                     label = executor.label(expert.next_command())
                     action = executor.action(label)
@@ -201,6 +210,13 @@ class EndEffectorExecutor:
         return self.controller.action(self.controller.position + label[:3], target, (float(label[6]), float(label[7])), self.posture)
 
 
+def gravity_action(env: KitchenEnv) -> np.ndarray:
+    """(9,) the part of a joint-velocity action that cancels gravity at the env's current state (the controller's
+    feed-forward, `CartesianController._to_action`); zero for the fingers."""
+    kp = env.model.actuator_gainprm[:ARM_DOF, 0]
+    return np.concatenate([env.data.qfrc_bias[:ARM_DOF] / kp / (2.0 * env.dt), np.zeros(ACTION_DIM - ARM_DOF)]).astype(np.float32)
+
+
 def with_motion(states: np.ndarray) -> np.ndarray:
     """(T, S) joint states of an episode -> (T, 2S): each with its change since the previous step (zero at the first)."""
     return np.concatenate([states, states - np.concatenate([states[:1], states[:-1]])], axis=1)
@@ -232,6 +248,8 @@ class ProbeAgent(PolicyAgent):
             o = {**o, "state": np.concatenate([o["state"], o["state"] - self._previous.get(slot, o["state"])])}
             self._previous[slot] = obs[0]["state"]
         action = np.asarray(super().act(slots, [o], envs))  # (1, 9), or (1, 8) in the ee action space
+        if self.cell.actions == "compensated":
+            return np.clip(action + gravity_action(envs[0]), ACTION_LOW, ACTION_HIGH)
         return self._executors[slot].action(action[0])[None] if self.cell.actions == "ee" else action
 
 
@@ -358,6 +376,16 @@ PLANS: dict[str, list[Cell]] = {
     "small-data-ee": [replace(TUNED, demos=25, seed=s, actions=a, **task) for task in (
         {"task": "microwave", "scripted_ready": True}, {"task": "bottom burner", "integral_gain": 0.0},
     ) for a in ("ee", "joint") for s in (0, 1)],
+    # The burner's oracle averages 0.81 over four training seeds at 100 demonstrations (0.95, 0.90, 0.65, 0.75):
+    # which knob lifts it to 0.9 on all four? Seeds 2 and 3 (the low pair) first, then 0 and 1 for what holds.
+    "burner-bracket": [replace(TUNED, task="bottom burner", seed=s, integral_gain=0.0, **knob) for s in (2, 3, 0, 1) for knob in (
+        {"motion": True}, {"batch_size": 256}, {"width": 512}, {"steps": 20_000},
+    )],
+    # The burner's failed rollouts gather where the knob is 8-10 cm nearer the robot (y -8 to -10 cm, the range's
+    # edge): demonstrations drawn over +-12 cm put those starts inside their range.
+    "burner-coverage": [replace(TUNED, task="bottom burner", seed=s, integral_gain=0.0, demo_range=0.12) for s in (2, 3, 0, 1)],
+    # Joint velocities without the gravity feed-forward, which execution adds back (Cell.actions `compensated`).
+    "burner-compensated": [replace(TUNED, task="bottom burner", seed=s, integral_gain=0.0, actions="compensated") for s in (2, 3, 0, 1)],
     # Does 100 need 10 000 steps? Half the training would halve the bench.
     "fewer-steps": [replace(TUNED, task=t, seed=s, steps=5000, integral_gain=g)
                     for t, g in (("microwave", TUNED.integral_gain), ("bottom burner", 0.0)) for s in (0, 1)],
