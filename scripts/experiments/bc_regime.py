@@ -33,6 +33,7 @@ from hodor_bench.evaluate import ExpertAgent, PolicyAgent, evaluate
 from hodor_sim.experts import EXPERTS, CartesianController, ControllerConfig, make_expert
 from hodor_sim.experts.base import Command, JointCommand
 from hodor_sim.experts.controller import rotation_error
+from hodor_sim.furniture import sample_offset
 from hodor_sim.kitchen import ACTION_DIM, ACTION_HIGH, ACTION_LOW, ARM_DOF, KitchenConfig, KitchenEnv
 from hodor_sim.record import RecordConfig
 from hodor_train.config import PolicyConfig, TrainConfig
@@ -63,6 +64,10 @@ class Cell:
     demo_range: float | None = None
     """Half-width (m) of the demonstrations' layout offsets; None: `layout_range`, where the rollouts' are drawn. A
     wider one puts the rollouts' corners inside the demonstrations' range instead of on its edge."""
+    layouts: str = "uniform"
+    """How the demonstrations' furniture offsets are drawn: `uniform`, each from its seed independently (seeds 0, 1,
+    ...); `stratified`, one in each cell of a sqrt(demos) x sqrt(demos) grid over the range (the first seeds whose
+    offsets fall there, in a fixed shuffled order of the cells), so that no corner is left thin."""
     action_noise: float = RecordConfig.ACTION_NOISE
     noise_correlation: float = 0.0
     """AR(1) coefficient of the demonstrations' execution noise (stationary standard deviation `action_noise`): 0 is
@@ -105,7 +110,8 @@ class Cell:
         correlated = f"-c{self.noise_correlation}" if self.noise_correlation else ""
         ee = f"-{self.actions}" if self.actions != "joint" else ""
         ready = "-ready" if self.scripted_ready else ""
-        return f"{self.task.replace(' ', '-')}-r{self.demo_range or self.layout_range}-n{self.action_noise}{correlated}-i{self.integral_gain}{ee}{ready}"
+        strata = f"-strata{self.demos}" if self.layouts == "stratified" else ""
+        return f"{self.task.replace(' ', '-')}-r{self.demo_range or self.layout_range}-n{self.action_noise}{correlated}-i{self.integral_gain}{ee}{ready}{strata}"
 
 
 def _record(cell: Cell) -> dict:
@@ -113,7 +119,7 @@ def _record(cell: Cell) -> dict:
     correlation, the action space, the scripted move to `ready`, the motion input) are not written at their defaults,
     so that the cells run before them keep their keys."""
     unset = {"max_steps": None, "noise_correlation": 0.0, "motion": False, "actions": "joint", "scripted_ready": False,
-             "demo_range": None}
+             "demo_range": None, "layouts": "uniform"}
     return {k: v for k, v in asdict(cell).items() if not (k in unset and v == unset[k])}
 
 
@@ -137,9 +143,14 @@ def collect(cell: Cell, folder: Path, count: int) -> list[dict[str, np.ndarray]]
     expert = make_expert(cell.task, env, ControllerConfig(integral_gain=cell.integral_gain))
     executor = EndEffectorExecutor(env, cell.integral_gain, type(expert).posture) if cell.actions == "ee" else None
     rho = cell.noise_correlation
+    pools = stratified_seeds(cell.demo_range or cell.layout_range, count) if cell.layouts == "stratified" else None
+    failures: dict[int, int] = {}
     while len(episodes) < count:
-        obs, states, actions = env.reset(seed=next_seed), [], []
-        noise_rng, noise = np.random.default_rng(next_seed), np.zeros(ACTION_DIM)
+        # Stratified: the stratum's next seed after any that failed; next_seed then counts the attempts.
+        k = len(episodes)
+        seed = next_seed if pools is None else pools[k][failures.get(k, 0)]
+        obs, states, actions = env.reset(seed=seed), [], []
+        noise_rng, noise = np.random.default_rng(seed), np.zeros(ACTION_DIM)
         next_seed += 1
         expert.reset()
         if executor is not None:
@@ -164,6 +175,8 @@ def collect(cell: Cell, folder: Path, count: int) -> list[dict[str, np.ndarray]]
                 break
         if success:
             episodes.append({"state": np.stack(states), "privileged": env.offset.astype(np.float32), "action": np.stack(actions)})
+        else:
+            failures[k] = failures.get(k, 0) + 1
     env.close()
     folder.mkdir(parents=True, exist_ok=True)
     arrays = {f"{i}/{k}": v for i, ep in enumerate(episodes) for k, v in ep.items()}
@@ -171,6 +184,24 @@ def collect(cell: Cell, folder: Path, count: int) -> list[dict[str, np.ndarray]]
     np.savez(scratch, count=len(episodes), next_seed=next_seed, **arrays)
     scratch.rename(path)
     return episodes
+
+
+def stratified_seeds(layout_range: float, count: int, per_stratum: int = 4) -> list[list[int]]:
+    """For each cell of a sqrt(count)-sided grid over [-layout_range, layout_range]^2, in a fixed shuffled order (so
+    that the first n demonstrations are spread too), the first `per_stratum` seeds whose random-layout offset
+    (`KitchenEnv.reset`'s third stream) falls in it."""
+    side = round(count**0.5)
+    if side * side != count:
+        raise ValueError(f"stratified layouts need a square demonstration count, not {count}")
+    pools: list[list[int]] = [[] for _ in range(count)]
+    seed = 0
+    while min(len(p) for p in pools) < per_stratum:
+        layout_rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(3)[2])
+        x, y = np.clip(((sample_offset(layout_rng, layout_range) + layout_range) / (2 * layout_range) * side).astype(int), 0, side - 1)
+        if len(pools[y * side + x]) < per_stratum:
+            pools[y * side + x].append(seed)
+        seed += 1
+    return [pools[i] for i in np.random.default_rng(0).permutation(count)]
 
 
 class EndEffectorExecutor:
@@ -386,6 +417,16 @@ PLANS: dict[str, list[Cell]] = {
     "burner-coverage": [replace(TUNED, task="bottom burner", seed=s, integral_gain=0.0, demo_range=0.12) for s in (2, 3, 0, 1)],
     # Joint velocities without the gravity feed-forward, which execution adds back (Cell.actions `compensated`).
     "burner-compensated": [replace(TUNED, task="bottom burner", seed=s, integral_gain=0.0, actions="compensated") for s in (2, 3, 0, 1)],
+    # The same on every headline task, both brackets, at each task's training steps and expert (the burner's without
+    # the integral term, the hinge cabinet's 20 000 steps): can it be every task's action space?
+    "compensated": [replace(TUNED, task=t, seed=s, privileged=p, actions="compensated", **knobs) for s in (0, 1)
+                    for t, knobs in (("bottom burner", {"integral_gain": 0.0}), ("microwave", {}), ("hinge cabinet", {"steps": 20_000}))
+                    for p in (True, False)],
+    # The rest of the wider range's seeds, and the wider range with the compensated actions.
+    "burner-coverage-compensated": [replace(TUNED, task="bottom burner", seed=s, integral_gain=0.0, demo_range=0.12, **knob)
+                                    for s in (0, 1, 2, 3) for knob in ({}, {"actions": "compensated"})],
+    # One demonstration in each cell of a 10 x 10 grid over the range, instead of 100 independent draws.
+    "burner-stratified": [replace(TUNED, task="bottom burner", seed=s, integral_gain=0.0, layouts="stratified") for s in (2, 3, 0, 1)],
     # Does 100 need 10 000 steps? Half the training would halve the bench.
     "fewer-steps": [replace(TUNED, task=t, seed=s, steps=5000, integral_gain=g)
                     for t, g in (("microwave", TUNED.integral_gain), ("bottom burner", 0.0)) for s in (0, 1)],
