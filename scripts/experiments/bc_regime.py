@@ -108,15 +108,16 @@ class Cell:
     @property
     def demo_key(self) -> str:
         correlated = f"-c{self.noise_correlation}" if self.noise_correlation else ""
-        ee = f"-{self.actions}" if self.actions != "joint" else ""
+        space = f"-{self.actions}" if self.actions != "joint" else ""
         ready = "-ready" if self.scripted_ready else ""
         strata = f"-strata{self.demos}" if self.layouts == "stratified" else ""
-        return f"{self.task.replace(' ', '-')}-r{self.demo_range or self.layout_range}-n{self.action_noise}{correlated}-i{self.integral_gain}{ee}{ready}{strata}"
+        return f"{self.task.replace(' ', '-')}-r{self.demo_range or self.layout_range}-n{self.action_noise}{correlated}-i{self.integral_gain}{space}{ready}{strata}"
 
 
 def _record(cell: Cell) -> dict:
     """The cell as cells.jsonl records it; the settings added after the first cells (the step cap, the noise's
-    correlation, the action space, the scripted move to `ready`, the motion input) are not written at their defaults,
+    correlation, the action space, the scripted move to `ready`, the motion input, the demonstrations' range and
+    layouts) are not written at their defaults,
     so that the cells run before them keep their keys."""
     unset = {"max_steps": None, "noise_correlation": 0.0, "motion": False, "actions": "joint", "scripted_ready": False,
              "demo_range": None, "layouts": "uniform"}
@@ -422,9 +423,9 @@ PLANS: dict[str, list[Cell]] = {
     "compensated": [replace(TUNED, task=t, seed=s, privileged=p, actions="compensated", **knobs) for s in (0, 1)
                     for t, knobs in (("bottom burner", {"integral_gain": 0.0}), ("microwave", {}), ("hinge cabinet", {"steps": 20_000}))
                     for p in (True, False)],
-    # The rest of the wider range's seeds, and the wider range with the compensated actions.
-    "burner-coverage-compensated": [replace(TUNED, task="bottom burner", seed=s, integral_gain=0.0, demo_range=0.12, **knob)
-                                    for s in (0, 1, 2, 3) for knob in ({}, {"actions": "compensated"})],
+    # The wider range with the compensated actions.
+    "burner-coverage-compensated": [replace(TUNED, task="bottom burner", seed=s, integral_gain=0.0, demo_range=0.12,
+                                            actions="compensated") for s in (0, 1, 2, 3)],
     # One demonstration in each cell of a 10 x 10 grid over the range, instead of 100 independent draws.
     "burner-stratified": [replace(TUNED, task="bottom burner", seed=s, integral_gain=0.0, layouts="stratified") for s in (2, 3, 0, 1)],
     # Does 100 need 10 000 steps? Half the training would halve the bench.
