@@ -34,7 +34,7 @@ from hodor_sim.experts import EXPERTS, CartesianController, ControllerConfig, ma
 from hodor_sim.experts.base import Command, JointCommand
 from hodor_sim.experts.controller import rotation_error
 from hodor_sim.furniture import sample_offset
-from hodor_sim.kitchen import ACTION_DIM, ACTION_HIGH, ACTION_LOW, ARM_DOF, KitchenConfig, KitchenEnv
+from hodor_sim.kitchen import ACTION_DIM, ACTION_HIGH, ACTION_LOW, ARM_DOF, KitchenConfig, KitchenEnv, episode_streams
 from hodor_sim.record import RecordConfig
 from hodor_train.config import PolicyConfig, TrainConfig
 from hodor_train.data import action_targets
@@ -163,7 +163,7 @@ def collect(cell: Cell, folder: Path, count: int) -> list[dict[str, np.ndarray]]
                 if executor is None:
                     label = action = expert.act(obs)
                     if cell.actions == "compensated":
-                        label = action - gravity_action(env)
+                        label = action - gravity_action(expert.controller)
                 else:
                     label = executor.label(expert.next_command())
                     action = executor.action(label)
@@ -190,15 +190,14 @@ def collect(cell: Cell, folder: Path, count: int) -> list[dict[str, np.ndarray]]
 def stratified_seeds(layout_range: float, count: int, per_stratum: int = 4) -> list[list[int]]:
     """For each cell of a sqrt(count)-sided grid over [-layout_range, layout_range]^2, in a fixed shuffled order (so
     that the first n demonstrations are spread too), the first `per_stratum` seeds whose random-layout offset
-    (`KitchenEnv.reset`'s third stream) falls in it."""
+    (the episode's layout stream) falls in it."""
     side = round(count**0.5)
     if side * side != count:
         raise ValueError(f"stratified layouts need a square demonstration count, not {count}")
     pools: list[list[int]] = [[] for _ in range(count)]
     seed = 0
     while min(len(p) for p in pools) < per_stratum:
-        layout_rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(3)[2])
-        x, y = np.clip(((sample_offset(layout_rng, layout_range) + layout_range) / (2 * layout_range) * side).astype(int), 0, side - 1)
+        x, y = np.clip(((sample_offset(episode_streams(seed)[2], layout_range) + layout_range) / (2 * layout_range) * side).astype(int), 0, side - 1)
         if len(pools[y * side + x]) < per_stratum:
             pools[y * side + x].append(seed)
         seed += 1
@@ -242,11 +241,11 @@ class EndEffectorExecutor:
         return self.controller.action(self.controller.position + label[:3], target, (float(label[6]), float(label[7])), self.posture)
 
 
-def gravity_action(env: KitchenEnv) -> np.ndarray:
-    """(9,) the part of a joint-velocity action that cancels gravity at the env's current state (the controller's
-    feed-forward, `CartesianController._to_action`); zero for the fingers."""
-    kp = env.model.actuator_gainprm[:ARM_DOF, 0]
-    return np.concatenate([env.data.qfrc_bias[:ARM_DOF] / kp / (2.0 * env.dt), np.zeros(ACTION_DIM - ARM_DOF)]).astype(np.float32)
+def gravity_action(controller: CartesianController) -> np.ndarray:
+    """(9,) the part of a joint-velocity action that cancels gravity at the controller's env's current state (its
+    feed-forward, `CartesianController.gravity_offset`); zero for the fingers."""
+    arm = controller.gravity_offset() / controller.offset_per_action
+    return np.concatenate([arm, np.zeros(ACTION_DIM - ARM_DOF)]).astype(np.float32)
 
 
 def with_motion(states: np.ndarray) -> np.ndarray:
@@ -260,7 +259,7 @@ class ProbeAgent(PolicyAgent):
 
     def __init__(self, policy, cell: Cell):
         super().__init__(policy, None, "")
-        self.cell, self._previous, self._experts, self._executors = cell, {}, {}, {}
+        self.cell, self._previous, self._experts, self._executors, self._controllers = cell, {}, {}, {}, {}
 
     def reset(self, slot, obs, env):
         super().reset(slot, obs, env)
@@ -268,6 +267,8 @@ class ProbeAgent(PolicyAgent):
         self._previous.pop(slot, None)
         if cell.scripted_ready:
             self._experts[slot] = make_expert(cell.task, env, ControllerConfig(integral_gain=cell.integral_gain))
+        if cell.actions == "compensated":
+            self._controllers[slot] = CartesianController(env)
         if cell.actions == "ee":
             self._executors[slot] = EndEffectorExecutor(env, cell.integral_gain, EXPERTS[cell.task].posture)
 
@@ -281,7 +282,7 @@ class ProbeAgent(PolicyAgent):
             self._previous[slot] = obs[0]["state"]
         action = np.asarray(super().act(slots, [o], envs))  # (1, 9), or (1, 8) in the ee action space
         if self.cell.actions == "compensated":
-            return np.clip(action + gravity_action(envs[0]), ACTION_LOW, ACTION_HIGH)
+            return np.clip(action + gravity_action(self._controllers[slot]), ACTION_LOW, ACTION_HIGH)
         return self._executors[slot].action(action[0])[None] if self.cell.actions == "ee" else action
 
 

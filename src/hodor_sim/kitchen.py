@@ -129,6 +129,12 @@ class KitchenConfig:
             raise HodorError(f"`max_steps` {self.max_steps} must be positive")
 
 
+def episode_streams(seed: int) -> tuple[np.random.Generator, np.random.Generator, np.random.Generator]:
+    """The (initial state, action noise, layout) generators of the episode `seed` (`KitchenEnv.reset`)."""
+    init, action, layout = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(3))
+    return init, action, layout
+
+
 def check_task(name: str) -> str:
     """`name` if it is a kitchen task, else a one-line HodorError listing them."""
     if name not in TASKS:
@@ -224,9 +230,7 @@ class KitchenEnv:
         self._episodes += 1
         self.episode_seed = int(seed)
         # A third stream for the layout leaves the first two, hence fixed-layout episodes, as they were.
-        init_rng, action_rng, layout_rng = (
-            np.random.default_rng(s) for s in np.random.SeedSequence(self.episode_seed).spawn(3)
-        )
+        init_rng, action_rng, layout_rng = episode_streams(self.episode_seed)
         self._action_rng = action_rng
         qpos = self._nominal_qpos.copy()
         noise = init_rng.uniform(-1.0, 1.0, ARM_DOF) * self.config.init_noise

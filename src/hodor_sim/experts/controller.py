@@ -145,10 +145,13 @@ class CartesianController:
                      -cfg.max_joint_step, cfg.max_joint_step)
         return self._to_action(dq, finger_widths)
 
+    def gravity_offset(self) -> np.ndarray:
+        """(7,) the servo offset (rad) whose force kp * offset cancels gravity at the current state."""
+        return self.env.data.qfrc_bias[:ARM_DOF] / self.kp
+
     def _to_action(self, dq: np.ndarray, finger_widths: tuple[float, float]) -> np.ndarray:
         data = self.env.data
-        gravity = data.qfrc_bias[:ARM_DOF] / self.kp
-        arm = (dq + gravity) / self.offset_per_action
+        arm = (dq + self.gravity_offset()) / self.offset_per_action
         q_fingers = data.qpos[ARM_DOF : ARM_DOF + 2]
         fingers = self.config.finger_gain * (np.asarray(finger_widths) - q_fingers)
         action = np.concatenate([arm, fingers])
