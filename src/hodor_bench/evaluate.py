@@ -61,7 +61,7 @@ class ExpertAgent:
 class PolicyAgent:
     """A SlotTreePolicy reading the slot trees the online encoder builds from each rendered frame, and the joint
     state; without an encoder (a policy that reads no camera) it reads the joint state alone. An oracle is also
-    handed the episode's furniture offset, the privileged state its recording stored. The environments stepped
+    handed the kitchen's privileged state (`KitchenEnv.privileged_state`), as its recording stored it. The environments stepped
     together share one encoder call and one policy call per step."""
 
     def __init__(self, policy, encoder, task_text: str):
@@ -80,7 +80,7 @@ class PolicyAgent:
             trees = {cam: SlotTree.stack([t[cam] for t in per_env]) for cam in per_env[0]}  # fields (B, ...)
         self._starting.difference_update(slots)
         state = np.stack([o["state"] for o in obs])  # (B, S)
-        privileged = np.stack([env.offset for env in envs]) if self.policy.config.privileged_dim else None  # (B, 2)
+        privileged = np.stack([env.privileged_state() for env in envs]) if self.policy.config.privileged_dim else None  # (B, 5)
         return self.policy.select_action(trees, state, privileged, envs=slots)  # (B, A)
 
 

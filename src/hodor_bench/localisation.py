@@ -2,8 +2,8 @@
 
 In the random layout a policy succeeds only if it finds the furniture's offset from the camera (the experts
 need it to about 1 cm). This diagnostic asks whether the slots carry it at all, before any policy is trained:
-for each representation and camera it regresses the episode's offset (the cache's `frames/privileged`) on the
-inputs the policy's tokens are made of, each level's features and boxes as the cache stores them, and reports
+for each representation and camera it regresses the episode's offset (the first two columns of the cache's
+`frames/privileged`) on the inputs the policy's tokens are made of, each level's features and boxes as the cache stores them, and reports
 the error on episodes the regression never saw. The probe is ridge regression on standardised inputs, its
 penalty chosen by cross-validation inside the training episodes: a linear read-out, so an error here is an
 upper bound of what the policy's own layers could decode, and an error near `mean_guess_cm` (the training
@@ -24,6 +24,7 @@ import zarr
 
 from hodor_schemas import HodorError, open_cache, spec_from_cache
 from hodor_schemas.slots import field_path
+from hodor_sim.furniture import LAYOUT_SIZE
 
 INPUTS = {
     "hodor": ("scene", "objects", "parts"),
@@ -137,7 +138,7 @@ def diagnose_localisation(cache: str, representations: tuple[str, ...] = tuple(I
         raise HodorError(f"object {missing[0]!r} is not in the cache: its entities are {', '.join(spec.entities)}")
     if len(spec.episodes) < 2 * FOLDS:
         raise HodorError(f"{cache} has {len(spec.episodes)} episodes; the held-out probe needs at least {2 * FOLDS}")
-    y = root["frames/privileged"][:].astype(np.float64)  # (T, 2) metres
+    y = root["frames/privileged"][:, :LAYOUT_SIZE].astype(np.float64)  # (T, 2) metres: the offset, before the reach
     episodes = root["frames/episode_index"][:]
     folds = _folds(episodes, FOLDS)
     guess = np.zeros_like(y)

@@ -5,8 +5,9 @@
 - `scene-only`: the scene feature alone (the global-feature baseline);
 - `no-task-conditioning`: scene, every simulator object and their parts instead of the task's;
 - `state-only`: no camera at all, the joint state alone: what the demonstrations teach without seeing;
-- `oracle`: no camera, the joint state and the episode's furniture offset (the privileged state the recording
-  stores): what a policy that localised the furniture perfectly would do;
+- `oracle`: no camera, the joint state and the kitchen's privileged state (the episode's furniture offset and the
+  task's target relative to the hand, as the recording stores them): what a policy that localised the furniture
+  and the hand perfectly would do;
 - `<visual>-no-state`: each visual representation without the state token: what is learnt from seeing alone.
 
 `state-only` and `oracle` bracket the representations: a representation no better than `state-only` has the

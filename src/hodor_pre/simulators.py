@@ -25,9 +25,10 @@ ENTRY_POINT_GROUP = "hodor.simulators"
 STATE_KEY = "sim.state"
 """The dataset column holding each frame's physics state, and the key under which a frame's state reaches the
 encoder (`FrameInput.extras`) online."""
-PRIVILEGED_KEY = "sim.layout_offset"
-"""The dataset column of what the simulator knows and a camera must find out (the kitchen's furniture offset),
-copied into the cache as `frames/privileged`: the input of the oracle policy. Not an `observation.*` feature,
+PRIVILEGED_KEY = "sim.privileged"
+"""The dataset column of what the simulator knows and a camera must find out (the kitchen's furniture offset,
+then the task's target relative to the hand), copied into the cache as `frames/privileged`: the input of the
+oracle policy. Not an `observation.*` feature,
 so that no LeRobot policy trained on the dataset reads it unasked."""
 
 

@@ -8,6 +8,8 @@
     camera that sees all five task objects,
   * the full physics state (`sim_state`), which `hodor_sim.rendering.restore_state` puts a model back
     into to re-render it (for example segmentation masks),
+  * the privileged state (`privileged_state`): what the simulator knows and a camera must find out, the
+    oracle policy's input,
   * a scene (`KitchenConfig.scene`): `ind`, the default kitchen, or one of the out-of-distribution
     variants of `hodor_sim.scenes` that change only what the task does not need,
   * a layout (`KitchenConfig.layout`): `fixed`, the kitchen where the model puts it, or `random`, the
@@ -32,7 +34,7 @@ from gymnasium_robotics.envs.franka_kitchen.kitchen_env import BONUS_THRESH, OBS
 
 from hodor_schemas import HodorError
 
-from .furniture import DEFAULT_RANGE, apply_offset, check_layout, move_loose_bodies, sample_offset, with_offset
+from .furniture import DEFAULT_RANGE, LAYOUT_SIZE, apply_offset, check_layout, move_loose_bodies, sample_offset, with_offset
 from .rendering import CameraConfig, get_state, make_renderer, restore_state
 from .scenes import apply_scene, check_scene
 
@@ -42,6 +44,15 @@ ENV_ID = "FrankaKitchen-v1"
 """The gymnasium-robotics env, and the `env` name kitchen recordings give (their simulator's entry-point name)."""
 
 TASKS = ("microwave", "slide cabinet", "hinge cabinet", "light switch", "bottom burner")
+
+TARGET_SITES = {"microwave": "microhandle_site", "slide cabinet": "slide_site", "hinge cabinet": "hinge_site2",
+                "light switch": "light_site", "bottom burner": "knob2_site"}
+"""The site on each task's object that the hand has to reach: its handle, knob or switch."""
+EE_SITE = "end_effector"
+"""The hand's site, between the fingers (the point the experts' Cartesian controller moves)."""
+REACH_SIZE = 3
+PRIVILEGED_SIZE = LAYOUT_SIZE + REACH_SIZE
+"""Width of `KitchenEnv.privileged_state`: the furniture offset, then the task's target site relative to the hand."""
 
 ARM_DOF = 7
 STATE_DIM = 9  # 7 arm joint positions + 2 finger positions
@@ -273,6 +284,18 @@ class KitchenEnv:
         random layout by the episode's furniture offset (`hodor_sim.furniture`); see `restore_state`."""
         physics = get_state(self.model, self.data)
         return with_offset(physics, self.offset) if self.config.layout == "random" else physics
+
+    def privileged_state(self) -> np.ndarray:
+        """(PRIVILEGED_SIZE,) float32: the episode's furniture offset (m, x and y; zero in the fixed layout), then
+        the task's target site (`TARGET_SITES`) relative to the hand's site (m, world x, y and z) at this step.
+
+        The oracle's input. The offset alone holds the same knowledge, but leaves the policy to find the hand
+        through the arm's kinematics; relative to the hand, it reads how far a reach still has to go in the
+        frame the reach is made in. On the bottom burner that lifted the oracle from 0.81 to 0.90 over four
+        training seeds (docs/results.md, the regime), where its failures had stopped 3-4 cm short of the knob.
+        """
+        reach = self.data.site(TARGET_SITES[self.task]).xpos - self.data.site(EE_SITE).xpos
+        return np.concatenate([self.offset, reach]).astype(np.float32)
 
     def render(self) -> np.ndarray:
         """(H, W, 3) uint8 image of the current state from the configured camera."""

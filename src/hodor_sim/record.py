@@ -9,8 +9,9 @@ Besides what any LeRobot dataset has (video frames, 9-d state, actions, rewards,
 frame stores the full MuJoCo physics state as float64 (`sim.state`, not a camera), from which the offline
 preset re-renders exact frames and segmentation masks; in the random layout the episode's furniture offset
 follows it in the same vector (`hodor_sim.furniture`), so a re-rendered state shows the kitchen where it stood.
-The offset is also its own column (`sim.layout_offset`, zero in the fixed layout): the privileged state that
-the oracle policy is handed (`hodor train --privileged`) and a camera must find out.
+The privileged state that the oracle policy is handed (`hodor train --privileged`) and a camera must find out
+is its own column, `sim.privileged` (`KitchenEnv.privileged_state`): the offset (zero in the fixed layout),
+then the task's target site relative to the hand at that frame.
 Seeds, noise levels, the layout, the camera and versions are written to `meta/hodor_sim.json`; an evaluation
 env built from it (`KitchenConfig.for_recording`) has the recording's layout.
 """
@@ -30,8 +31,7 @@ from hodor_schemas import HodorError
 
 from . import SIM_META
 from .experts import make_expert
-from .kitchen import ACTION_DIM, ENV_ID, STATE_DIM, KitchenConfig, KitchenEnv
-from .furniture import LAYOUT_SIZE
+from .kitchen import ACTION_DIM, ENV_ID, PRIVILEGED_SIZE, STATE_DIM, KitchenConfig, KitchenEnv
 from .objects import TASK_TEXT
 
 CAMERA_KEY = "observation.images.scene"
@@ -86,7 +86,7 @@ def _features(image_size: int, state_size: int) -> dict:
         "next.success": {"dtype": "bool", "shape": (1,), "names": None},
         "sim.applied_action": {"dtype": "float32", "shape": (ACTION_DIM,), "names": None},
         STATE_KEY: {"dtype": "float64", "shape": (state_size,), "names": None},
-        PRIVILEGED_KEY: {"dtype": "float32", "shape": (LAYOUT_SIZE,), "names": ["dx", "dy"]},
+        PRIVILEGED_KEY: {"dtype": "float32", "shape": (PRIVILEGED_SIZE,), "names": ["dx", "dy", "reach_x", "reach_y", "reach_z"]},
     }
 
 
@@ -161,7 +161,7 @@ def _rollout(env: KitchenEnv, expert, seed: int) -> list[dict] | None:
         frames.append({
             CAMERA_KEY: obs["image"], "observation.state": obs["state"], "action": action,
             "next.reward": np.array([reward], np.float32), "next.success": np.array([success]),
-            "sim.applied_action": info["applied_action"], STATE_KEY: state, PRIVILEGED_KEY: env.offset.astype(np.float32),
+            "sim.applied_action": info["applied_action"], STATE_KEY: state, PRIVILEGED_KEY: env.privileged_state(),
         })
         if success:
             return frames

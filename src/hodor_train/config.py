@@ -73,7 +73,7 @@ class PolicyConfig:
     """Width of the proprioceptive state token; 0 means no state token."""
     privileged_dim: int = 0
     """Width of the privileged-state token: what a simulator knows and a camera must find out (the kitchen's
-    furniture offset, `frames/privileged` of the cache). A policy handed it is the oracle that brackets the
+    furniture offset and its target relative to the hand, `frames/privileged` of the cache). A policy handed it is the oracle that brackets the
     representations from above; 0 means no such token."""
     width: int = setting(256, help="Model width: every token is projected to it.")
     layers: int = setting(1, help="Self-attention layers (the paper uses one).")
@@ -176,8 +176,8 @@ class InputsConfig:
     use_state: bool = setting(True, flag="--state/--no-state", help="""Feed the proprioceptive state as a token, when the
         cache has one.""")
     use_privileged: bool = setting(False, flag="--privileged/--no-privileged", lerobot=None, help="""Also feed the
-        cache's privileged state (a simulator recording's furniture offset) as a token: the oracle, the bracket above
-        every representation; `hodor eval` hands it the episode's offset.""")
+        cache's privileged state (a kitchen recording's furniture offset and the target relative to the hand) as a
+        token: the oracle, the bracket above every representation; `hodor eval` hands it the kitchen's.""")
     # Not on LeRobot's surface: LeRobot's observations carry no privileged state.
 
 
@@ -213,7 +213,7 @@ def policy_config_for_cache(spec: CacheSpec, inputs: InputsConfig = InputsConfig
         raise HodorError("levels none leave the policy only the state, but the cache has none (its dataset has no observation.state)")
     if use_privileged and not spec.privileged_dim:
         raise HodorError("the cache holds no privileged state: record the dataset again with `hodor sim record` (it stores "
-                         "the furniture offset as sim.layout_offset) and precompute it again, or train without `use_privileged`")
+                         "the privileged state as sim.privileged) and precompute it again, or train without `use_privileged`")
     if not read and not use_state and not use_privileged:
         raise HodorError("`levels` none without `use_state` leave the policy nothing to read")
     return PolicyConfig(

@@ -213,6 +213,28 @@ def test_a_state_only_checkpoint_runs_without_frames_or_encoder(tmp_path, monkey
     assert len(list((tmp_path / "v").glob("*.mp4"))) == 1
 
 
+
+def test_an_oracle_of_another_privileged_state_is_refused_by_name(tmp_path):
+    """An oracle trained on a recording whose privileged column is not the kitchen's (the offset alone, as
+    recordings made before the reach was stored) would be handed a state of another width: refused at load."""
+    from hodor_bench import agents
+    from hodor_schemas import EncoderRecord, HodorError
+    from hodor_sim.kitchen import ACTION_DIM, PRIVILEGED_SIZE, STATE_DIM, KitchenConfig
+    from hodor_train.config import PolicyConfig
+    from hodor_train.policy import SlotTreePolicy
+
+    record = EncoderRecord(config={}, models={}, entities=(), cameras=(), max_parts=0, mask_size=(8, 8), feature_dims={},
+                           simulator=KitchenConfig(task=TASK, image_size=64).as_dict())
+    for width, refused in ((2, True), (PRIVILEGED_SIZE, False)):
+        policy = SlotTreePolicy(PolicyConfig(cameras=(), num_objects=0, action_dim=ACTION_DIM, state_dim=STATE_DIM,
+                                             privileged_dim=width, width=32, heads=2))
+        policy.save_pretrained(tmp_path / f"ckpt{width}", {"encoder": record.to_dict()})
+        if refused:
+            with pytest.raises(HodorError, match=f"oracle of a 2-d privileged state, the kitchen's is {PRIVILEGED_SIZE}-d"):
+                agents.load_policy(tmp_path / f"ckpt{width}")
+        else:
+            assert agents.load_policy(tmp_path / f"ckpt{width}").policy.config.privileged_dim == PRIVILEGED_SIZE
+
 @pytest.mark.slow
 def test_online_encoder_computes_only_the_slots_the_policy_reads(tmp_path, cli):
     """A policy of the task's object, from a cache of every object: its encoder computes that object's slots

@@ -8,7 +8,7 @@ import pytest
 
 from hodor_schemas import HodorError
 
-from hodor_sim.kitchen import KitchenConfig, KitchenEnv
+from hodor_sim.kitchen import PRIVILEGED_SIZE, KitchenConfig, KitchenEnv
 from hodor_sim.furniture import FIXED_FURNITURE_POS, FURNITURE, LAYOUT_SIZE
 from hodor_sim.rendering import STATE_SPEC, restore_state
 
@@ -51,6 +51,22 @@ def test_random_offsets_follow_the_seed_within_the_range():
         np.testing.assert_array_equal(env.data.qpos[:9], fixed.data.qpos[:9])
     assert np.array_equal(offsets[0], offsets[2]) and not np.array_equal(offsets[0], offsets[1])
     assert np.abs(offsets).max() <= 0.05
+
+
+def test_the_privileged_state_is_the_offset_then_the_target_relative_to_the_hand():
+    with KitchenEnv(task=TASK, render=False, layout="random") as env:
+        env.reset(3)
+        first = env.privileged_state()
+        assert first.shape == (PRIVILEGED_SIZE,) and first.dtype == np.float32
+        np.testing.assert_array_equal(first[:LAYOUT_SIZE], env.offset.astype(np.float32))
+        np.testing.assert_allclose(first[LAYOUT_SIZE:], env.data.site("light_site").xpos - env.data.site("end_effector").xpos, atol=1e-6)
+        # The switch is out of the hand's reach at the start (tens of cm); as the arm moves, the offset stays and the reach changes.
+        assert 0.1 < np.linalg.norm(first[LAYOUT_SIZE:]) < 1.5
+        for _ in range(5):
+            env.step(np.full(9, 0.5))
+        moved = env.privileged_state()
+        np.testing.assert_array_equal(moved[:LAYOUT_SIZE], first[:LAYOUT_SIZE])
+        assert np.linalg.norm(moved[LAYOUT_SIZE:] - first[LAYOUT_SIZE:]) > 0.01
 
 
 def test_a_physics_state_alone_restores_the_fixed_layout():
@@ -111,7 +127,7 @@ def test_replayed_random_layout_states_give_the_env_frames_and_moving_masks(rand
     assert json.loads((random_recording / "meta/hodor_sim.json").read_text())["state_spec"] == "mjSTATE_PHYSICS+layout_offset"
 
 
-def test_the_oracle_is_trained_on_the_recorded_offset_and_handed_the_episodes_own(random_recording, cli, tmp_path, monkeypatch):
+def test_the_oracle_is_trained_on_the_recorded_privileged_state_and_handed_the_kitchens_own(random_recording, cli, tmp_path, monkeypatch):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     from hodor_schemas import open_cache
@@ -119,34 +135,40 @@ def test_the_oracle_is_trained_on_the_recorded_offset_and_handed_the_episodes_ow
     from hodor_bench.evaluate import evaluate
     from hodor_train.policy import SlotTreePolicy
 
-    table = LeRobotDataset("r", root=random_recording).hf_dataset.select_columns(["sim.state", "sim.layout_offset", "episode_index"])
+    table = LeRobotDataset("r", root=random_recording).hf_dataset.select_columns(["sim.state", "sim.privileged", "episode_index"])
     table = table.with_format("numpy", dtype=np.float64)[:]
-    offsets, episodes = table["sim.layout_offset"], table["episode_index"]
-    # The privileged column is the offset the stored state ends with, one per episode, different between episodes.
+    privileged, episodes = table["sim.privileged"], table["episode_index"]
+    offsets, reach = privileged[:, :LAYOUT_SIZE], privileged[:, LAYOUT_SIZE:]
+    # The privileged column starts with the offset the stored state ends with, one per episode, different between
+    # episodes; the reach to the switch changes along an episode as the hand nears it.
     np.testing.assert_allclose(offsets, table["sim.state"][:, -LAYOUT_SIZE:], atol=1e-7)
     assert len({tuple(offsets[episodes == e][0]) for e in (0, 1)}) == 2
     assert all((offsets[episodes == e] == offsets[episodes == e][0]).all() for e in (0, 1))
+    assert all(np.linalg.norm(reach[episodes == e][-1]) < np.linalg.norm(reach[episodes == e][0]) - 0.05 for e in (0, 1))
 
     cache, run = tmp_path / "c.zarr", tmp_path / "run"
     code, _, err = cli("precompute", "--dataset", random_recording, "--out", cache, "--preset", "offline", "--input-size", "64", "--mask-size", "16")
     assert code == 0, err
-    np.testing.assert_allclose(open_cache(cache)["frames/privileged"][:], offsets, atol=1e-7)
+    np.testing.assert_allclose(open_cache(cache)["frames/privileged"][:], privileged, atol=1e-7)
     code, _, err = cli("train", "--cache", cache, "--out", run, "--levels", "none", "--privileged", "--steps", "2", "--val-fraction", "0",
                        "--horizon", "3", "--temporal-ensemble", "--device", "cpu", "--no-progress")
     assert code == 0, err
     loaded = load_policy(run)
-    assert loaded.policy.config.privileged_dim == 2 and loaded.encoder is None
+    assert loaded.policy.config.privileged_dim == PRIVILEGED_SIZE and loaded.encoder is None
     seen = []
     act = SlotTreePolicy.select_action
     monkeypatch.setattr(SlotTreePolicy, "select_action", lambda self, trees, state, privileged=None, envs=None: seen.append(privileged[0]) or act(self, trees, state, privileged, envs))
     env_cfg = loaded.env_config(TASK)
     evaluate(lambda _env: loaded.agent(), env_cfg, episodes=2, seed=11, max_steps=2)
-    expected = []
+    starts = []
     with KitchenEnv(env_cfg) as env:
         for seed in (11, 12):
             env.reset(seed)
-            expected.append(env.offset.copy())
-    np.testing.assert_array_equal(np.stack(seen), np.repeat(np.stack(expected), 2, 0))
+            starts.append(env.privileged_state())
+    # Each step's own: the episode's first from its start, then the same offset with the reach from where the hand went.
+    np.testing.assert_array_equal(np.stack(seen[::2]), np.stack(starts))
+    np.testing.assert_array_equal(np.stack(seen[1::2])[:, :LAYOUT_SIZE], np.stack(starts)[:, :LAYOUT_SIZE])
+    assert not np.array_equal(np.stack(seen[1::2]), np.stack(starts))
 
 
 

@@ -7,9 +7,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from hodor_sim.kitchen import ACTION_HIGH, ACTION_LOW, ARM_DOF, KitchenEnv
-
-EE_SITE = "end_effector"
+from hodor_sim.kitchen import ACTION_HIGH, ACTION_LOW, ARM_DOF, EE_SITE, KitchenEnv
 
 
 def gripper_rotation(yaw: float, pitch: float = 0.0, roll: float = 0.0) -> np.ndarray:
