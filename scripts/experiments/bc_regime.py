@@ -1,7 +1,8 @@
 """Where does behaviour cloning reach the kitchen's experts? The oracle and blind policies, without rendering.
 
 The bench's two brackets need no camera: the state-only policy reads the joint state, the oracle the joint
-state plus the episode's furniture offset (what vision has to find). Both are `SlotTreePolicy` (the bench's own
+state plus the episode's furniture offset (what vision has to find), alone or, as the bench's now, with the
+task's target relative to the hand (`Cell.privileged_input`). Both are `SlotTreePolicy` (the bench's own
 model, `--levels none`, with `--privileged` for the oracle), trained with `hodor train`'s optimiser, schedule
 and moving average, and evaluated closed loop with `hodor eval`'s agent and step caps, from the bench's
 evaluation seeds. Only the data path differs: demonstrations are collected in-process without rendering
@@ -52,6 +53,11 @@ class Cell:
     steps: int = 10_000
     privileged: bool = True
     """The oracle (joint state + furniture offset); False: the blind state-only policy."""
+    privileged_input: str = "offset"
+    """What the oracle is handed: `offset`, the furniture offset alone (2); `target`, the kitchen's
+    `privileged_state` (5, the bench's), the offset with the task's target site relative to the hand at every step:
+    the same knowledge, but in the frame the reach is made in, so that the policy need not learn the arm's forward
+    kinematics to know how far the hand is from the knob."""
     horizon: int = 8
     temporal_ensemble_coeff: float | None = 0.01
     n_action_steps: int = 0
@@ -111,7 +117,14 @@ class Cell:
         space = f"-{self.actions}" if self.actions != "joint" else ""
         ready = "-ready" if self.scripted_ready else ""
         strata = f"-strata{self.demos}" if self.layouts == "stratified" else ""
-        return f"{self.task.replace(' ', '-')}-r{self.demo_range or self.layout_range}-n{self.action_noise}{correlated}-i{self.integral_gain}{space}{ready}{strata}"
+        target = "-target" if self.privileged_input == "target" else ""
+        return (f"{self.task.replace(' ', '-')}-r{self.demo_range or self.layout_range}-n{self.action_noise}{correlated}"
+                f"-i{self.integral_gain}{space}{ready}{strata}{target}")
+
+
+def privileged_input(cell: Cell, env: KitchenEnv) -> np.ndarray:
+    """The oracle's privileged state at the env's current step (Cell.privileged_input): (2,) or (5,)."""
+    return env.offset.astype(np.float32) if cell.privileged_input == "offset" else env.privileged_state()
 
 
 def _record(cell: Cell) -> dict:
@@ -120,13 +133,13 @@ def _record(cell: Cell) -> dict:
     layouts) are not written at their defaults,
     so that the cells run before them keep their keys."""
     unset = {"max_steps": None, "noise_correlation": 0.0, "motion": False, "actions": "joint", "scripted_ready": False,
-             "demo_range": None, "layouts": "uniform"}
+             "demo_range": None, "layouts": "uniform", "privileged_input": "offset"}
     return {k: v for k, v in asdict(cell).items() if not (k in unset and v == unset[k])}
 
 
 def collect(cell: Cell, folder: Path, count: int) -> list[dict[str, np.ndarray]]:
     """`count` successful expert episodes of the cell's recording settings (seeds 0, 1, ...; failures skipped),
-    as {state (T, 9), privileged (2,), action (T, 9), or (T, 8) end-effector targets}; kept in folder and extended
+    as {state (T, 9), privileged (T, 2 or 5; Cell.privileged_input), action (T, 9), or (T, 8) end-effector targets}; kept in folder and extended
     when more are asked for. The seeds tried are kept too (`next_seed`), so the expert's rate shows."""
     path = folder / f"{cell.demo_key}.npz"
     episodes = []
@@ -150,7 +163,7 @@ def collect(cell: Cell, folder: Path, count: int) -> list[dict[str, np.ndarray]]
         # Stratified: the stratum's next seed after any that failed; next_seed then counts the attempts.
         k = len(episodes)
         seed = next_seed if pools is None else pools[k][failures.get(k, 0)]
-        obs, states, actions = env.reset(seed=seed), [], []
+        obs, states, actions, privileged = env.reset(seed=seed), [], [], []
         noise_rng, noise = np.random.default_rng(seed), np.zeros(ACTION_DIM)
         next_seed += 1
         expert.reset()
@@ -168,6 +181,7 @@ def collect(cell: Cell, folder: Path, count: int) -> list[dict[str, np.ndarray]]
                     label = executor.label(expert.next_command())
                     action = executor.action(label)
                 states.append(obs["state"])
+                privileged.append(privileged_input(cell, env))
                 actions.append(label)
             if correlated:  # executed with the drifting noise, labelled with the clean action
                 noise = rho * noise + np.sqrt(1 - rho**2) * cell.action_noise * noise_rng.standard_normal(noise.shape)
@@ -175,7 +189,7 @@ def collect(cell: Cell, folder: Path, count: int) -> list[dict[str, np.ndarray]]
             if success or info["truncated"]:
                 break
         if success:
-            episodes.append({"state": np.stack(states), "privileged": env.offset.astype(np.float32), "action": np.stack(actions)})
+            episodes.append({"state": np.stack(states), "privileged": np.stack(privileged), "action": np.stack(actions)})
         else:
             failures[k] = failures.get(k, 0) + 1
     env.close()
@@ -254,8 +268,9 @@ def with_motion(states: np.ndarray) -> np.ndarray:
 
 
 class ProbeAgent(PolicyAgent):
-    """`hodor eval`'s agent for a cell's policy: the state with its change (Cell.motion), the scripted move to
-    `ready` (Cell.scripted_ready), and the end-effector action executed (Cell.actions `ee`), one kitchen at a time."""
+    """`hodor eval`'s agent for a cell's policy: the state with its change (Cell.motion), the oracle's privileged
+    input (Cell.privileged_input), the scripted move to `ready` (Cell.scripted_ready), and the end-effector action
+    executed (Cell.actions `ee`), one kitchen at a time."""
 
     def __init__(self, policy, cell: Cell):
         super().__init__(policy, None, "")
@@ -280,7 +295,8 @@ class ProbeAgent(PolicyAgent):
         if self.cell.motion:
             o = {**o, "state": np.concatenate([o["state"], o["state"] - self._previous.get(slot, o["state"])])}
             self._previous[slot] = obs[0]["state"]
-        action = np.asarray(super().act(slots, [o], envs))  # (1, 9), or (1, 8) in the ee action space
+        privileged = privileged_input(self.cell, envs[0])[None] if self.cell.privileged else None  # (1, 2 or 5)
+        action = self.policy.select_action(None, o["state"][None], privileged, envs=slots)  # (1, 9), or (1, 8) in the ee action space
         if self.cell.actions == "compensated":
             return np.clip(action + gravity_action(self._controllers[slot]), ACTION_LOW, ACTION_HIGH)
         return self._executors[slot].action(action[0])[None] if self.cell.actions == "ee" else action
@@ -291,12 +307,13 @@ def train_policy(cell: Cell, episodes: list[dict[str, np.ndarray]]) -> SlotTreeP
     the moving average, which is what a checkpoint holds."""
     seed_everything(cell.seed)
     state = np.concatenate([with_motion(ep["state"]) if cell.motion else ep["state"] for ep in episodes])  # (T, 9 or 18)
-    privileged = np.concatenate([np.repeat(ep["privileged"][None], len(ep["state"]), 0) for ep in episodes])  # (T, 2)
+    # (T, 2 or 5); demonstrations kept before the `target` input hold one offset per episode.
+    privileged = np.concatenate([np.broadcast_to(ep["privileged"], (len(ep["state"]), ep["privileged"].shape[-1])) for ep in episodes])
     action = np.concatenate([ep["action"] for ep in episodes])  # (T, 9), or (T, 8) end-effector actions
     lengths = np.array([len(ep["state"]) for ep in episodes])
     rows, pad = action_targets(np.concatenate([[0], np.cumsum(lengths)[:-1]]), lengths, cell.horizon)  # (T, H)
     config = PolicyConfig(cameras=(), num_objects=0, action_dim=action.shape[1], state_dim=state.shape[1],
-                          privileged_dim=2 if cell.privileged else 0, width=cell.width, dropout=cell.dropout,
+                          privileged_dim=privileged.shape[1] if cell.privileged else 0, width=cell.width, dropout=cell.dropout,
                           horizon=cell.horizon, n_action_steps=cell.n_action_steps,
                           temporal_ensemble=cell.temporal_ensemble_coeff is not None,
                           temporal_ensemble_coeff=cell.temporal_ensemble_coeff or 0.0)
@@ -429,6 +446,12 @@ PLANS: dict[str, list[Cell]] = {
                                             actions="compensated") for s in (0, 1, 2, 3)],
     # One demonstration in each cell of a 10 x 10 grid over the range, instead of 100 independent draws.
     "burner-stratified": [replace(TUNED, task="bottom burner", seed=s, integral_gain=0.0, layouts="stratified") for s in (2, 3, 0, 1)],
+    # The burner's failed rollouts stop 3-4 cm short of the knob or close 2-5 cm off its height, which the offset
+    # alone leaves the policy to infer through the arm's kinematics: the knob relative to the hand as well.
+    "burner-target": [replace(TUNED, task="bottom burner", seed=s, integral_gain=0.0, privileged_input="target") for s in (2, 3, 0, 1)],
+    # The same input on the other two tasks, at their training steps and experts.
+    "target": [replace(TUNED, task=t, seed=s, privileged_input="target", **knobs) for t, knobs in (
+        ("microwave", {}), ("hinge cabinet", {"steps": 20_000})) for s in (0, 1)],
     # Does 100 need 10 000 steps? Half the training would halve the bench.
     "fewer-steps": [replace(TUNED, task=t, seed=s, steps=5000, integral_gain=g)
                     for t, g in (("microwave", TUNED.integral_gain), ("bottom burner", 0.0)) for s in (0, 1)],
@@ -446,7 +469,8 @@ def table(out: Path) -> str:
     lines = ["| task | demos | inputs | H | ensemble | lr | dropout | other | success per seed | minutes per cell |",
              "|---|---|---|---|---|---|---|---|---|---|"]
     defaults = asdict(BASE)
-    shown = {"task", "demos", "privileged", "horizon", "temporal_ensemble_coeff", "lr", "dropout", "seed"}
+    shown = {"task", "demos", "privileged", "privileged_input", "horizon", "temporal_ensemble_coeff", "lr", "dropout", "seed"}
+    inputs = {"offset": "state + offset", "target": "state + offset + reach"}
     order = lambda runs: (TASKS.index(runs[0]["cell"]["task"]), not runs[0]["cell"]["privileged"], -runs[0]["cell"]["demos"],  # noqa: E731
                           -runs[0]["cell"]["horizon"], runs[0]["cell"]["dropout"], -runs[0]["cell"]["lr"])
     for runs in sorted(grouped.values(), key=order):
@@ -454,7 +478,7 @@ def table(out: Path) -> str:
         other = ", ".join(f"{k} {v}" for k, v in c.items() if k not in shown and v != defaults[k]) or "-"
         rates = " / ".join(f"{r['success_rate']:.2f}" for r in sorted(runs, key=lambda r: r["cell"]["seed"]))
         minutes = sum(sum(r["seconds"].values()) for r in runs) / 60 / len(runs)
-        lines.append(f"| {c['task']} | {c['demos']} | {'state + offset' if c['privileged'] else 'state'} | {c['horizon']} | "
+        lines.append(f"| {c['task']} | {c['demos']} | {inputs[c.get('privileged_input', 'offset')] if c['privileged'] else 'state'} | {c['horizon']} | "
                      f"{'yes' if c['temporal_ensemble_coeff'] is not None else 'no'} | {c['lr']:g} | {c['dropout']:g} | {other} | "
                      f"{rates} | {minutes:.0f} |")
     return "\n".join(lines)
