@@ -452,6 +452,11 @@ PLANS: dict[str, list[Cell]] = {
     # The same input on the other two tasks, at their training steps and experts.
     "target": [replace(TUNED, task=t, seed=s, privileged_input="target", **knobs) for t, knobs in (
         ("microwave", {}), ("hinge cabinet", {"steps": 20_000})) for s in (0, 1)],
+    # With it, does less keep the oracle at 0.9: 50 demonstrations, or half the steps? (The bench's standard profile
+    # measures 25.)
+    "target-smaller": [replace(TUNED, task=t, seed=s, privileged_input="target", **knobs, **smaller)
+                       for smaller in ({"demos": 50}, {"steps": 5000})
+                       for t, knobs in (("microwave", {}), ("bottom burner", {"integral_gain": 0.0})) for s in (0, 1)],
     # Does 100 need 10 000 steps? Half the training would halve the bench.
     "fewer-steps": [replace(TUNED, task=t, seed=s, steps=5000, integral_gain=g)
                     for t, g in (("microwave", TUNED.integral_gain), ("bottom burner", 0.0)) for s in (0, 1)],
