@@ -61,8 +61,8 @@ class ExpertAgent:
 class PolicyAgent:
     """A SlotTreePolicy reading the slot trees the online encoder builds from each rendered frame, and the joint
     state; without an encoder (a policy that reads no camera) it reads the joint state alone. An oracle is also
-    handed the kitchen's privileged state (`KitchenEnv.privileged_state`), as its recording stored it. The environments stepped
-    together share one encoder call and one policy call per step."""
+    handed the kitchen's privileged state (`KitchenEnv.privileged_state`), as its recording stored it. The
+    environments stepped together share one encoder call and one policy call per step."""
 
     def __init__(self, policy, encoder, task_text: str):
         self.policy, self.encoder, self.task_text = policy, encoder, task_text

@@ -3,8 +3,8 @@
 In the random layout a policy succeeds only if it finds the furniture's offset from the camera (the experts
 need it to about 1 cm). This diagnostic asks whether the slots carry it at all, before any policy is trained:
 for each representation and camera it regresses the episode's offset (the first two columns of the cache's
-`frames/privileged`) on the inputs the policy's tokens are made of, each level's features and boxes as the cache stores them, and reports
-the error on episodes the regression never saw. The probe is ridge regression on standardised inputs, its
+`frames/privileged`) on the inputs the policy's tokens are made of, each level's features and boxes as the
+cache stores them, and reports the error on episodes the regression never saw. The probe is ridge regression on standardised inputs, its
 penalty chosen by cross-validation inside the training episodes: a linear read-out, so an error here is an
 upper bound of what the policy's own layers could decode, and an error near `mean_guess_cm` (the training
 episodes' mean offset for every frame) means the tokens carry no position.

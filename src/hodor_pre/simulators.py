@@ -28,8 +28,7 @@ encoder (`FrameInput.extras`) online."""
 PRIVILEGED_KEY = "sim.privileged"
 """The dataset column of what the simulator knows and a camera must find out (the kitchen's furniture offset,
 then the task's target relative to the hand), copied into the cache as `frames/privileged`: the input of the
-oracle policy. Not an `observation.*` feature,
-so that no LeRobot policy trained on the dataset reads it unasked."""
+oracle policy. Not an `observation.*` feature, so that no LeRobot policy trained on the dataset reads it unasked."""
 
 
 class FrameRenderer(Protocol):

@@ -73,8 +73,8 @@ class PolicyConfig:
     """Width of the proprioceptive state token; 0 means no state token."""
     privileged_dim: int = 0
     """Width of the privileged-state token: what a simulator knows and a camera must find out (the kitchen's
-    furniture offset and its target relative to the hand, `frames/privileged` of the cache). A policy handed it is the oracle that brackets the
-    representations from above; 0 means no such token."""
+    furniture offset and its target relative to the hand, `frames/privileged` of the cache). A policy handed it
+    is the oracle that brackets the representations from above; 0 means no such token."""
     width: int = setting(256, help="Model width: every token is projected to it.")
     layers: int = setting(1, help="Self-attention layers (the paper uses one).")
     heads: int = setting(8, help="Attention heads.")
