@@ -45,7 +45,8 @@ BASELINES = ("scene-only", "no-parts", "no-task-conditioning", "state-only", "or
 """What `hodor` is compared with, in this order, where the bench has it."""
 
 LOW, HIGH = "state-only", "oracle"
-"""The brackets of a gap closure, (rep - LOW) / (HIGH - LOW): blind, and handed the furniture's offset."""
+"""The brackets of a gap closure, (rep - LOW) / (HIGH - LOW): blind, and handed the privileged state (the
+furniture's offset and the target relative to the hand)."""
 
 POOLED = "all"
 """The `task` of the comparisons pooled over tasks."""
@@ -233,7 +234,8 @@ def markdown(results: dict, profile, timings: dict, command: str) -> str:
     if results["gap_closures"]:
         lines += ["## Gap closure", "",
                   f"(rep - {LOW}) / ({HIGH} - {LOW}) on the same starts: 0 sees nothing the blind policy does not, 1 does "
-                  "as well as the policy handed the furniture's offset. The mean over demonstration counts (and, for task "
+                  "as well as the policy handed the privileged state (the furniture's offset and the target relative to "
+                  "the hand). The mean over demonstration counts (and, for task "
                   f"`{POOLED}`, over tasks) of each bracket enters the ratio; 95 % bootstrap interval, unbounded (n/a) "
                   "where resamples put the oracle at or below the blind policy.", ""]
         lines += _table(["task", "scene", "representation", "gap closure [95 %]", "undefined resamples"],
