@@ -295,11 +295,13 @@ class ProbeAgent(PolicyAgent):
         if self.cell.motion:
             o = {**o, "state": np.concatenate([o["state"], o["state"] - self._previous.get(slot, o["state"])])}
             self._previous[slot] = obs[0]["state"]
-        privileged = privileged_input(self.cell, envs[0])[None] if self.cell.privileged else None  # (1, 2 or 5)
-        action = self.policy.select_action(None, o["state"][None], privileged, envs=slots)  # (1, 9), or (1, 8) in the ee action space
+        action = np.asarray(super().act(slots, [o], envs))  # (1, 9), or (1, 8) in the ee action space
         if self.cell.actions == "compensated":
             return np.clip(action + gravity_action(self._controllers[slot]), ACTION_LOW, ACTION_HIGH)
         return self._executors[slot].action(action[0])[None] if self.cell.actions == "ee" else action
+
+    def privileged(self, envs) -> np.ndarray:
+        return np.stack([privileged_input(self.cell, env) for env in envs])  # (1, 2 or 5)
 
 
 def train_policy(cell: Cell, episodes: list[dict[str, np.ndarray]]) -> SlotTreePolicy:

@@ -80,8 +80,12 @@ class PolicyAgent:
             trees = {cam: SlotTree.stack([t[cam] for t in per_env]) for cam in per_env[0]}  # fields (B, ...)
         self._starting.difference_update(slots)
         state = np.stack([o["state"] for o in obs])  # (B, S)
-        privileged = np.stack([env.privileged_state() for env in envs]) if self.policy.config.privileged_dim else None  # (B, 5)
+        privileged = self.privileged(envs) if self.policy.config.privileged_dim else None  # (B, E)
         return self.policy.select_action(trees, state, privileged, envs=slots)  # (B, A)
+
+    def privileged(self, envs) -> np.ndarray:
+        """(B, PRIVILEGED_SIZE) what an oracle is handed at this step: each kitchen's `privileged_state`."""
+        return np.stack([env.privileged_state() for env in envs])
 
 
 @dataclass
