@@ -102,6 +102,9 @@ class Cell:
     rollouts: int = 20
     max_steps: int | None = None
     """The rollouts' step cap; None: `hodor eval`'s (twice the expert's mean episode length on the task)."""
+    held_out: int = 0
+    """Rollouts also run from the held-out starts (`HELD_OUT_SEED` on), on which no setting was chosen: every earlier
+    knob was read on the bench's own starts, so their rates there are biased upwards by the choosing; 0: none."""
 
     def __post_init__(self) -> None:
         if self.motion and self.scripted_ready:
@@ -133,7 +136,7 @@ def _record(cell: Cell) -> dict:
     layouts) are not written at their defaults,
     so that the cells run before them keep their keys."""
     unset = {"max_steps": None, "noise_correlation": 0.0, "motion": False, "actions": "joint", "scripted_ready": False,
-             "demo_range": None, "layouts": "uniform", "privileged_input": "offset"}
+             "demo_range": None, "layouts": "uniform", "privileged_input": "offset", "held_out": 0}
     return {k: v for k, v in asdict(cell).items() if not (k in unset and v == unset[k])}
 
 
@@ -353,9 +356,14 @@ def run_cell(cell: Cell, out: Path) -> dict:
     evaluated = time.perf_counter()
     env_cfg = KitchenConfig(task=cell.task, render=False, layout="random", layout_range=cell.layout_range)
     result = evaluate(lambda _env: ProbeAgent(policy, cell), env_cfg, cell.rollouts, EVAL_SEED, max_steps=cell.max_steps)
-    return {"cell": _record(cell), "success_rate": result.success_rate, "successes": [e.success for e in result.per_episode],
-            "steps": [e.steps for e in result.per_episode], "max_steps": result.max_steps,
-            "seconds": {"demos": trained - start, "train": evaluated - trained, "eval": time.perf_counter() - evaluated}}
+    row = {"cell": _record(cell), "success_rate": result.success_rate, "successes": [e.success for e in result.per_episode],
+           "steps": [e.steps for e in result.per_episode], "max_steps": result.max_steps}
+    if cell.held_out:
+        held = evaluate(lambda _env: ProbeAgent(policy, cell), env_cfg, cell.held_out, HELD_OUT_SEED, max_steps=cell.max_steps)
+        row["held_out"] = {"success_rate": held.success_rate, "successes": [e.success for e in held.per_episode],
+                           "steps": [e.steps for e in held.per_episode]}
+    row["seconds"] = {"demos": trained - start, "train": evaluated - trained, "eval": time.perf_counter() - evaluated}
+    return row
 
 
 def expert_rate(task: str, layout_range: float, rollouts: int) -> float:
@@ -364,6 +372,8 @@ def expert_rate(task: str, layout_range: float, rollouts: int) -> float:
     return evaluate(lambda _env: ExpertAgent(), env_cfg, rollouts, EVAL_SEED).success_rate
 
 
+HELD_OUT_SEED = 200_000
+"""First seed of the held-out starts (`Cell.held_out`): beyond the bench's 25 and the recordings'."""
 BASE = Cell()
 """`hodor train`'s settings as they were (lr 3e-4, dropout 0.1) at the regime's starting point."""
 TUNED = replace(BASE, lr=1e-3, dropout=0.0)
@@ -459,6 +469,17 @@ PLANS: dict[str, list[Cell]] = {
     "target-smaller": [replace(TUNED, task=t, seed=s, privileged_input="target", **knobs, **smaller)
                        for smaller in ({"demos": 50}, {"steps": 5000})
                        for t, knobs in (("microwave", {}), ("bottom burner", {"integral_gain": 0.0})) for s in (0, 1)],
+    # The microwave's oracle with it over two more training seeds, at 10 000 steps and at half (where seeds 0 and 1 got
+    # 1.00 / 1.00): the bench's own pair got 0.84 / 0.84, so is four seeds' mean above 0.9, and is half the training
+    # the steadier?
+    "target-seeds": [replace(TUNED, task="microwave", seed=s, privileged_input="target", steps=n) for n in (5000, 10_000) for s in (2, 3)],
+    # The bench's microwave oracle gets 0.80 / 0.75 from 40 starts no setting was chosen on (seed 200000 on) against
+    # 0.84 / 0.84 from its own: is the regime's 0.9 partly the choosing? The reference cells again with held-out
+    # starts, then DART's remedy for compounding errors: execution noise that drifts the arm off the expert's path
+    # for several steps (AR(1), coefficient 0.9), labelled with the clean action, so that the demonstrations show
+    # the way back from where the learner's own errors lead.
+    "held-out": [replace(TUNED, task="microwave", seed=s, privileged_input="target", held_out=40, **knobs) for knobs in (
+        {}, {"noise_correlation": 0.9, "action_noise": 0.1}, {"noise_correlation": 0.9, "action_noise": 0.2}) for s in (0, 1)],
     # Does 100 need 10 000 steps? Half the training would halve the bench.
     "fewer-steps": [replace(TUNED, task=t, seed=s, steps=5000, integral_gain=g)
                     for t, g in (("microwave", TUNED.integral_gain), ("bottom burner", 0.0)) for s in (0, 1)],
@@ -476,14 +497,17 @@ def table(out: Path) -> str:
     lines = ["| task | demos | inputs | H | ensemble | lr | dropout | other | success per seed | minutes per cell |",
              "|---|---|---|---|---|---|---|---|---|---|"]
     defaults = asdict(BASE)
-    shown = {"task", "demos", "privileged", "privileged_input", "horizon", "temporal_ensemble_coeff", "lr", "dropout", "seed"}
+    shown = {"task", "demos", "privileged", "privileged_input", "horizon", "temporal_ensemble_coeff", "lr", "dropout", "seed", "held_out"}
     inputs = {"offset": "state + offset", "target": "state + offset + reach"}
     order = lambda runs: (TASKS.index(runs[0]["cell"]["task"]), not runs[0]["cell"]["privileged"], -runs[0]["cell"]["demos"],  # noqa: E731
                           -runs[0]["cell"]["horizon"], runs[0]["cell"]["dropout"], -runs[0]["cell"]["lr"])
     for runs in sorted(grouped.values(), key=order):
         c = runs[0]["cell"]
         other = ", ".join(f"{k} {v}" for k, v in c.items() if k not in shown and v != defaults[k]) or "-"
-        rates = " / ".join(f"{r['success_rate']:.2f}" for r in sorted(runs, key=lambda r: r["cell"]["seed"]))
+        by_seed = sorted(runs, key=lambda r: r["cell"]["seed"])
+        rates = " / ".join(f"{r['success_rate']:.2f}" for r in by_seed)
+        if "held_out" in by_seed[0]:
+            rates += f"; held out ({c['held_out']}): " + " / ".join(f"{r['held_out']['success_rate']:.2f}" for r in by_seed)
         minutes = sum(sum(r["seconds"].values()) for r in runs) / 60 / len(runs)
         lines.append(f"| {c['task']} | {c['demos']} | {inputs[c.get('privileged_input', 'offset')] if c['privileged'] else 'state'} | {c['horizon']} | "
                      f"{'yes' if c['temporal_ensemble_coeff'] is not None else 'no'} | {c['lr']:g} | {c['dropout']:g} | {other} | "

@@ -47,6 +47,11 @@ RESUME_EVERY = 1000
 these steps of each run in flight (a HODOR run of 20 000 steps takes about 40 minutes on one core)."""
 EVAL_SEED = 100_000
 """First seed of the evaluation episodes; recordings use seeds from 0, so no evaluation start was demonstrated."""
+REPORT_SEED = 300_000
+"""First seed of the starts the standard profile reports from, on which no setting was chosen. The regime's
+settings (docs/results.md) were chosen on the rates of EVAL_SEED's starts, which the choosing biases upwards:
+the microwave's oracle gets 0.84 / 0.84 from those and 0.80 / 0.75 from 40 starts no choice was read on.
+(scripts/experiments/bc_regime.py validates on the starts from 200 000.)"""
 
 
 @dataclass(frozen=True)
@@ -85,6 +90,8 @@ class Profile:
     """Side of the square the backbone sees each masked crop at (`PrecomputeConfig.crop_size`; None: input_size)."""
     task_steps: tuple[tuple[str, int], ...] = ()
     """(task, steps) of the tasks whose runs train for other than `steps`."""
+    eval_seed: int = EVAL_SEED
+    """First seed of the evaluation starts (episode i starts from eval_seed + i, as `hodor eval --seed`)."""
     eval_envs: int = 4
     """Environments each evaluation steps in lockstep (`hodor eval --num-envs`): one batched encoder and policy
     call per step for all of them. 4 was the fastest of 1, 4 and 8 on 2 CPU cores (README, the kitchen in
@@ -144,13 +151,15 @@ PROFILES = {
     # cores (docs/results.md, the quick bench).
     "quick": Profile("quick", tasks=("microwave",), demo_counts=(100,), seeds=(0, 1), steps=10_000, checkpoints=1,
                      rollouts=20, scenes=("ind",), workers=2, representations=("hodor", *BRACKETS), **ENCODER, **KITCHEN),
-    # Planned for up to 8 hours on 2 CPU cores (not yet run): the three headline tasks, success against
-    # demonstrations, HODOR and the scene vector between the brackets, 2 seeds x 25 starts: 300 paired rollouts per
-    # representation pooled, which detect about 0.15 at the design effects measured so far (1.4-2.1). The hinge
-    # cabinet trains 20 000 steps: at 10 000 one seed in two of its oracle falls to 0.70 (docs/results.md, the regime).
+    # About 8 hours on 2 CPU cores, run a task at a time: the three headline tasks, success against demonstrations,
+    # HODOR and the scene vector between the brackets, 2 seeds x 40 starts on which no setting was chosen
+    # (REPORT_SEED): 480 paired rollouts per representation pooled, which detect about 0.12 at the design effects
+    # measured so far (1.4-2.1). The hinge cabinet trains 20 000 steps: at 10 000 one seed in two of its oracle falls
+    # to 0.70 (docs/results.md, the regime).
     "standard": Profile("standard", tasks=("microwave", "hinge cabinet", "bottom burner"), demo_counts=(25, 100),
-                        seeds=(0, 1), steps=10_000, task_steps=(("hinge cabinet", 20_000),), checkpoints=1, rollouts=25,
-                        scenes=("ind",), workers=2, representations=("hodor", "scene-only", *BRACKETS), **ENCODER, **KITCHEN),
+                        seeds=(0, 1), steps=10_000, task_steps=(("hinge cabinet", 20_000),), checkpoints=1, rollouts=40,
+                        eval_seed=REPORT_SEED, scenes=("ind",), workers=2, representations=("hodor", "scene-only", *BRACKETS),
+                        **ENCODER, **KITCHEN),
     # The paper's scale, for a machine with many cores or a GPU.
     "full": Profile("full", tasks=("slide cabinet", "microwave", "hinge cabinet", "light switch", "bottom burner"),
                     demo_counts=(5, 10, 25, 40), seeds=(0, 1, 2), steps=5000, checkpoints=5, rollouts=50,
@@ -220,10 +229,24 @@ def eval_job(run: Run, out: str, profile: Profile) -> float:
         results[str(step)] = {}
         for scene in profile.scenes:
             result = evaluate(lambda _env: loaded.agent(run.task), loaded.env_config(run.task, scene), profile.rollouts,
-                              EVAL_SEED, max_steps=profile.max_steps, num_envs=profile.eval_envs)
+                              profile.eval_seed, max_steps=profile.max_steps, num_envs=profile.eval_envs)
             results[str(step)][scene] = result.as_dict()
     write_text_atomic(target, json.dumps({"run": asdict(run), "checkpoints": results}, indent=1))
     return time.perf_counter() - start
+
+
+def check_starts(path: Path, profile: Profile) -> None:
+    """Refuse a run's existing evaluation made from other starts than the profile's (its seed or its count): a
+    report pairs every representation's rollouts start by start, and reused evaluations would mix two samples."""
+    if not path.is_file():
+        return
+    for step, scenes in json.loads(path.read_text())["checkpoints"].items():
+        for scene, result in scenes.items():
+            if (result["seed"], result["episodes"]) != (profile.eval_seed, profile.rollouts):
+                raise HodorError(f"{path} was evaluated from {result['episodes']} starts from seed {result['seed']} "
+                                 f"(step {step}, {scene}), profile {profile.name} asks for {profile.rollouts} from seed "
+                                 f"{profile.eval_seed}: move it out of the bench's evals/ (its run is then evaluated again) "
+                                 "or use another `out`")
 
 
 # -- orchestration ------------------------------------------------------------------------------------------
@@ -270,6 +293,8 @@ def run_bench(profile: Profile, out: str | Path, echo=print) -> dict:
         timings_path.write_text(json.dumps(timings, indent=1))
 
     runs = profile.runs()
+    for run in runs:
+        check_starts(run.eval_path(out), profile)
     # The largest demonstration count trains first: a bench stopped before its end holds the runs where the bracket
     # is widest, whose comparison says the most. (The report reads the evaluations in the profile's order.)
     todo_train = sorted((r for r in runs if not r.eval_path(out).is_file()), key=lambda r: -r.demos)

@@ -210,7 +210,7 @@ def markdown(results: dict, profile, timings: dict, command: str) -> str:
         f"# Franka Kitchen bench, profile `{profile.name}`", "",
         f"Command: `{command}`", "",
         f"Success rate of the final checkpoint, {len(profile.seeds)} training seeds x {profile.rollouts} evaluation "
-        f"starts per cell, with 95 % intervals from a bootstrap over training runs and starts ({boot['resamples']} "
+        f"starts per cell (seeds {profile.eval_seed} on), with 95 % intervals from a bootstrap over training runs and starts ({boot['resamples']} "
         f"resamples, seed {boot['seed']}). No checkpoint is chosen on these rollouts; the swing between "
         "checkpoints is under Stability.", "",
     ]

@@ -100,3 +100,25 @@ def test_a_profile_runs_a_task_at_a_time(cli, tmp_path):
     assert code == 2 and err.strip() == ("error: profile standard: tasks kettle: choose among microwave, hinge cabinet, "
                                          "bottom burner"), err
     assert not (tmp_path / "b").exists()
+
+
+def test_evaluations_from_other_starts_are_refused_by_name(tmp_path):
+    """A bench resumed over evaluations made from other starts (seed or count) stops before recording anything:
+    the report pairs the representations' rollouts start by start."""
+    from hodor_schemas import HodorError
+    from hodor_bench.bench import PROFILES, REPORT_SEED, Profile, Run, check_starts, run_bench
+
+    profile = Profile("starts", tasks=("light switch",), demo_counts=(1,), seeds=(0,), steps=1, checkpoints=1, rollouts=2,
+                      eval_seed=7, scenes=("ind",), input_size=224, workers=1, representations=("state-only",))
+    path = Run("light switch", "state-only", 1, 0).eval_path(tmp_path)
+    path.parent.mkdir(parents=True)
+    for seed, episodes in ((7, 2), (100_000, 2), (7, 3)):
+        path.write_text(json.dumps({"checkpoints": {"1": {"ind": {"seed": seed, "episodes": episodes}}}}))
+        if (seed, episodes) == (7, 2):
+            check_starts(path, profile)
+            continue
+        with pytest.raises(HodorError, match=f"evaluated from {episodes} starts from seed {seed} .* asks for 2 from seed 7"):
+            run_bench(profile, tmp_path, echo=lambda *_: None)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["evals"]
+    # The standard profile reports from starts no setting of the regime was read on.
+    assert PROFILES["standard"].eval_seed == REPORT_SEED

@@ -18,7 +18,8 @@ HALF = [1] * 5 + [0] * 5
 
 
 def profile(**changes):
-    base = dict(name="hand", tasks=("slide cabinet",), demo_counts=(5,), seeds=(0, 1), rollouts=len(STARTS), scenes=("ind",))
+    base = dict(name="hand", tasks=("slide cabinet",), demo_counts=(5,), seeds=(0, 1), rollouts=len(STARTS), eval_seed=STARTS[0],
+                scenes=("ind",))
     return SimpleNamespace(**{**base, **changes})
 
 
@@ -232,7 +233,8 @@ def test_gap_closure_places_each_representation_between_the_blind_policy_and_the
     assert comparison(results, "scene-only")["gap_closure"]["hodor"] == {k: closure["hodor"][k] for k in ("estimate", "ci", "undefined_share")}
     assert comparison(results, "scene-only")["gap_closure"]["scene-only"]["estimate"] == closure["scene-only"]["estimate"]
     assert set(comparison(results, "oracle")["gap_closure"]) == {"hodor"}
-    assert "## Gap closure" in markdown(results, profile(seeds=(0,)), {}, "cmd")
+    text = markdown(results, profile(seeds=(0,)), {}, "cmd")
+    assert "## Gap closure" in text and "10 evaluation starts per cell (seeds 100000 on)" in text
 
 
 def test_gap_closure_is_absent_without_both_brackets():
