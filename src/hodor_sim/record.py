@@ -155,13 +155,14 @@ def _rollout(env: KitchenEnv, expert, seed: int) -> list[dict] | None:
     expert.reset()
     frames = []
     while True:
-        state = env.sim_state()
+        # Everything the frame observes is read before the step: the privileged state too, as evaluation hands it.
+        state, privileged = env.sim_state(), env.privileged_state()
         action = expert.act(obs).astype(np.float32)
         next_obs, reward, success, info = env.step(action)
         frames.append({
             CAMERA_KEY: obs["image"], "observation.state": obs["state"], "action": action,
             "next.reward": np.array([reward], np.float32), "next.success": np.array([success]),
-            "sim.applied_action": info["applied_action"], STATE_KEY: state, PRIVILEGED_KEY: env.privileged_state(),
+            "sim.applied_action": info["applied_action"], STATE_KEY: state, PRIVILEGED_KEY: privileged,
         })
         if success:
             return frames

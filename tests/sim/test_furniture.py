@@ -8,7 +8,7 @@ import pytest
 
 from hodor_schemas import HodorError
 
-from hodor_sim.kitchen import PRIVILEGED_SIZE, KitchenConfig, KitchenEnv
+from hodor_sim.kitchen import EE_SITE, PRIVILEGED_SIZE, TARGET_SITES, KitchenConfig, KitchenEnv
 from hodor_sim.furniture import FIXED_FURNITURE_POS, FURNITURE, LAYOUT_SIZE
 from hodor_sim.rendering import STATE_SPEC, restore_state
 
@@ -145,6 +145,16 @@ def test_the_oracle_is_trained_on_the_recorded_privileged_state_and_handed_the_k
     assert len({tuple(offsets[episodes == e][0]) for e in (0, 1)}) == 2
     assert all((offsets[episodes == e] == offsets[episodes == e][0]).all() for e in (0, 1))
     assert all(np.linalg.norm(reach[episodes == e][-1]) < np.linalg.norm(reach[episodes == e][0]) - 0.05 for e in (0, 1))
+    # Each frame's reach is that of its own stored state (read before the step, as evaluation hands it), not the
+    # next's: within a millimetre (the live sites lag the joints by one of the step's physics substeps), where the
+    # hand moves a centimetre or so a step.
+    with KitchenEnv(KitchenConfig(task=TASK, render=False)) as env:
+        def reach_of(t):
+            restore_state(env.model, env.data, table["sim.state"][t])
+            return env.data.site(TARGET_SITES[TASK]).xpos - env.data.site(EE_SITE).xpos
+        for t in (0, 5, 10, 20):
+            own, following = np.linalg.norm(reach[t] - reach_of(t)), np.linalg.norm(reach[t] - reach_of(t + 1))
+            assert own < 1e-3 < following, (t, own, following)
 
     cache, run = tmp_path / "c.zarr", tmp_path / "run"
     code, _, err = cli("precompute", "--dataset", random_recording, "--out", cache, "--preset", "offline", "--input-size", "64", "--mask-size", "16")
