@@ -480,6 +480,9 @@ PLANS: dict[str, list[Cell]] = {
     # the way back from where the learner's own errors lead.
     "held-out": [replace(TUNED, task="microwave", seed=s, privileged_input="target", held_out=40, **knobs) for knobs in (
         {}, {"noise_correlation": 0.9, "action_noise": 0.1}, {"noise_correlation": 0.9, "action_noise": 0.2}) for s in (0, 1)],
+    # The other two tasks' oracles from the held-out starts, at their profile's steps and experts.
+    "held-out-tasks": [replace(TUNED, task=t, seed=s, privileged_input="target", held_out=40, **knobs) for t, knobs in (
+        ("bottom burner", {"integral_gain": 0.0}), ("hinge cabinet", {"steps": 20_000})) for s in (0, 1)],
     # Does 100 need 10 000 steps? Half the training would halve the bench.
     "fewer-steps": [replace(TUNED, task=t, seed=s, steps=5000, integral_gain=g)
                     for t, g in (("microwave", TUNED.integral_gain), ("bottom burner", 0.0)) for s in (0, 1)],
@@ -507,7 +510,7 @@ def table(out: Path) -> str:
         by_seed = sorted(runs, key=lambda r: r["cell"]["seed"])
         rates = " / ".join(f"{r['success_rate']:.2f}" for r in by_seed)
         if "held_out" in by_seed[0]:
-            rates += f"; held out ({c['held_out']}): " + " / ".join(f"{r['held_out']['success_rate']:.2f}" for r in by_seed)
+            rates += f"; held out ({c['held_out']}): " + " / ".join(f"{r['held_out']['success_rate']:.3f}" for r in by_seed)
         minutes = sum(sum(r["seconds"].values()) for r in runs) / 60 / len(runs)
         lines.append(f"| {c['task']} | {c['demos']} | {inputs[c.get('privileged_input', 'offset')] if c['privileged'] else 'state'} | {c['horizon']} | "
                      f"{'yes' if c['temporal_ensemble_coeff'] is not None else 'no'} | {c['lr']:g} | {c['dropout']:g} | {other} | "
