@@ -102,6 +102,10 @@ class Cell:
     rollouts: int = 20
     max_steps: int | None = None
     """The rollouts' step cap; None: `hodor eval`'s (twice the expert's mean episode length on the task)."""
+    privileged_lag: int = 0
+    """Steps by which the oracle's training input runs ahead of its frame: 1 hands each frame the next frame's
+    privileged state (the last frame of an episode keeps its own), as `hodor sim record` stored it before the fix
+    that reads it before the step; evaluation hands the current one. 0: aligned."""
     held_out: int = 0
     """Rollouts also run from the held-out starts (`HELD_OUT_SEED` on), on which no setting was chosen: every earlier
     knob was read on the bench's own starts, so their rates there are biased upwards by the choosing; 0: none."""
@@ -136,7 +140,8 @@ def _record(cell: Cell) -> dict:
     layouts) are not written at their defaults,
     so that the cells run before them keep their keys."""
     unset = {"max_steps": None, "noise_correlation": 0.0, "motion": False, "actions": "joint", "scripted_ready": False,
-             "demo_range": None, "layouts": "uniform", "privileged_input": "offset", "held_out": 0}
+             "demo_range": None, "layouts": "uniform", "privileged_input": "offset", "held_out": 0,
+             "privileged_lag": 0}
     return {k: v for k, v in asdict(cell).items() if not (k in unset and v == unset[k])}
 
 
@@ -307,13 +312,19 @@ class ProbeAgent(PolicyAgent):
         return np.stack([privileged_input(self.cell, env) for env in envs])  # (1, 2 or 5)
 
 
+def lagged(values: np.ndarray, lag: int) -> np.ndarray:
+    """(T, E) an episode's values, each row replaced by the one `lag` rows later (the last rows repeat the final one)."""
+    return values if lag == 0 else np.concatenate([values[lag:], np.repeat(values[-1:], min(lag, len(values)), axis=0)])
+
+
 def train_policy(cell: Cell, episodes: list[dict[str, np.ndarray]]) -> SlotTreePolicy:
     """The cell's policy trained as `hodor train` trains one (AdamW, warm-up and cosine, clipping, EMA); returns
     the moving average, which is what a checkpoint holds."""
     seed_everything(cell.seed)
     state = np.concatenate([with_motion(ep["state"]) if cell.motion else ep["state"] for ep in episodes])  # (T, 9 or 18)
     # (T, 2 or 5); demonstrations kept before the `target` input hold one offset per episode.
-    privileged = np.concatenate([np.broadcast_to(ep["privileged"], (len(ep["state"]), ep["privileged"].shape[-1])) for ep in episodes])
+    privileged = np.concatenate([lagged(np.broadcast_to(ep["privileged"], (len(ep["state"]), ep["privileged"].shape[-1])), cell.privileged_lag)
+                                 for ep in episodes])
     action = np.concatenate([ep["action"] for ep in episodes])  # (T, 9), or (T, 8) end-effector actions
     lengths = np.array([len(ep["state"]) for ep in episodes])
     rows, pad = action_targets(np.concatenate([[0], np.cumsum(lengths)[:-1]]), lengths, cell.horizon)  # (T, H)
@@ -483,6 +494,8 @@ PLANS: dict[str, list[Cell]] = {
     # The other two tasks' oracles from the held-out starts, at their profile's steps and experts.
     "held-out-tasks": [replace(TUNED, task=t, seed=s, privileged_input="target", held_out=40, **knobs) for t, knobs in (
         ("bottom burner", {"integral_gain": 0.0}), ("hinge cabinet", {"steps": 20_000})) for s in (0, 1)],
+    # The recording's former misalignment in a cell: each frame handed the next frame's reach.
+    "misaligned": [replace(TUNED, task="microwave", seed=s, privileged_input="target", held_out=40, privileged_lag=1) for s in (0, 1)],
     # Does 100 need 10 000 steps? Half the training would halve the bench.
     "fewer-steps": [replace(TUNED, task=t, seed=s, steps=5000, integral_gain=g)
                     for t, g in (("microwave", TUNED.integral_gain), ("bottom burner", 0.0)) for s in (0, 1)],
