@@ -50,8 +50,8 @@ EVAL_SEED = 100_000
 REPORT_SEED = 300_000
 """First seed of the starts the standard profile reports from, on which no setting was chosen. The regime's
 settings (docs/results.md) were chosen on the rates of EVAL_SEED's starts, which the choosing biases upwards:
-the microwave's oracle gets 0.84 / 0.84 from those and 0.80 / 0.75 from 40 starts no choice was read on.
-(scripts/experiments/bc_regime.py validates on the starts from 200 000.)"""
+the bottom burner's oracle gets 0.90 / 1.00 from those and 0.75 / 0.875 from 40 starts no choice was read on
+(scripts/experiments/bc_regime.py's held-out starts, from 200 000)."""
 
 
 @dataclass(frozen=True)
