@@ -6,12 +6,15 @@ Runs N episodes per task, scene and action-noise level without rendering, for ex
     python scripts/experiments/expert_check.py --layout random --range 0.04 0.08 0.15 --action-noise 0
 An episode ends at the first successful step or at the task's step cap. "disturbed" is
 the largest change of any other object's joints in an episode (m or rad; the kettle's
-position counts as one), i.e. how much an expert knocks the rest of the kitchen about.
+position counts as one), i.e. how much an expert knocks the rest of the kitchen about. `--phases` also counts how
+the experts' phases ended over the episodes (`ScriptedExpert.phase_ends`: on their criterion, their timer or a retry).
+    python scripts/experiments/expert_check.py --tasks microwave --layout random --first-seed 0 --episodes 40 --action-noise 0.05 --phases
 """
 
 from __future__ import annotations
 
 import argparse
+import collections
 import itertools
 import time
 from dataclasses import replace
@@ -33,6 +36,7 @@ def disturbance(env: KitchenEnv, start: np.ndarray) -> float:
 
 
 def run_episode(env: KitchenEnv, expert, seed: int) -> tuple[bool, int, float]:
+    """(success, steps, disturbance) of one episode; its phase ends stay in `expert.phase_ends`."""
     obs = env.reset(seed)
     expert.reset()
     start = env.data.qpos.copy()
@@ -59,6 +63,7 @@ def main() -> None:
     parser.add_argument("--integral-gain", type=float, default=None,
                         help="the experts' controller's integral gain (default: each expert's own controller_config)")
     parser.add_argument("--verbose", action="store_true", help="print every episode")
+    parser.add_argument("--phases", action="store_true", help="count how the phases ended, on each row's next line")
     args = parser.parse_args()
 
     seeds = range(args.first_seed, args.first_seed + args.episodes)
@@ -73,11 +78,12 @@ def main() -> None:
             with KitchenEnv(config) as env:
                 own = EXPERTS[task].controller_config
                 expert = make_expert(task, env, own if args.integral_gain is None else replace(own, integral_gain=args.integral_gain))
-                results, times = [], []
+                results, times, ends = [], [], collections.Counter()
                 for seed in seeds:
                     start = time.perf_counter()
                     results.append(run_episode(env, expert, seed))
                     times.append(time.perf_counter() - start)
+                    ends.update(expert.phase_ends)
                     if args.verbose:
                         print(f"  {task} {scene} noise={action_noise} seed={seed}: {results[-1]}")
             ok, steps, disturbed = (np.array(column) for column in zip(*results))
@@ -85,6 +91,8 @@ def main() -> None:
             print(f"{task:<15}{scene:<22}{layout_range:>7.2f}{action_noise:>10.2f}{ok.mean():>9.2f}{steps.mean():>12.1f}"
                   f"{steps.max():>11d}{np.mean(times):>11.2f}{disturbed.max():>11.3f}"
                   f"  {failed or ''}")
+            if args.phases:
+                print("  phase ends: " + ", ".join(f"{name} {how} {n}" for (name, how), n in sorted(ends.items())))
 
 
 if __name__ == "__main__":

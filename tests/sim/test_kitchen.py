@@ -166,3 +166,27 @@ def test_closing_one_renderer_leaves_another_intact():
     b.close()
     assert np.array_equal(a.render(), before)
     a.close()
+
+
+def test_an_expert_logs_how_each_phase_ends(env):
+    """`phase_ends` names each phase left, on its criterion or on its timer, in order, and starts empty each episode."""
+    from hodor_sim.experts.base import JointCommand, Phase, ScriptedExpert
+
+    class Script(ScriptedExpert):
+        task = "microwave"
+
+        def _phases(self):
+            hold = JointCommand(env.data.qpos[:ARM_DOF].copy(), (0.0, 0.0))
+            return [Phase("at once", lambda: hold, lambda c: True), Phase("two steps", lambda: hold, max_steps=2),
+                    Phase("last", lambda: hold, max_steps=0)]
+
+    env.reset(0)
+    script = Script(env)
+    phases = []
+    for _ in range(4):
+        script.next_command()
+        phases.append(script.phase)
+    assert phases == ["two steps", "two steps", "last", "last"]  # the last phase is never left, whatever its timer
+    assert script.phase_ends == [("at once", "criterion"), ("two steps", "timer")]
+    script.reset()
+    assert script.phase_ends == []

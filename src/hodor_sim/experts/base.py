@@ -104,6 +104,10 @@ class ScriptedExpert:
         self.controller.reset()
         self._index = 0
         self._steps_in_phase = 0
+        self.phase_ends: list[tuple[str, str]] = []
+        """(phase, how) for every phase the episode has left so far: `criterion` (its `done`), `timer` (its
+        `max_steps`) or `retry` (back to `retry_from`). A phase left on its timer advanced on a step count the
+        policy cannot see, which makes its labels depend on hidden state (docs/results.md, the regime)."""
 
     @property
     def phase(self) -> str:
@@ -128,17 +132,18 @@ class ScriptedExpert:
     def _command(self) -> Command | JointCommand:
         phase = self.phases[self._index]
         if phase.retry is not None and phase.retry():
+            self.phase_ends.append((phase.name, "retry"))
             self._index = [p.name for p in self.phases].index(phase.retry_from)
             self._steps_in_phase = 0
         while True:
             phase = self.phases[self._index]
             command = phase.command()
             last = self._index == len(self.phases) - 1
-            finished = self._steps_in_phase >= phase.max_steps or (
-                phase.done is not None and phase.done(command)
-            )
+            timer = self._steps_in_phase >= phase.max_steps
+            finished = timer or (phase.done is not None and phase.done(command))
             if last or not finished:
                 return command
+            self.phase_ends.append((phase.name, "timer" if timer else "criterion"))
             self._index += 1
             self._steps_in_phase = 0
 
