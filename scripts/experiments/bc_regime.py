@@ -366,13 +366,15 @@ def run_cell(cell: Cell, out: Path) -> dict:
     policy = train_policy(cell, episodes)
     evaluated = time.perf_counter()
     env_cfg = KitchenConfig(task=cell.task, render=False, layout="random", layout_range=cell.layout_range)
-    result = evaluate(lambda _env: ProbeAgent(policy, cell), env_cfg, cell.rollouts, EVAL_SEED, max_steps=cell.max_steps)
-    row = {"cell": _record(cell), "success_rate": result.success_rate, "successes": [e.success for e in result.per_episode],
-           "steps": [e.steps for e in result.per_episode], "max_steps": result.max_steps}
+
+    def outcomes(episodes: int, seed: int) -> dict:
+        result = evaluate(lambda _env: ProbeAgent(policy, cell), env_cfg, episodes, seed, max_steps=cell.max_steps)
+        return {"success_rate": result.success_rate, "successes": [e.success for e in result.per_episode],
+                "steps": [e.steps for e in result.per_episode], "max_steps": result.max_steps}
+
+    row = {"cell": _record(cell), **outcomes(cell.rollouts, EVAL_SEED)}
     if cell.held_out:
-        held = evaluate(lambda _env: ProbeAgent(policy, cell), env_cfg, cell.held_out, HELD_OUT_SEED, max_steps=cell.max_steps)
-        row["held_out"] = {"success_rate": held.success_rate, "successes": [e.success for e in held.per_episode],
-                           "steps": [e.steps for e in held.per_episode]}
+        row["held_out"] = outcomes(cell.held_out, HELD_OUT_SEED)
     row["seconds"] = {"demos": trained - start, "train": evaluated - trained, "eval": time.perf_counter() - evaluated}
     return row
 
