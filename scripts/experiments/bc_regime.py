@@ -34,6 +34,7 @@ from hodor_bench.evaluate import ExpertAgent, PolicyAgent, evaluate
 from hodor_sim.experts import EXPERTS, CartesianController, ControllerConfig, make_expert
 from hodor_sim.experts.base import Command, JointCommand
 from hodor_sim.experts.controller import rotation_error
+from hodor_sim.experts.tasks import BottomBurnerExpert, SwingDoorExpert
 from hodor_sim.furniture import sample_offset
 from hodor_sim.kitchen import ACTION_DIM, ACTION_HIGH, ACTION_LOW, ARM_DOF, KitchenConfig, KitchenEnv, episode_streams
 from hodor_sim.record import RecordConfig
@@ -83,6 +84,12 @@ class Cell:
     integral_gain: float = ControllerConfig.integral_gain
     """The demonstrating expert's integral gain, given explicitly: ControllerConfig's, which the cells were measured
     with, also where `hodor sim record`'s expert now has its own (the bottom burner's 0, found by these cells)."""
+    swing_tolerances: tuple[float, float] = (0.015, 0.01)
+    """The swing-door experts' entry and hook tolerances (m; `SwingDoorSpec`), given explicitly like the integral gain:
+    the ones the cells were measured with first, also where `hodor sim record`'s hinge cabinet now has its own."""
+    burner_turn: tuple[float, float | None] = (1.0, None)
+    """The bottom burner expert's `turn` and `turn_lead` (rad), given explicitly the same way: (1.0, None) is the roll
+    ramped over the turn's steps that the cells were measured with first."""
     actions: str = "joint"
     """`joint`: the kitchen's joint velocities (9), the expert's action. `ee`: the expert's end-effector target
     relative to the hand (position 3 m, rotation vector 3 rad, finger openings 2 m), executed by a Cartesian
@@ -125,8 +132,10 @@ class Cell:
         ready = "-ready" if self.scripted_ready else ""
         strata = f"-strata{self.demos}" if self.layouts == "stratified" else ""
         target = "-target" if self.privileged_input == "target" else ""
+        tolerances = "-t{}-{}".format(*self.swing_tolerances) if self.swing_tolerances != (0.015, 0.01) else ""
+        turn = "-turn{}-{}".format(*self.burner_turn) if self.burner_turn != (1.0, None) else ""
         return (f"{self.task.replace(' ', '-')}-r{self.demo_range or self.layout_range}-n{self.action_noise}{correlated}"
-                f"-i{self.integral_gain}{space}{ready}{strata}{target}")
+                f"-i{self.integral_gain}{space}{ready}{strata}{target}{tolerances}{turn}")
 
 
 def privileged_input(cell: Cell, env: KitchenEnv) -> np.ndarray:
@@ -141,7 +150,8 @@ def _record(cell: Cell) -> dict:
     so that the cells run before them keep their keys."""
     unset = {"max_steps": None, "noise_correlation": 0.0, "motion": False, "actions": "joint", "scripted_ready": False,
              "demo_range": None, "layouts": "uniform", "privileged_input": "offset", "held_out": 0,
-             "privileged_lag": 0}
+             "privileged_lag": 0, "swing_tolerances": (0.015, 0.01),
+             "burner_turn": (1.0, None)}
     return {k: v for k, v in asdict(cell).items() if not (k in unset and v == unset[k])}
 
 
@@ -163,6 +173,15 @@ def collect(cell: Cell, folder: Path, count: int) -> list[dict[str, np.ndarray]]
     env = KitchenEnv(KitchenConfig(task=cell.task, render=False, layout="random", layout_range=cell.demo_range or cell.layout_range,
                                    action_noise=0.0 if correlated else cell.action_noise))
     expert = make_expert(cell.task, env, ControllerConfig(integral_gain=cell.integral_gain))
+    # The cell's expert settings on a subclass, so that the kitchen's own expert keeps its defaults.
+    if isinstance(expert, SwingDoorExpert):
+        entry, hook = cell.swing_tolerances
+        settings = {"spec": replace(expert.spec, entry_tolerance=entry, hook_tolerance=hook)}
+    elif isinstance(expert, BottomBurnerExpert):
+        settings = dict(zip(("turn", "turn_lead"), cell.burner_turn))
+    else:
+        settings = {}
+    expert = type(type(expert).__name__, (type(expert),), settings)(env, expert.controller.config) if settings else expert
     executor = EndEffectorExecutor(env, cell.integral_gain, type(expert).posture) if cell.actions == "ee" else None
     rho = cell.noise_correlation
     pools = stratified_seeds(cell.demo_range or cell.layout_range, count) if cell.layouts == "stratified" else None
@@ -498,6 +517,14 @@ PLANS: dict[str, list[Cell]] = {
         ("bottom burner", {"integral_gain": 0.0}), ("hinge cabinet", {"steps": 20_000})) for s in (0, 1)],
     # The recording's former misalignment in a cell: each frame handed the next frame's reach.
     "misaligned": [replace(TUNED, task="microwave", seed=s, privileged_input="target", held_out=40, privileged_lag=1) for s in (0, 1)],
+    # The hinge cabinet's expert with the entry and hook tolerances at which its phases end on where the hand is
+    # rather than on their step limits (2.5 cm; held-out-tasks' hinge cells had 1.5 and 1 cm).
+    "observed-phases": [replace(TUNED, task="hinge cabinet", steps=20_000, seed=s, privileged_input="target", held_out=40,
+                                swing_tolerances=(0.025, 0.025)) for s in (0, 1)],
+    # The bottom burner's turn to 1.2 rad (from 1.0, which left the expert's knob short on the far starts), with the
+    # roll target ramped over the turn's steps or run 0.3 rad ahead of the hand's own roll.
+    "burner-turn": [replace(TUNED, task="bottom burner", integral_gain=0.0, seed=s, privileged_input="target",
+                            held_out=40, burner_turn=turn) for turn in ((1.2, None), (1.2, 0.3)) for s in (0, 1)],
     # Does 100 need 10 000 steps? Half the training would halve the bench.
     "fewer-steps": [replace(TUNED, task=t, seed=s, steps=5000, integral_gain=g)
                     for t, g in (("microwave", TUNED.integral_gain), ("bottom burner", 0.0)) for s in (0, 1)],

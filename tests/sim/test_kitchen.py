@@ -102,6 +102,17 @@ def test_restore_state_renders_identical_pixels():
         renderer.close()
 
 
+def expert_episode(env: KitchenEnv, expert, seed: int) -> bool:
+    """Whether `expert` succeeds from `seed` within the env's step cap; its phase ends stay in `expert.phase_ends`."""
+    env.reset(seed)
+    expert.reset()
+    for _ in range(env.config.max_steps):
+        _, _, success, _ = env.step(expert.act())
+        if success:
+            return True
+    return False
+
+
 def test_success_matches_the_env_goal(env):
     env.reset(0)
     assert not env.success
@@ -136,13 +147,7 @@ def test_expert_succeeds(task):
     with KitchenEnv(KitchenConfig(task=task, render=False)) as kitchen:
         expert = make_expert(task, kitchen)
         for seed in (5, 6, 7):
-            kitchen.reset(seed)
-            expert.reset()
-            for _ in range(kitchen.config.max_steps):
-                _, _, success, _ = kitchen.step(expert.act())
-                if success:
-                    break
-            assert success, f"{task} expert failed on seed {seed}"
+            assert expert_episode(kitchen, expert, seed), f"{task} expert failed on seed {seed}"
 
 
 def test_rendering_does_not_change_the_trajectory():
@@ -190,3 +195,50 @@ def test_an_expert_logs_how_each_phase_ends(env):
     assert script.phase_ends == [("at once", "criterion"), ("two steps", "timer")]
     script.reset()
     assert script.phase_ends == []
+
+
+
+def test_a_swing_door_expert_slides_in_at_its_tolerances():
+    """Entry and hook end on the spec's tolerances where the hand comes within them, else on their step limits: the
+    recording's noise brings the closed fingers to rest against the hinge cabinet's bar 1-3 cm short of the hook point,
+    which its 1 cm misses on these seeds and 2.5 cm catches. No grip phase, as its fingers pull as they entered."""
+    from dataclasses import replace
+
+    from hodor_sim.experts.tasks import HingeCabinetExpert
+
+    class Wider(HingeCabinetExpert):
+        spec = replace(HingeCabinetExpert.spec, entry_tolerance=0.025, hook_tolerance=0.025)
+
+    config = KitchenConfig(task="hinge cabinet", render=False, layout="random", action_noise=0.05)
+    with KitchenEnv(config) as kitchen:
+        for expert, ends in ((HingeCabinetExpert(kitchen), "timer"), (Wider(kitchen), "criterion")):
+            for seed in (3, 4):
+                assert expert_episode(kitchen, expert, seed), f"failed on seed {seed}"
+                assert dict(expert.phase_ends)["hook"] == ends, (seed, expert.phase_ends)
+                assert "grip" not in dict(expert.phase_ends)
+
+
+def test_the_burner_turn_runs_ahead_of_the_hand_or_of_the_phase_steps():
+    """With `turn_lead` the roll target is the hand's own roll plus the lead, so a hand held still gets the same
+    target step after step; the ramp (the default) advances it by `turn_rate` per step of the phase whatever the hand
+    does. `roll` reads the hand's roll past the grasp: near 0 at the grasp, near the target once the hand follows."""
+    from hodor_sim.experts.controller import rotation_error
+    from hodor_sim.experts.tasks import FORWARD, BottomBurnerExpert, gripper_rotation
+
+    class Leading(BottomBurnerExpert):
+        turn_lead = 0.3
+
+    config = KitchenConfig(task="bottom burner", render=False)
+    with KitchenEnv(config) as kitchen:
+        for cls, advances in ((BottomBurnerExpert, True), (Leading, False)):
+            kitchen.reset(0)
+            expert = cls(kitchen)
+            while expert.phase != "turn":
+                kitchen.step(expert.act())
+            assert abs(expert.roll()) < 0.15
+            first, second = expert.next_command(), expert.next_command()  # no step between them: the hand is still
+            turned = np.linalg.norm(rotation_error(second.rotation, first.rotation))
+            assert (turned > 0.05) == advances, (cls.__name__, turned)
+        grasp = gripper_rotation(FORWARD, 0.0, expert.grasp_roll)
+        target = rotation_error(first.rotation, grasp)[1]
+        assert target == pytest.approx(expert.roll() + 0.3, abs=1e-6)

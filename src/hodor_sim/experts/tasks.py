@@ -19,7 +19,7 @@ from hodor_sim.experts.base import (
     heading,
     rotation_about_z,
 )
-from hodor_sim.experts.controller import ControllerConfig, gripper_rotation
+from hodor_sim.experts.controller import ControllerConfig, gripper_rotation, rotation_error
 
 FORWARD = np.pi / 2  # yaw of a gripper pointing at the kitchen (world +y)
 
@@ -42,6 +42,10 @@ class SwingDoorSpec:
         pitch: elevation of the approach axis (rad).
         roll: turn of the hand about its approach axis (rad).
         entry_fingers: finger openings while reaching the hook point (m).
+        entry_tolerance: distance (m) from the entry point at which the slide towards the hook starts.
+        hook_tolerance: distance (m) from the hook point at which the grip (or the pull) starts. A phase that
+            misses its tolerance ends on its step limit instead, a count the policy cannot see, so these sit above
+            the distances at which the hand comes to rest against the handle.
         pull_fingers: finger openings while pulling (m).
         grip_steps: steps spent closing the fingers to pull_fingers before pulling.
         lead: how far ahead of the door's angle the pull target runs (rad).
@@ -61,6 +65,8 @@ class SwingDoorSpec:
     pitch: float
     roll: float
     entry_fingers: tuple[float, float]
+    entry_tolerance: float
+    hook_tolerance: float
     pull_fingers: tuple[float, float]
     grip_steps: int
     lead: float
@@ -86,11 +92,12 @@ class SwingDoorExpert(ScriptedExpert):
             Phase("front", lambda: self._at(spec.front, spec.entry_fingers),
                   lambda c: self.reached(c, 0.03, 0.15), 40),
             Phase("entry", lambda: self._at(spec.entry, spec.entry_fingers),
-                  lambda c: self.reached(c, 0.015), 25),
+                  lambda c: self.reached(c, spec.entry_tolerance), 25),
             Phase("hook", lambda: self._at(spec.hook, spec.entry_fingers),
-                  lambda c: self.reached(c, 0.01), 25),
-            Phase("grip", lambda: self._at(spec.hook, spec.pull_fingers),
-                  max_steps=spec.grip_steps),
+                  lambda c: self.reached(c, spec.hook_tolerance), 25),
+            # No grip where the fingers pull as they entered: a phase of no steps would show as left on its timer.
+            *([Phase("grip", lambda: self._at(spec.hook, spec.pull_fingers), max_steps=spec.grip_steps)]
+              if spec.grip_steps else []),
             Phase("pull", self._pull, retry=self._lost, retry_from="entry"),
         ]
 
@@ -149,6 +156,11 @@ class HingeCabinetExpert(SwingDoorExpert):
         pitch=np.radians(20),
         roll=np.pi / 2,
         entry_fingers=FINGER_CLOSED,
+        # The closed fingers come to rest against the bar 1-3 cm short of the hook point, so 19 and 27 of 40 recorded
+        # episodes leave entry and hook on their step limits. At 2.5 cm 1 and 2 do, but the oracle trained on those
+        # demonstrations did no better (docs/results.md, the regime), so the tolerances stay.
+        entry_tolerance=0.015,
+        hook_tolerance=0.01,
         pull_fingers=FINGER_CLOSED,
         grip_steps=0,
         lead=0.15,
@@ -184,6 +196,8 @@ class MicrowaveExpert(SwingDoorExpert):
         pitch=np.radians(-45),
         roll=-np.pi,
         entry_fingers=(0.032, 0.032),
+        entry_tolerance=0.015,
+        hook_tolerance=0.01,
         pull_fingers=FINGER_CLOSED,
         grip_steps=5,
         lead=0.15,
@@ -267,8 +281,11 @@ class BottomBurnerExpert(ScriptedExpert):
     # oracle does not gain from its removal (0.80 / 0.75 against 0.70 / 0.95), and its expert slows by a third.
     controller_config = ControllerConfig(integral_gain=0.0)
     grasp_roll = -np.pi
-    turn = 1.0  # rad; the knob lags the hand and must pass about -0.58
-    turn_rate = 0.1  # rad per step
+    turn = 1.0  # rad of the hand's roll past the grasp; the knob lags the hand and must pass about -0.58
+    turn_rate = 0.1  # rad per step: the roll target's ramp over the turn's steps, where `turn_lead` is None
+    turn_lead: float | None = None
+    """How far (rad) the roll target runs ahead of the hand's own roll, up to `turn`; None: the target ramps at
+    `turn_rate` over the phase's steps instead, a count the policy cannot see."""
     fingers_open = (0.03, 0.03)
 
     def _phases(self) -> list[Phase]:
@@ -278,9 +295,18 @@ class BottomBurnerExpert(ScriptedExpert):
             Phase("in", lambda: self._site_at(-0.03, self.fingers_open),
                   lambda c: self.reached(c, 0.008), 20),
             Phase("grip", lambda: self._site_at(-0.03, FINGER_CLOSED), max_steps=5),
-            Phase("turn", lambda: self._site_at(-0.03, FINGER_CLOSED,
-                                                self.ramp(self.turn, self.turn_rate))),
+            Phase("turn", lambda: self._site_at(-0.03, FINGER_CLOSED, self._turn_target())),
         ]
+
+    def _turn_target(self) -> float:
+        if self.turn_lead is None:
+            return self.ramp(self.turn, self.turn_rate)
+        return min(self.roll() + self.turn_lead, self.turn)
+
+    def roll(self) -> float:
+        """The hand's roll past the grasp's (rad), about the approach axis (world +y)."""
+        grasp = gripper_rotation(FORWARD, 0.0, self.grasp_roll)
+        return float(rotation_error(self.controller.rotation, grasp)[1])
 
     def _site_at(self, dy: float, fingers, turn: float = 0.0) -> Command:
         knob = self.site("knob2_site")  # on the knob's axis, so it stays put as the knob turns
