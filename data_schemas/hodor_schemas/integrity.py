@@ -27,6 +27,9 @@ WRITE_EVERY_CHUNK = {"write_empty_chunks": True}
 """The zarr array config under which a chunk equal to the fill value is stored, not left out."""
 PER_FRAME = ("frames/", "cameras/")
 """Arrays whose first axis is the cache's frames (T), in episode order."""
+PACKING = ".packing"
+"""Suffix of the copy that packing writes beside an array (packing.py): not part of the cache's layout, and left for
+the next packing to finish or remove where one was killed, so it is never checked for damage."""
 
 
 def every_chunk(array: zarr.Array) -> zarr.Array:
@@ -56,7 +59,8 @@ class Damage:
 
 
 def _arrays(root: zarr.Group) -> list[tuple[str, zarr.Array]]:
-    return sorted((name, a) for name, a in root.members(max_depth=None) if isinstance(a, zarr.Array))
+    return sorted((name, a) for name, a in root.members(max_depth=None)
+                  if isinstance(a, zarr.Array) and not name.endswith(PACKING))
 
 
 def _stored_keys(root: zarr.Group, names: list[str]) -> dict[str, set[str]]:

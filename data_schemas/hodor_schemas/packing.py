@@ -27,14 +27,13 @@ from pathlib import Path
 import numpy as np
 import zarr
 
-from .integrity import WRITE_EVERY_CHUNK
+from .integrity import PACKING, WRITE_EVERY_CHUNK
 from .slots import SLOT_ARRAYS, camera_group
 from .storage import Location, locate
 
 TARGET_CHUNK_BYTES = 1 << 20
 COPY_FRAMES = 4096
 """Frames copied per read-write step (bounds memory for large caches)."""
-PACKING = ".packing"
 
 
 def frames_per_chunk(frame_bytes: int) -> int:

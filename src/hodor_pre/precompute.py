@@ -149,6 +149,12 @@ def run_precompute(
         pipeline = Pipeline(cfg, plan, replay)
         if resume:
             root_group = zarr.open_group(out.store(), mode="r+")
+            if root_group["episodes/done"][:].all() and not root_group.attrs.get("packed"):
+                # Killed while packing (it starts once every episode is done): finish that first, as it resumes from
+                # any point, so that a copy half written beside its original, or an original half replaced by its
+                # copy, is not taken for damage of the episodes; the check below then reads the packed cache whole.
+                pack_cache(out)
+                root_group = zarr.open_group(out.store(), mode="r+")
             packed = bool(root_group.attrs.get("packed"))
             if _mark_damaged(root_group, frames, out, echo) and packed and executor is not None and executor.executor != "local":
                 # Packed chunks hold rows of several episodes: workers re-encoding them side by side would race on them.

@@ -298,6 +298,43 @@ def test_a_cache_not_yet_packed_is_refused_to_readers_and_finished_by_a_rerun(cl
     assert open_cache(copy).attrs["packed"] is True
 
 
+@pytest.mark.parametrize("stage", ["copying", "copied", "copying, an episode undone"])
+def test_a_precompute_killed_while_packing_is_finished_by_a_rerun(cli, tmp_path, clean_cache, small_dataset, monkeypatch,
+                                                                   stage):
+    """Killed while packing its second array, with that array's copy half written (`copying`) or whole beside the
+    original (`copied`): the same command again finishes the packing and re-encodes nothing, to the clean cache. A copy
+    beside its original is the packing's to finish, not damage of the episodes whose rows it lacks, also where an
+    episode is to be encoded again (as a repair that took the copy for damage had left one)."""
+    from hodor_schemas import packing
+
+    replace, calls = packing._replace, []
+
+    def killed_at_the_second(array, copy):
+        calls.append(array)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        replace(array, copy)
+
+    out = tmp_path / "c.zarr"
+    with monkeypatch.context() as patch:
+        patch.setattr(packing, "_replace", killed_at_the_second)
+        code, _, _ = cli("precompute", "--dataset", small_dataset, "--out", out, *ARGS)
+    assert code == 130
+    copy = calls[1].suffixed(packing.PACKING)
+    if stage.startswith("copying"):  # as if killed before the copy was complete
+        del zarr.open_array(copy.store(), mode="r+").attrs["complete"]
+        chunks = sorted(p for p in copy.fs.find(copy.path) if not p.endswith("zarr.json"))
+        copy.fs.rm(chunks[: len(chunks) // 2 + 1])
+    undone = stage.endswith("undone")
+    if undone:
+        zarr.open_group(str(out), mode="r+")["episodes/done"][2] = False
+    code, stdout, err = cli("precompute", "--dataset", small_dataset, "--out", out, *ARGS)
+    assert code == 0, err
+    assert f"{2 if undone else 3} already done" in stdout and "repairing" not in stdout
+    assert not [p for p in out.rglob("*") if packing.PACKING in p.name]
+    _assert_same_cache(clean_cache, out)
+
+
 @pytest.mark.parametrize("damage", ["deleted", "truncated"])
 def test_a_damaged_chunk_is_refused_by_name_and_repaired_by_a_rerun(cli, tmp_path, clean_cache, small_dataset, damage):
     """A chunk file of object features lost (zarr would read it as zeros) or cut short: training refuses the cache
