@@ -523,14 +523,16 @@ PLANS: dict[str, list[Cell]] = {
                                 swing_tolerances=(0.025, 0.025)) for s in (0, 1)],
     # The bottom burner's turn to 1.2 rad (from 1.0, which left the expert's knob short on the far starts), with the
     # roll target ramped over the turn's steps or run 0.3 rad ahead of the hand's own roll.
+    "burner-turn": [replace(TUNED, task="bottom burner", integral_gain=0.0, seed=s, privileged_input="target",
+                            held_out=40, burner_turn=turn) for turn in ((1.2, None), (1.2, 0.3)) for s in (0, 1)],
     # The burner's oracle from the held-out starts fails at the corner of the range (x and y both below -6 cm) whatever
     # the expert: demonstrations over +-12 cm put that corner inside their range (`demo_range`), now with the reach.
     "held-out-range": [replace(TUNED, task="bottom burner", integral_gain=0.0, seed=s, privileged_input="target",
                                held_out=40, demo_range=0.12) for s in (0, 1)],
     # The same corner with end-effector actions: near the knob the label is then the expert's target relative to the
     # hand, which the reach input nearly is, instead of joint velocities that depend on where the arm is. The move to
-    # `ready` runs scripted: a Cartesian one ends on the branch at joint 6's limit (BottomBurnerExpert), so that the
-    # expert executed in this action space succeeded in 100 of 125 episodes.
+    # `ready` runs scripted: a Cartesian one ends on the branch at joint 6's limit (BottomBurnerExpert), which left the
+    # expert executed in this action space 100 successes in 125 episodes (100 in 101 with the scripted move).
     "held-out-ee": [replace(TUNED, task="bottom burner", integral_gain=0.0, seed=s, privileged_input="target",
                             held_out=40, actions="ee", scripted_ready=True) for s in (0, 1)],
     # The other two tasks' oracles in that action space, and the blind policies' (the same demonstrations).
@@ -540,8 +542,6 @@ PLANS: dict[str, list[Cell]] = {
     "held-out-ee-blind": [replace(TUNED, task=t, seed=s, privileged=False, privileged_input="target", held_out=40,
                                   actions="ee", scripted_ready=True, **knobs) for t, knobs in (
         ("bottom burner", {"integral_gain": 0.0}), ("microwave", {})) for s in (0, 1)],
-    "burner-turn": [replace(TUNED, task="bottom burner", integral_gain=0.0, seed=s, privileged_input="target",
-                            held_out=40, burner_turn=turn) for turn in ((1.2, None), (1.2, 0.3)) for s in (0, 1)],
     # Does 100 need 10 000 steps? Half the training would halve the bench.
     "fewer-steps": [replace(TUNED, task=t, seed=s, steps=5000, integral_gain=g)
                     for t, g in (("microwave", TUNED.integral_gain), ("bottom burner", 0.0)) for s in (0, 1)],
