@@ -197,7 +197,6 @@ def test_an_expert_logs_how_each_phase_ends(env):
     assert script.phase_ends == []
 
 
-
 def test_a_swing_door_expert_slides_in_at_its_tolerances():
     """Entry and hook end on the spec's tolerances where the hand comes within them, else on their step limits: the
     recording's noise brings the closed fingers to rest against the hinge cabinet's bar 1-3 cm short of the hook point,
@@ -221,7 +220,7 @@ def test_a_swing_door_expert_slides_in_at_its_tolerances():
 def test_the_burner_turn_runs_ahead_of_the_hand_or_of_the_phase_steps():
     """With `turn_lead` the roll target is the hand's own roll plus the lead, so a hand held still gets the same
     target step after step; the ramp (the default) advances it by `turn_rate` per step of the phase whatever the hand
-    does. `roll` reads the hand's roll past the grasp: near 0 at the grasp, near the target once the hand follows."""
+    does. `roll` reads the hand's roll past the grasp: near 0 as the turn begins."""
     from hodor_sim.experts.controller import rotation_error
     from hodor_sim.experts.tasks import FORWARD, BottomBurnerExpert, gripper_rotation
 
