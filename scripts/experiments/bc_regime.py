@@ -32,7 +32,7 @@ from hodor_schemas.cache_layout import frame_stats
 from hodor_bench.bench import EVAL_SEED
 from hodor_bench.evaluate import ExpertAgent, PolicyAgent, evaluate
 from hodor_sim.experts import EXPERTS, CartesianController, ControllerConfig, make_expert
-from hodor_sim.experts.base import Command, JointCommand
+from hodor_sim.experts.base import Command, JointCommand, ScriptedExpert
 from hodor_sim.experts.controller import rotation_error
 from hodor_sim.experts.tasks import BottomBurnerExpert, SwingDoorExpert
 from hodor_sim.furniture import sample_offset
@@ -155,6 +155,21 @@ def _record(cell: Cell) -> dict:
     return {k: v for k, v in asdict(cell).items() if not (k in unset and v == unset[k])}
 
 
+def with_settings(expert: ScriptedExpert, swing_tolerances: tuple[float, float] | None,
+                  burner_turn: tuple[float, float | None] | None) -> ScriptedExpert:
+    """`expert` with a swing door's entry and hook tolerances (Cell.swing_tolerances) or the burner's turn and turn
+    lead (Cell.burner_turn), on a subclass, so that the kitchen's own expert keeps its defaults; None, or an expert
+    of another task: as it is."""
+    if isinstance(expert, SwingDoorExpert) and swing_tolerances is not None:
+        entry, hook = swing_tolerances
+        settings = {"spec": replace(expert.spec, entry_tolerance=entry, hook_tolerance=hook)}
+    elif isinstance(expert, BottomBurnerExpert) and burner_turn is not None:
+        settings = dict(zip(("turn", "turn_lead"), burner_turn))
+    else:
+        return expert
+    return type(type(expert).__name__, (type(expert),), settings)(expert.env, expert.controller.config)
+
+
 def collect(cell: Cell, folder: Path, count: int) -> list[dict[str, np.ndarray]]:
     """`count` successful expert episodes of the cell's recording settings (seeds 0, 1, ...; failures skipped),
     as {state (T, 9), privileged (T, 2 or 5; Cell.privileged_input), action (T, 9), or (T, 8) end-effector targets}; kept in folder and extended
@@ -172,16 +187,8 @@ def collect(cell: Cell, folder: Path, count: int) -> list[dict[str, np.ndarray]]
     correlated = cell.noise_correlation > 0
     env = KitchenEnv(KitchenConfig(task=cell.task, render=False, layout="random", layout_range=cell.demo_range or cell.layout_range,
                                    action_noise=0.0 if correlated else cell.action_noise))
-    expert = make_expert(cell.task, env, ControllerConfig(integral_gain=cell.integral_gain))
-    # The cell's expert settings on a subclass, so that the kitchen's own expert keeps its defaults.
-    if isinstance(expert, SwingDoorExpert):
-        entry, hook = cell.swing_tolerances
-        settings = {"spec": replace(expert.spec, entry_tolerance=entry, hook_tolerance=hook)}
-    elif isinstance(expert, BottomBurnerExpert):
-        settings = dict(zip(("turn", "turn_lead"), cell.burner_turn))
-    else:
-        settings = {}
-    expert = type(type(expert).__name__, (type(expert),), settings)(env, expert.controller.config) if settings else expert
+    expert = with_settings(make_expert(cell.task, env, ControllerConfig(integral_gain=cell.integral_gain)),
+                           cell.swing_tolerances, cell.burner_turn)
     executor = EndEffectorExecutor(env, cell.integral_gain, type(expert).posture) if cell.actions == "ee" else None
     rho = cell.noise_correlation
     pools = stratified_seeds(cell.demo_range or cell.layout_range, count) if cell.layouts == "stratified" else None

@@ -9,6 +9,8 @@ the largest change of any other object's joints in an episode (m or rad; the ket
 position counts as one), i.e. how much an expert knocks the rest of the kitchen about. `--phases` also counts how
 the experts' phases ended over the episodes (`ScriptedExpert.phase_ends`: on their criterion, their timer or a retry).
     python scripts/experiments/expert_check.py --tasks microwave --layout random --first-seed 0 --episodes 40 --action-noise 0.05 --phases
+`--swing-tolerances` and `--burner-turn` run the experts with bc_regime's Cell settings of those names instead of their own:
+    python scripts/experiments/expert_check.py --tasks "hinge cabinet" --layout random --range 0.1 --first-seed 0 --episodes 40 --action-noise 0.05 --phases --swing-tolerances 0.025 0.025
 """
 
 from __future__ import annotations
@@ -64,6 +66,10 @@ def main() -> None:
                         help="the experts' controller's integral gain (default: each expert's own controller_config)")
     parser.add_argument("--verbose", action="store_true", help="print every episode")
     parser.add_argument("--phases", action="store_true", help="count how the phases ended, on each row's next line")
+    parser.add_argument("--swing-tolerances", type=float, nargs=2, metavar=("ENTRY", "HOOK"),
+                        help="the swing-door experts' entry and hook tolerances (m; default: their own)")
+    parser.add_argument("--burner-turn", type=float, nargs="+", metavar="RAD",
+                        help="the burner expert's turn, then its turn lead (rad; no lead: the ramped turn; default: its own)")
     args = parser.parse_args()
 
     seeds = range(args.first_seed, args.first_seed + args.episodes)
@@ -78,6 +84,11 @@ def main() -> None:
             with KitchenEnv(config) as env:
                 own = EXPERTS[task].controller_config
                 expert = make_expert(task, env, own if args.integral_gain is None else replace(own, integral_gain=args.integral_gain))
+                if args.swing_tolerances or args.burner_turn:
+                    from bc_regime import with_settings  # loads torch, which the other rows do not need
+
+                    turn = args.burner_turn and (args.burner_turn + [None])[:2]
+                    expert = with_settings(expert, args.swing_tolerances, turn)
                 results, times, ends = [], [], collections.Counter()
                 for seed in seeds:
                     start = time.perf_counter()

@@ -156,9 +156,9 @@ class HingeCabinetExpert(SwingDoorExpert):
         pitch=np.radians(20),
         roll=np.pi / 2,
         entry_fingers=FINGER_CLOSED,
-        # The closed fingers come to rest against the bar 1-3 cm short of the hook point, so 19 and 27 of 40 recorded
-        # episodes leave entry and hook on their step limits. At 2.5 cm 1 and 2 do, but the oracle trained on those
-        # demonstrations did no better (docs/results.md, the regime), so the tolerances stay.
+        # The closed fingers come to rest against the bar 1-3 cm short of the hook point, so 13 and 27 of 40 recorded
+        # episodes at +-10 cm leave entry and hook on their step limits. At 2.5 cm 0 and 7 do, but the oracle trained
+        # on those demonstrations did no better (docs/results.md, the regime), so the tolerances stay.
         entry_tolerance=0.015,
         hook_tolerance=0.01,
         pull_fingers=FINGER_CLOSED,
