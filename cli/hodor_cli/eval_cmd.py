@@ -73,7 +73,10 @@ def eval_cmd(
             # A policy that reads no camera needs no frames, but the others of its chain may.
             configs = [replace(c, render=any(x.render for x in configs)) for c in configs]
             if any(c != configs[0] for c in configs):
-                raise HodorError("the chained policies were trained with different cameras, image sizes or layouts")
+                raise HodorError("the chained policies were trained with different cameras, image sizes, layouts or action spaces")
+            if configs[0].action_space == "ee":
+                raise HodorError("the chained policies act in the end-effector space, whose reset and controller are one "
+                                 "task's: chain policies trained on joint-velocity recordings")
             env_config = configs[0]
             make_agents = lambda _env: [p["agent"] for p in policies]  # noqa: E731
             stamps = [p["stamp"] for p in policies]

@@ -31,6 +31,9 @@ def record_cmd(
     action_noise: float = typer.Option(0.05, help="Gaussian noise on executed actions (the labels stay clean)."),
     layout: str = typer.Option("fixed", help="fixed (the furniture where the model puts it) or random (moved per episode)."),
     layout_range: float = typer.Option(0.08, help="Random layout: furniture offset half-width in x and y (m)."),
+    action_space: str = typer.Option("joint", help="Labels: joint (the kitchen's 9 joint velocities) or ee (the end-effector target "
+                                     "relative to the hand, 8, executed by the expert's Cartesian controller after a scripted move to "
+                                     "the task's ready pose)."),
     max_attempts: int = typer.Option(None, help="Give up after this many attempts (default 3 x episodes + 5)."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing folder at --out."),
 ) -> None:
@@ -41,7 +44,8 @@ def record_cmd(
     from hodor_sim.record import RecordConfig, record
 
     cfg = RecordConfig.for_task(task, episodes, max_attempts, seed=seed, image_size=image_size, init_noise=init_noise,
-                                action_noise=action_noise, layout=layout, layout_range=layout_range)
+                                action_noise=action_noise, layout=layout, layout_range=layout_range,
+                                action_space=action_space)
     with tqdm(total=episodes, unit="episode", desc=f"record {task}", dynamic_ncols=True) as bar:
         def progress(summary):
             bar.n = summary.kept

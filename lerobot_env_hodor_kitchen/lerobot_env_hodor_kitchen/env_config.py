@@ -1,7 +1,7 @@
 """`HodorKitchenEnv`, what `--env.type=hodor_kitchen` takes: the kitchen `hodor eval` evaluates a checkpoint in.
 
 `hodor eval` lays the kitchen out as the checkpoint's recording was (its camera, image size, initial-state noise,
-layout and layout range, from the `simulator` record the checkpoint's encoder record carries), caps every
+layout and layout range, and the action space its labels are in, from the `simulator` record the checkpoint's encoder record carries), caps every
 episode at twice the expert's mean length, and starts episode i from seed + i. This config reads the same record
 from the checkpoint (by default lerobot-eval's --policy.path), so that
 `lerobot-eval --policy.path=P --env.type=hodor_kitchen --env.task=T --seed=S` runs the episodes of
@@ -21,7 +21,8 @@ from lerobot.utils.constants import ACTION, OBS_IMAGES, OBS_STATE
 from hodor_schemas import EncoderRecord, HodorError
 from hodor_schemas.files import read_json
 from hodor_bench.evaluate import step_cap
-from hodor_sim.kitchen import ACTION_DIM, STATE_DIM, KitchenConfig, check_task
+from hodor_sim.end_effector import action_dim
+from hodor_sim.kitchen import STATE_DIM, KitchenConfig, check_task
 from hodor_sim.objects import TASK_TEXT
 from hodor_train.checkpoint import CONFIG_NAME, DAMAGED, resolve_checkpoint
 
@@ -65,7 +66,7 @@ class HodorKitchenEnv(EnvConfig):
         self.fps = sim.get("fps", self.fps)
         size = self.kitchen.image_size
         self.features = {
-            ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(ACTION_DIM,)),
+            ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(action_dim(self.kitchen.action_space),)),
             "agent_pos": PolicyFeature(type=FeatureType.STATE, shape=(STATE_DIM,)),
             f"pixels/{self.camera}": PolicyFeature(type=FeatureType.VISUAL, shape=(size, size, 3)),
         }

@@ -15,7 +15,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from hodor_sim.kitchen import ACTION_DIM, ACTION_HIGH, ACTION_LOW, STATE_DIM, KitchenConfig, KitchenEnv
+from hodor_sim.end_effector import action_dim, make_kitchen
+from hodor_sim.kitchen import ACTION_HIGH, ACTION_LOW, STATE_DIM, KitchenConfig
 
 
 class KitchenGymEnv(gym.Env):
@@ -24,7 +25,7 @@ class KitchenGymEnv(gym.Env):
     def __init__(self, config: KitchenConfig, max_steps: int, task_text: str, camera: str, fps: int) -> None:
         """max_steps: the step cap; task_text: the task's text a policy is given; camera: the name of its frames
         under `pixels`; fps: the frame rate of lerobot-eval's videos."""
-        self.kitchen = KitchenEnv(config)
+        self.kitchen = make_kitchen(config)
         self.camera = camera
         # lerobot-eval reads these attributes of its sub-envs: the step cap of its rollout loop, the task's text.
         self._max_episode_steps = max_steps
@@ -37,7 +38,9 @@ class KitchenGymEnv(gym.Env):
             "agent_pos": spaces.Box(-np.inf, np.inf, (STATE_DIM,), np.float32),
             "pixels": spaces.Dict({camera: spaces.Box(0, 255, size, np.uint8)}),
         })
-        self.action_space = spaces.Box(ACTION_LOW, ACTION_HIGH, (ACTION_DIM,), np.float32)
+        # End-effector targets (`hodor_sim.end_effector`) are relative poses and openings, not bounded velocities.
+        bound = (-np.inf, np.inf) if config.action_space == "ee" else (ACTION_LOW, ACTION_HIGH)
+        self.action_space = spaces.Box(*bound, (action_dim(config.action_space),), np.float32)
         self._frame: np.ndarray | None = None
 
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:

@@ -24,7 +24,6 @@ import time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
-import mujoco
 import numpy as np
 import torch
 
@@ -32,8 +31,8 @@ from hodor_schemas.cache_layout import frame_stats
 from hodor_bench.bench import EVAL_SEED
 from hodor_bench.evaluate import ExpertAgent, PolicyAgent, evaluate
 from hodor_sim.experts import EXPERTS, CartesianController, ControllerConfig, make_expert
-from hodor_sim.experts.base import Command, JointCommand, ScriptedExpert
-from hodor_sim.experts.controller import rotation_error
+from hodor_sim.end_effector import EndEffectorExecutor
+from hodor_sim.experts.base import ScriptedExpert
 from hodor_sim.experts.tasks import BottomBurnerExpert, SwingDoorExpert
 from hodor_sim.furniture import sample_offset
 from hodor_sim.kitchen import ACTION_DIM, ACTION_HIGH, ACTION_LOW, ARM_DOF, KitchenConfig, KitchenEnv, episode_streams
@@ -189,7 +188,7 @@ def collect(cell: Cell, folder: Path, count: int) -> list[dict[str, np.ndarray]]
                                    action_noise=0.0 if correlated else cell.action_noise))
     expert = with_settings(make_expert(cell.task, env, ControllerConfig(integral_gain=cell.integral_gain)),
                            cell.swing_tolerances, cell.burner_turn)
-    executor = EndEffectorExecutor(env, cell.integral_gain, type(expert).posture) if cell.actions == "ee" else None
+    executor = EndEffectorExecutor(env, ControllerConfig(integral_gain=cell.integral_gain), type(expert).posture) if cell.actions == "ee" else None
     rho = cell.noise_correlation
     pools = stratified_seeds(cell.demo_range or cell.layout_range, count) if cell.layouts == "stratified" else None
     failures: dict[int, int] = {}
@@ -252,43 +251,6 @@ def stratified_seeds(layout_range: float, count: int, per_stratum: int = 4) -> l
     return [pools[i] for i in np.random.default_rng(0).permutation(count)]
 
 
-class EndEffectorExecutor:
-    """The `ee` action space (Cell.actions): the expert's target as an (8,) action relative to the hand, and that
-    action turned into the kitchen's joint velocities by a Cartesian controller with the expert's gains and posture.
-    A joint-space phase of the script (the move to `ready`) becomes the hand's pose at its joint target, reached by
-    Cartesian control."""
-
-    def __init__(self, env: KitchenEnv, integral_gain: float, posture):
-        self.env = env
-        self.controller = CartesianController(env, ControllerConfig(integral_gain=integral_gain))
-        self.posture = None if posture is None else np.asarray(posture)
-        self._scratch = mujoco.MjData(env.model)
-
-    def reset(self) -> None:
-        self.controller.reset()
-
-    def label(self, command: Command | JointCommand) -> np.ndarray:
-        if isinstance(command, JointCommand):
-            self._scratch.qpos[:] = self.env.data.qpos
-            self._scratch.qpos[: len(command.joints)] = command.joints
-            mujoco.mj_kinematics(self.env.model, self._scratch)
-            site = self.controller.site_id
-            position, rotation = self._scratch.site_xpos[site].copy(), self._scratch.site_xmat[site].reshape(3, 3).copy()
-        else:
-            position, rotation = command.position, command.rotation
-        return np.concatenate([position - self.controller.position, rotation_error(rotation, self.controller.rotation),
-                               command.fingers]).astype(np.float32)  # (8,)
-
-    def action(self, label: np.ndarray) -> np.ndarray:
-        """(8,) end-effector action -> (9,) joint velocities."""
-        turn, rotation = np.empty(4), np.empty(9)
-        angle = float(np.linalg.norm(label[3:6]))
-        mujoco.mju_axisAngle2Quat(turn, label[3:6] / angle if angle > 0 else np.array([1.0, 0.0, 0.0]), angle)
-        mujoco.mju_quat2Mat(rotation, turn)
-        target = rotation.reshape(3, 3) @ self.controller.rotation
-        return self.controller.action(self.controller.position + label[:3], target, (float(label[6]), float(label[7])), self.posture)
-
-
 def gravity_action(controller: CartesianController) -> np.ndarray:
     """(9,) the part of a joint-velocity action that cancels gravity at the controller's env's current state (its
     feed-forward, `CartesianController.gravity_offset`); zero for the fingers."""
@@ -319,7 +281,7 @@ class ProbeAgent(PolicyAgent):
         if cell.actions == "compensated":
             self._controllers[slot] = CartesianController(env)
         if cell.actions == "ee":
-            self._executors[slot] = EndEffectorExecutor(env, cell.integral_gain, EXPERTS[cell.task].posture)
+            self._executors[slot] = EndEffectorExecutor(env, ControllerConfig(integral_gain=cell.integral_gain), EXPERTS[cell.task].posture)
 
     def act(self, slots, obs, envs):
         (slot,), (o,) = slots, obs  # one kitchen at a time: the script and the policy take turns

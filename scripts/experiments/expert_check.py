@@ -11,6 +11,9 @@ the experts' phases ended over the episodes (`ScriptedExpert.phase_ends`: on the
     python scripts/experiments/expert_check.py --tasks microwave --layout random --first-seed 0 --episodes 40 --action-noise 0.05 --phases
 `--swing-tolerances` and `--burner-turn` run the experts with bc_regime's Cell settings of those names instead of their own:
     python scripts/experiments/expert_check.py --tasks "hinge cabinet" --layout random --range 0.1 --first-seed 0 --episodes 40 --action-noise 0.05 --phases --swing-tolerances 0.025 0.025
+`--action-space ee` runs them as a recording in that space does (hodor_sim.end_effector): their labels executed by
+their controller, the move to ready in the reset (not counted in the steps):
+    python scripts/experiments/expert_check.py --tasks "bottom burner" --layout random --range 0.1 --first-seed 0 --episodes 40 --action-noise 0.05 --action-space ee
 """
 
 from __future__ import annotations
@@ -23,8 +26,9 @@ from dataclasses import replace
 
 import numpy as np
 
+from hodor_sim.end_effector import EndEffectorKitchen, make_kitchen
 from hodor_sim.experts import EXPERTS, make_expert
-from hodor_sim.kitchen import ARM_DOF, OBS_ELEMENT_INDICES, TASKS, KitchenConfig, KitchenEnv
+from hodor_sim.kitchen import ACTION_SPACES, ARM_DOF, OBS_ELEMENT_INDICES, TASKS, KitchenConfig, KitchenEnv
 from hodor_sim.furniture import LAYOUTS
 from hodor_sim.scenes import SCENES
 
@@ -39,12 +43,16 @@ def disturbance(env: KitchenEnv, start: np.ndarray) -> float:
 
 def run_episode(env: KitchenEnv, expert, seed: int) -> tuple[bool, int, float]:
     """(success, steps, disturbance) of one episode; its phase ends stay in `expert.phase_ends`."""
-    obs = env.reset(seed)
-    expert.reset()
+    env.reset(seed)
+    if isinstance(env, EndEffectorKitchen):
+        act = env.expert_action  # its script, which the reset moved to ready (`expert`)
+    else:
+        expert.reset()
+        act = expert.act  # the script reads the simulator, not the observation
     start = env.data.qpos.copy()
     success = False
     for _ in range(env.config.max_steps):
-        obs, _, success, _ = env.step(expert.act(obs))
+        _, _, success, _ = env.step(act())
         if success:
             break
     return success, env.steps, disturbance(env, start)
@@ -70,7 +78,11 @@ def main() -> None:
                         help="the swing-door experts' entry and hook tolerances (m; default: their own)")
     parser.add_argument("--burner-turn", type=float, nargs="+", metavar="RAD",
                         help="the burner expert's turn, then its turn lead (rad; no lead: the ramped turn; default: its own)")
+    parser.add_argument("--action-space", default="joint", choices=ACTION_SPACES,
+                        help="ee: the labels of a recording in the end-effector space, executed by the expert's controller")
     args = parser.parse_args()
+    if args.action_space == "ee" and (args.integral_gain is not None or args.swing_tolerances or args.burner_turn):
+        parser.error("--action-space ee runs each kitchen's own script: drop --integral-gain, --swing-tolerances and --burner-turn")
 
     seeds = range(args.first_seed, args.first_seed + args.episodes)
     ranges = args.range if args.layout == "random" else [0.0]
@@ -80,10 +92,13 @@ def main() -> None:
         for scene, layout_range, action_noise in itertools.product(args.scene, ranges, args.action_noise):
             config = KitchenConfig(task=task, render=False, init_noise=args.init_noise,
                                    action_noise=action_noise, scene=scene, layout=args.layout,
-                                   layout_range=layout_range)
-            with KitchenEnv(config) as env:
+                                   layout_range=layout_range, action_space=args.action_space)
+            with make_kitchen(config) as env:
                 own = EXPERTS[task].controller_config
-                expert = make_expert(task, env, own if args.integral_gain is None else replace(own, integral_gain=args.integral_gain))
+                if isinstance(env, EndEffectorKitchen):
+                    expert = env.script
+                else:
+                    expert = make_expert(task, env, own if args.integral_gain is None else replace(own, integral_gain=args.integral_gain))
                 if args.swing_tolerances or args.burner_turn:
                     from bc_regime import with_settings  # loads torch, which the other rows do not need
 

@@ -16,6 +16,7 @@ from hodor_schemas import EncoderRecord, HodorError
 from hodor_train.policy import SlotTreePolicy
 
 from .evaluate import PolicyAgent
+from hodor_sim.end_effector import action_dim
 from hodor_sim.kitchen import PRIVILEGED_SIZE, KitchenConfig
 from hodor_sim.objects import TASK_TEXT
 
@@ -57,7 +58,8 @@ def load_policy(checkpoint: str | Path, device="cpu", encoder: OnlineEncoder | N
     The online encoder is built from the checkpoint's encoder record, unless `encoder` is given: one
     already built for a checkpoint trained on the same cache (the caller vouches for that), which is
     then shared; a policy that reads no camera gets none. Raises a one-line HodorError for a policy not
-    trained on a simulator recording, or for an oracle whose privileged state is not the kitchen's.
+    trained on a simulator recording, for one whose actions are not its recording's action space's, or for an
+    oracle whose privileged state is not the kitchen's.
     """
     policy = SlotTreePolicy.from_pretrained(checkpoint, device=device)
     record = EncoderRecord.from_dict(policy.metadata.get("encoder") or {})
@@ -67,6 +69,10 @@ def load_policy(checkpoint: str | Path, device="cpu", encoder: OnlineEncoder | N
         raise HodorError(f"{checkpoint} is an oracle of a {policy.config.privileged_dim}-d privileged state, the kitchen's is "
                          f"{PRIVILEGED_SIZE}-d (the furniture offset and the target relative to the hand): record the dataset "
                          "again with `hodor sim record`, precompute it and train the oracle on that")
+    space = record.simulator.get("action_space", "joint")
+    if policy.config.action_dim != action_dim(space):
+        raise HodorError(f"{checkpoint} acts in {policy.config.action_dim} dimensions, its recording's {space} action space "
+                         f"takes {action_dim(space)}: the checkpoint and its encoder record come from different recordings")
     if not policy.config.cameras:
         encoder = None  # the state-only baseline: no foundation model to load
     elif encoder is None:

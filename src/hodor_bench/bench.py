@@ -90,6 +90,11 @@ class Profile:
     """Side of the square the backbone sees each masked crop at (`PrecomputeConfig.crop_size`; None: input_size)."""
     task_steps: tuple[tuple[str, int], ...] = ()
     """(task, steps) of the tasks whose runs train for other than `steps`."""
+    task_action_spaces: tuple[tuple[str, str], ...] = (("bottom burner", "ee"),)
+    """(task, `KitchenConfig.action_space`) of the tasks recorded, trained and evaluated in other than joint
+    velocities. The bottom burner's end-effector labels lifted its oracle from 0.75 / 0.875 to 1.00 / 0.95 from 40
+    starts no setting was chosen on, two training seeds; the microwave's fell in that space and the hinge
+    cabinet's did not change (docs/results.md, the regime)."""
     eval_seed: int = EVAL_SEED
     """First seed of the evaluation starts (episode i starts from eval_seed + i, as `hodor eval --seed`)."""
     eval_envs: int = 4
@@ -107,6 +112,10 @@ class Profile:
     def steps_of(self, task: str) -> int:
         """Training steps of the runs on `task`."""
         return dict(self.task_steps).get(task, self.steps)
+
+    def action_space_of(self, task: str) -> str:
+        """The action space `task` is recorded in, hence trained and evaluated in."""
+        return dict(self.task_action_spaces).get(task, "joint")
 
     def checkpoint_steps(self, task: str) -> list[int]:
         """The steps of the checkpoints evaluated per run on `task`, evenly spaced, the last one final."""
@@ -261,10 +270,14 @@ def prepare_task(task: str, profile: Profile, out: Path, echo) -> tuple[Path, di
         if recorded[0] != profile.layout or (profile.layout == "random" and recorded[1] != profile.layout_range):
             raise HodorError(f"{data} was recorded in the {recorded[0]} layout (range {recorded[1]} m), this bench asks for "
                              f"{profile.layout} (range {profile.layout_range} m): use another `out` or the same `layout`")
+        space = meta.get("action_space", "joint")  # recordings made before action spaces hold joint velocities
+        if space != profile.action_space_of(task):
+            raise HodorError(f"{data} was recorded in the {space} action space, this bench records {task} in "
+                             f"{profile.action_space_of(task)}: use another `out`, or move the task's data, cache and runs out of it")
     else:
         start = time.perf_counter()
         summary = record(RecordConfig.for_task(task, max(profile.demo_counts), seed=0, layout=profile.layout,
-                                               layout_range=profile.layout_range), data)
+                                               layout_range=profile.layout_range, action_space=profile.action_space_of(task)), data)
         timings["record"] = time.perf_counter() - start
         echo(f"{task}: recorded {summary.kept} demonstrations in {summary.attempts} attempts ({timings['record']:.0f} s)")
     cache = out / "cache" / f"{slug(task)}.zarr"

@@ -18,8 +18,9 @@ import numpy as np
 
 from hodor_pre.simulators import STATE_KEY
 from hodor_pre.viewers.video import write_mp4
-from hodor_schemas import SlotTree
+from hodor_schemas import HodorError, SlotTree
 
+from hodor_sim.end_effector import EndEffectorKitchen, make_kitchen
 from hodor_sim.experts import make_expert
 from hodor_sim.kitchen import KitchenConfig, KitchenEnv, task_success
 
@@ -43,19 +44,26 @@ class Agent(Protocol):
 
 
 class ExpertAgent:
-    """The scripted expert of `task` (default: each env's task), without action noise; one per environment."""
+    """The scripted expert of `task` (default: each env's task), without action noise; one per environment. In an
+    end-effector kitchen it is the kitchen's own script, which the reset moved to the ready pose (`task` must then
+    be the kitchen's)."""
 
     def __init__(self, task: str | None = None):
         self.task = task
         self.experts: dict[int, object] = {}
 
     def reset(self, slot, obs, env):
+        if isinstance(env, EndEffectorKitchen):
+            if self.task not in (None, env.task):
+                raise HodorError(f"the {self.task} expert cannot act in an end-effector {env.task} kitchen: its script is the kitchen's task's")
+            return
         if slot not in self.experts:
             self.experts[slot] = make_expert(self.task or env.task, env)
         self.experts[slot].reset()
 
     def act(self, slots, obs, envs):
-        return np.stack([self.experts[slot].act(o) for slot, o in zip(slots, obs)])
+        return np.stack([env.expert_action() if isinstance(env, EndEffectorKitchen) else self.experts[slot].act(o)
+                         for slot, o, env in zip(slots, obs, envs)])
 
 
 class PolicyAgent:
@@ -126,7 +134,7 @@ def evaluate(
     even where the agent needs none. `progress(result)` after each episode, in the order they end."""
     cap = max_steps or step_cap(env_config.task)
     config = replace(env_config, render=True) if video_dir else env_config
-    envs = [KitchenEnv(config) for _ in range(max(1, min(num_envs, episodes)))]
+    envs = [make_kitchen(config) for _ in range(max(1, min(num_envs, episodes)))]
     result = EvalResult(task=env_config.task, scene=env_config.scene, layout=env_config.layout,
                         layout_range=env_config.layout_range, seed=seed, episodes=episodes, successes=0,
                         success_rate=0.0, max_steps=cap)
@@ -207,7 +215,7 @@ class ChainResult:
 def evaluate_chain(make_agents, tasks: list[str], env_config: KitchenConfig, episodes: int, seed: int, progress=None) -> ChainResult:
     """Zero-shot chaining: agent i (made for tasks[i]) runs from wherever agent i-1 left the scene, until its
     task succeeds or its step cap; the episode ends at the first failure. `make_agents(env)` returns the agents."""
-    env = KitchenEnv(env_config)
+    env = make_kitchen(env_config)
     agents = make_agents(env)
     result = ChainResult(tasks=list(tasks), seed=seed, episodes=episodes)
     start = time.perf_counter()

@@ -58,6 +58,9 @@ ARM_DOF = 7
 STATE_DIM = 9  # 7 arm joint positions + 2 finger positions
 ACTION_DIM = 9  # joint velocities in [-1, 1], arm then fingers
 ACTION_LOW, ACTION_HIGH = -1.0, 1.0
+ACTION_SPACES = ("joint", "ee")
+"""What a kitchen's `step` takes (`KitchenConfig.action_space`): `joint`, the env's own (ACTION_DIM,) joint
+velocities; `ee`, an end-effector target relative to the hand (`hodor_sim.end_effector`)."""
 
 # Step caps per task: about 1.5 times the longest expert episode measured over 40 seeds
 # with action noise 0.1 (scripts/experiments/expert_check.py: 132, 72, 166, 54 and 103 steps), so that
@@ -94,6 +97,9 @@ class KitchenConfig:
         layout: `fixed` (every episode in the model's kitchen) or `random` (the furniture and the kettle
             moved in the counter plane by an offset drawn from the episode seed; `hodor_sim.furniture`).
         layout_range: half-width (m) of the random layout's offset in x and y; unused by `fixed`.
+        action_space: one of `ACTION_SPACES`. `ee` kitchens are built by `hodor_sim.end_effector.make_kitchen`:
+            their reset ends with the task's scripted move to its ready pose, and `step` takes the (8,) target
+            a Cartesian controller executes.
     """
 
     task: str = "microwave"
@@ -108,6 +114,7 @@ class KitchenConfig:
     scene: str = "ind"
     layout: str = "fixed"
     layout_range: float = DEFAULT_RANGE
+    action_space: str = "joint"
 
     def as_dict(self) -> dict:
         """Plain data for dataset metadata."""
@@ -115,17 +122,19 @@ class KitchenConfig:
 
     @classmethod
     def for_recording(cls, sim: dict, task: str, scene: str = "ind") -> "KitchenConfig":
-        """An evaluation env (rendering, no action noise) with the camera, image size, initial-state noise and
-        layout of a recording: `sim` is the `simulator` record a cache and its checkpoints carry (one written
-        before layouts existed has none: the fixed layout)."""
+        """An evaluation env (rendering, no action noise) with the camera, image size, initial-state noise, layout
+        and action space of a recording: `sim` is the `simulator` record a cache and its checkpoints carry (one
+        written before layouts existed has none: the fixed layout; before action spaces, none: joint velocities)."""
         return cls(task=task, scene=scene, image_size=sim["image_size"], camera=CameraConfig.from_dict(sim["camera"]),
                    render=True, init_noise=sim["init_noise"], action_noise=0.0, layout=sim.get("layout", "fixed"),
-                   layout_range=sim.get("layout_range", DEFAULT_RANGE))
+                   layout_range=sim.get("layout_range", DEFAULT_RANGE), action_space=sim.get("action_space", "joint"))
 
     def __post_init__(self) -> None:
         check_task(self.task)
         check_scene(self.scene)
         check_layout(self.layout)
+        if self.action_space not in ACTION_SPACES:
+            raise HodorError(f"unknown action space {self.action_space!r}: choose {' or '.join(ACTION_SPACES)}")
         if isinstance(self.camera, dict):
             self.camera = CameraConfig.from_dict(self.camera)
         if self.image_size <= 0:
@@ -166,11 +175,17 @@ class KitchenEnv:
     `(obs, reward, success, info)`; `info["truncated"]` turns true at `config.max_steps`.
     """
 
+    action_space = "joint"
+    """The `KitchenConfig.action_space` this class steps in (`hodor_sim.end_effector.EndEffectorKitchen`: `ee`)."""
+
     def __init__(self, config: KitchenConfig | None = None, **overrides) -> None:
         if config is None:
             config = KitchenConfig(**overrides)
         elif overrides:
             raise TypeError("pass either a KitchenConfig or keyword overrides, not both")
+        if config.action_space != self.action_space:
+            raise HodorError(f"a {type(self).__name__} steps in the {self.action_space} action space, the config asks for "
+                             f"{config.action_space}: build the kitchen with hodor_sim.end_effector.make_kitchen")
         self.config = config
         # The env's own termination and time limit are off: success and the step cap are
         # decided here so that an episode can be judged and cut the same way everywhere.

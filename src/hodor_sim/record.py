@@ -12,8 +12,13 @@ follows it in the same vector (`hodor_sim.furniture`), so a re-rendered state sh
 The privileged state that the oracle policy is handed (`hodor train --privileged`) and a camera must find out
 is its own column, `sim.privileged` (`KitchenEnv.privileged_state`): the offset (zero in the fixed layout),
 then the task's target site relative to the hand at that frame.
-Seeds, noise levels, the layout, the camera and versions are written to `meta/hodor_sim.json`; an evaluation
-env built from it (`KitchenConfig.for_recording`) has the recording's layout.
+In the `ee` action space (`KitchenConfig.action_space`, `hodor_sim.end_effector`) the label is the expert's
+end-effector target relative to the hand, (8,), executed by the expert's own Cartesian controller; an episode's
+frames start after the reset's scripted move to the task's ready pose, and `sim.applied_action` stays the (9,) joint
+velocity the env took.
+Seeds, noise levels, the layout, the action space (with the executor's gains, posture and ready pose), the camera
+and versions are written to `meta/hodor_sim.json`; an evaluation env built from it (`KitchenConfig.for_recording`)
+has the recording's layout and action space.
 """
 
 from __future__ import annotations
@@ -30,6 +35,7 @@ from hodor_pre.simulators import PRIVILEGED_KEY, STATE_KEY
 from hodor_schemas import HodorError
 
 from . import SIM_META
+from .end_effector import EE_ACTION_NAMES, EndEffectorKitchen, make_kitchen
 from .experts import make_expert
 from .kitchen import ACTION_DIM, ENV_ID, PRIVILEGED_SIZE, STATE_DIM, KitchenConfig, KitchenEnv
 from .objects import TASK_TEXT
@@ -77,11 +83,12 @@ class RecordSummary:
     steps: list[int]
 
 
-def _features(image_size: int, state_size: int) -> dict:
+def _features(image_size: int, state_size: int, action_space: str) -> dict:
+    names = list(EE_ACTION_NAMES) if action_space == "ee" else [f"dq{i}" for i in range(ACTION_DIM)]
     return {
         CAMERA_KEY: {"dtype": "video", "shape": (image_size, image_size, 3), "names": ["height", "width", "channels"]},
         "observation.state": {"dtype": "float32", "shape": (STATE_DIM,), "names": [f"q{i}" for i in range(STATE_DIM)]},
-        "action": {"dtype": "float32", "shape": (ACTION_DIM,), "names": [f"dq{i}" for i in range(ACTION_DIM)]},
+        "action": {"dtype": "float32", "shape": (len(names),), "names": names},
         "next.reward": {"dtype": "float32", "shape": (1,), "names": None},
         "next.success": {"dtype": "bool", "shape": (1,), "names": None},
         "sim.applied_action": {"dtype": "float32", "shape": (ACTION_DIM,), "names": None},
@@ -102,14 +109,14 @@ def record(cfg: RecordConfig, out: str | Path, overwrite: bool = False, progress
         shutil.rmtree(out)
     quiet_video_logs()
     kitchen = cfg.kitchen
-    env = KitchenEnv(kitchen)
-    expert = make_expert(kitchen.task, env)
+    env = make_kitchen(kitchen)
+    expert = env.script if isinstance(env, EndEffectorKitchen) else make_expert(kitchen.task, env)
     # Episodes are written to a scratch folder and moved into place at the end, so an interrupted
     # recording never leaves a dataset that looks complete.
     scratch = out.with_name(out.name + ".partial")
     shutil.rmtree(scratch, ignore_errors=True)
     dataset = LeRobotDataset.create(
-        f"hodor/kitchen-{kitchen.task.replace(' ', '-')}", fps=KITCHEN_FPS, features=_features(kitchen.image_size, env.sim_state().size),
+        f"hodor/kitchen-{kitchen.task.replace(' ', '-')}", fps=KITCHEN_FPS, features=_features(kitchen.image_size, env.sim_state().size, kitchen.action_space),
         root=scratch, use_videos=True, rgb_encoder=RGBEncoderConfig(crf=cfg.video_crf),
     )
     summary = RecordSummary(kept=0, attempts=0, seeds=[], steps=[])
@@ -142,8 +149,10 @@ def record(cfg: RecordConfig, out: str | Path, overwrite: bool = False, progress
         "action_noise": kitchen.action_noise, "layout": kitchen.layout, "layout_range": kitchen.layout_range, "video_crf": cfg.video_crf, "episode_seeds": summary.seeds,
         "episode_steps": summary.steps, "attempts": summary.attempts, "state_spec": "mjSTATE_PHYSICS" + ("+layout_offset" if kitchen.layout == "random" else ""),
         "fps": KITCHEN_FPS, "env_dt": env.dt,
-        "controller": asdict(expert.controller.config), "versions": _versions(),
+        "controller": asdict(expert.controller.config), "action_space": kitchen.action_space, "versions": _versions(),
     }
+    if isinstance(env, EndEffectorKitchen):
+        meta["end_effector"] = {"ready": expert.ready, "posture": expert.posture}
     (scratch / SIM_META).write_text(json.dumps(meta, indent=2))
     scratch.rename(out)
     return summary
@@ -152,12 +161,16 @@ def record(cfg: RecordConfig, out: str | Path, overwrite: bool = False, progress
 def _rollout(env: KitchenEnv, expert, seed: int) -> list[dict] | None:
     """One attempt; its frames if the task succeeded within the step cap, else None."""
     obs = env.reset(seed=seed)
-    expert.reset()
+    if isinstance(env, EndEffectorKitchen):
+        act = env.expert_action  # the kitchen's script, which its reset already moved to the ready pose
+    else:
+        expert.reset()
+        act = expert.act  # the script reads the simulator, not the observation
     frames = []
     while True:
         # Everything the frame observes is read before the step: the privileged state too, as evaluation hands it.
         state, privileged = env.sim_state(), env.privileged_state()
-        action = expert.act(obs).astype(np.float32)
+        action = act().astype(np.float32)
         next_obs, reward, success, info = env.step(action)
         frames.append({
             CAMERA_KEY: obs["image"], "observation.state": obs["state"], "action": action,

@@ -122,3 +122,23 @@ def test_evaluations_from_other_starts_are_refused_by_name(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["evals"]
     # The standard profile reports from starts no setting of the regime was read on.
     assert PROFILES["standard"].eval_seed == REPORT_SEED
+
+
+def test_a_recording_in_another_action_space_is_refused_by_name(tmp_path):
+    """The bottom burner is recorded, trained and evaluated in the end-effector space, the others in joint
+    velocities; a bench resumed over a recording made in the other one (or before action spaces: joint velocities)
+    stops before encoding it."""
+    from hodor_schemas import HodorError
+    from hodor_bench.bench import PROFILES, Profile, prepare_task
+    from hodor_sim import SIM_META
+
+    assert [PROFILES["standard"].action_space_of(t) for t in PROFILES["standard"].tasks] == ["joint", "joint", "ee"]
+    profile = Profile("spaces", tasks=("bottom burner",), demo_counts=(1,), seeds=(0,), steps=1, checkpoints=1, rollouts=1,
+                      scenes=("ind",), input_size=224, workers=1, representations=("state-only",))
+    meta = tmp_path / "data" / "bottom-burner" / SIM_META
+    meta.parent.mkdir(parents=True)
+    for recorded in ({}, {"action_space": "joint"}):
+        meta.write_text(json.dumps({"layout": "fixed", **recorded}))
+        with pytest.raises(HodorError, match="recorded in the joint action space, this bench records bottom burner in ee"):
+            prepare_task("bottom burner", profile, tmp_path, echo=lambda *_: None)
+    assert not (tmp_path / "cache").exists()

@@ -47,6 +47,32 @@ def test_the_env_follows_the_checkpoints_recording(checkpoint):
     assert HodorKitchenEnv(checkpoint=str(checkpoint), layout="fixed", task="light switch").kitchen.layout == "fixed"
 
 
+def test_an_end_effector_recordings_env_takes_its_actions(tmp_path, cli):
+    """A checkpoint trained on an end-effector recording gets a kitchen whose actions are (8,) targets, and whose
+    episodes start where the reset's scripted move to the ready pose ends."""
+    from lerobot_env_hodor_kitchen import HodorKitchenEnv
+    from lerobot_env_hodor_kitchen.gym_env import KitchenGymEnv
+
+    from hodor_sim.end_effector import EE_ACTION_DIM
+
+    cache = make_synthetic_cache(tmp_path / "c.zarr", lengths=(8, 6), cameras=("observation.images.scene",),
+                                 action_dim=EE_ACTION_DIM, state_dim=STATE_DIM)
+    zarr.open_group(cache, mode="r+").attrs["simulator"] = {**RECORDING, "task": "bottom burner", "action_space": "ee"}
+    code, _, err = cli("train", "--cache", cache, "--out", tmp_path / "run", "--levels", "none", "--steps", "2", "--batch-size", "4",
+                       "--width", "32", "--heads", "2", "--hidden", "32", "--val-fraction", "0", "--device", "cpu",
+                       "--read-workers", "0", "--no-progress")
+    assert code == 0, err
+    env = HodorKitchenEnv(checkpoint=str(tmp_path / "run" / "checkpoints" / "last"))
+    assert env.kitchen.action_space == "ee" and env.features["action"].shape == (EE_ACTION_DIM,)
+    gym_env = KitchenGymEnv(**env.gym_kwargs)
+    assert gym_env.action_space.shape == (EE_ACTION_DIM,)
+    obs, _ = gym_env.reset(seed=SEED)
+    assert gym_env.kitchen.steps == 0 and obs["agent_pos"].shape == (STATE_DIM,)
+    *_, info = gym_env.step(np.zeros(EE_ACTION_DIM, np.float32))
+    assert gym_env.kitchen.steps == 1 and info == {"is_success": False}
+    gym_env.close()
+
+
 @pytest.mark.slow
 def test_rollouts_are_hodor_evals(checkpoint):
     """lerobot-eval's rollouts of episodes SEED and SEED + 1 take hodor eval's actions, step by step, from the same

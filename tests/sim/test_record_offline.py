@@ -40,8 +40,9 @@ def test_recording_opens_as_a_lerobot_dataset(recorded):
     assert set(meta) == {
         "env", "task", "task_text", "camera_key", "camera", "image_size", "seed", "init_noise", "action_noise", "layout",
         "layout_range", "video_crf",
-        "episode_seeds", "episode_steps", "attempts", "state_spec", "fps", "env_dt", "controller", "versions",
+        "episode_seeds", "episode_steps", "attempts", "state_spec", "fps", "env_dt", "controller", "action_space", "versions",
     }
+    assert meta["action_space"] == "joint" and ds.meta.features["action"]["names"][0] == "dq0"
     assert meta["controller"] == dataclasses.asdict(EXPERTS[TASK].controller_config)  # the gains its labels were made with
     # Only successes are kept: each episode ends on its first successful step.
     success = ds.hf_dataset.with_format("numpy")[:]["next.success"].ravel()
