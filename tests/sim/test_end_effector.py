@@ -103,3 +103,10 @@ def test_an_end_effector_recording_evaluates_in_its_space(cli, tmp_path):
                        "--out", tmp_path / "eval.json")
     assert code == 0, err
     assert json.loads((tmp_path / "eval.json").read_text())["per_episode"][0]["steps"] == 3
+
+
+def test_a_recording_made_before_action_spaces_evaluates_in_joint_velocities():
+    made_before = KitchenConfig(task=TASK, image_size=64).as_dict()
+    del made_before["action_space"]
+    assert KitchenConfig.for_recording(made_before, TASK).action_space == "joint"
+    assert KitchenConfig.for_recording({**made_before, "action_space": "ee"}, TASK).action_space == "ee"
