@@ -116,6 +116,8 @@ class EvalResult:
     max_steps: int
     per_episode: list[EpisodeResult] = field(default_factory=list)
     wall_time_s: float = 0.0
+    action_space: str = "joint"
+    """The kitchen's (`KitchenConfig.action_space`): what the agent's actions were."""
 
     def as_dict(self) -> dict:
         out = {k: v for k, v in self.__dict__.items() if k != "per_episode"}
@@ -137,7 +139,7 @@ def evaluate(
     envs = [make_kitchen(config) for _ in range(max(1, min(num_envs, episodes)))]
     result = EvalResult(task=env_config.task, scene=env_config.scene, layout=env_config.layout,
                         layout_range=env_config.layout_range, seed=seed, episodes=episodes, successes=0,
-                        success_rate=0.0, max_steps=cap)
+                        success_rate=0.0, max_steps=cap, action_space=env_config.action_space)
     start = time.perf_counter()
     try:
         agent = make_agent(envs[0])

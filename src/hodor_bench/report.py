@@ -218,6 +218,8 @@ def markdown(results: dict, profile, timings: dict, command: str) -> str:
     columns = [(sc, n) for sc in profile.scenes for n in profile.demo_counts]
     for task in profile.tasks:
         lines += [f"## {task}", ""]
+        if profile.action_space_of(task) == "ee":
+            lines += ["Recorded, trained and evaluated in end-effector actions (`hodor sim record --action-space ee`).", ""]
         lines += _table(["representation", *(f"{n} demos, {sc}" for sc, n in columns)],
                         [[rep, *(_fmt(by_key[(task, rep, n, sc)]["final"]) for sc, n in columns)] for rep in reps])
         pooled = {(p["representation"], p["scene"]): p for p in results["pooled"] if p["task"] == task}

@@ -19,7 +19,7 @@ HALF = [1] * 5 + [0] * 5
 
 def profile(**changes):
     base = dict(name="hand", tasks=("slide cabinet",), demo_counts=(5,), seeds=(0, 1), rollouts=len(STARTS), eval_seed=STARTS[0],
-                scenes=("ind",))
+                scenes=("ind",), action_space_of=lambda task: "joint")
     return SimpleNamespace(**{**base, **changes})
 
 
@@ -197,13 +197,14 @@ def test_evaluations_from_different_starts_are_refused():
 
 
 def test_markdown_and_plot_show_the_final_checkpoint_and_the_comparisons(tmp_path):
-    prof = profile(scenes=("ind", "recolored"))
+    prof = profile(scenes=("ind", "recolored"), action_space_of=lambda task: "ee")
     rng = np.random.default_rng(0)
     evals = [evaluation(rep, list(rng.integers(0, 2, 10)), seed=s, earlier=(HALF,), scenes=prof.scenes)
              for rep in ("hodor", "no-parts", "scene-only", "no-task-conditioning") for s in prof.seeds]
     results = aggregate(prof, evals)
     text = markdown(results, prof, {"train": 1.0}, "hodor bench kitchen")
     assert "final checkpoint" in text and "best checkpoint" not in text
+    assert "## slide cabinet\n\nRecorded, trained and evaluated in end-effector actions" in text
     assert "## hodor against its baselines" in text and "| slide cabinet | recolored | no-task-conditioning |" in text
     plot(results, prof, tmp_path / "plot.png")
     assert (tmp_path / "plot.png").stat().st_size > 0

@@ -58,6 +58,7 @@ def test_the_expert_succeeds_through_its_labels_and_a_plain_kitchen_refuses_the_
     config = KitchenConfig(task=TASK, render=False, action_space="ee", layout="random", layout_range=0.1)
     result = evaluate(lambda _env: ExpertAgent(), config, episodes=2, seed=5)
     assert result.successes == 2 and all(e.steps < 70 for e in result.per_episode)  # the move to ready is the reset's
+    assert result.as_dict()["action_space"] == "ee"
     with pytest.raises(HodorError, match="steps in the joint action space, the config asks for ee: build the kitchen with"):
         KitchenEnv(config)
     with pytest.raises(HodorError, match="unknown action space 'cartesian': choose joint or ee"):
