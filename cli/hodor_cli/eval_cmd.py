@@ -29,6 +29,7 @@ def eval_cmd(
     layout_range: Optional[float] = typer.Option(None, help="Random layout: furniture offset half-width in x and y, m (default: the recording's, or 0.08)."),
     video: Optional[Path] = typer.Option(None, help="Folder for one rollout video per episode."),
     max_steps: Optional[int] = typer.Option(None, help="Step cap (default: twice the expert's mean episode length)."),
+    action_space: Optional[str] = typer.Option(None, help="--expert only: joint (default) or ee, the expert's end-effector labels executed by its controller after the reset's move to ready, as `hodor sim record --action-space ee` records them; a policy acts in its recording's."),
     num_envs: int = typer.Option(1, help="Environments stepped in lockstep, with one batched encoder and policy call per step; the outcomes do not depend on it (up to floating-point batching effects)."),
     device: str = typer.Option("auto", help="cpu, cuda, or auto."),
 ) -> None:
@@ -51,6 +52,10 @@ def eval_cmd(
 
     for name in tasks:
         check_task(name)
+    if action_space is not None and not expert:
+        raise HodorError("a policy acts in its recording's action space: drop --action-space (it is for --expert)")
+    if action_space is not None and chain:
+        raise HodorError("a chain of experts acts in joint velocities: drop --action-space")
     if episodes < 1:
         raise HodorError("--episodes must be at least 1")
     if num_envs < 1:
@@ -93,7 +98,8 @@ def eval_cmd(
     task = tasks[0]
     stamp: dict = {"checkpoint": None, "for_results": True, "not_a_result": None}
     if expert:
-        env_config = _kitchen_config(task, scene, layout, layout_range, render=video is not None)
+        env_config = replace(_kitchen_config(task, scene, layout, layout_range, render=video is not None),
+                             action_space=action_space or "joint")
         make_agent = lambda _env: ExpertAgent()  # noqa: E731
     else:
         loaded = _load_policy(checkpoints[0], device, task)

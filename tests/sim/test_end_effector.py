@@ -111,3 +111,14 @@ def test_a_recording_made_before_action_spaces_evaluates_in_joint_velocities():
     del made_before["action_space"]
     assert KitchenConfig.for_recording(made_before, TASK).action_space == "joint"
     assert KitchenConfig.for_recording({**made_before, "action_space": "ee"}, TASK).action_space == "ee"
+
+
+def test_hodor_eval_runs_the_expert_in_the_space_asked_for(cli, tmp_path):
+    code, out, err = cli("eval", "--expert", "--task", TASK, "--action-space", "ee", "--episodes", "2", "--seed", "5",
+                         "--out", tmp_path / "e.json")
+    assert code == 0, err
+    report = json.loads((tmp_path / "e.json").read_text())
+    assert report["action_space"] == "ee" and report["successes"] == 2
+    code, _, err = cli("eval", "--checkpoint", tmp_path, "--task", TASK, "--action-space", "ee", "--out", tmp_path / "p.json")
+    assert code == 2 and err.strip() == "error: a policy acts in its recording's action space: drop --action-space (it is for --expert)"
+    assert not (tmp_path / "p.json").exists()
