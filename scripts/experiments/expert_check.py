@@ -26,7 +26,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from hodor_sim.end_effector import EndEffectorKitchen, make_kitchen
+from hodor_sim.end_effector import EndEffectorKitchen, expert_actions, make_kitchen
 from hodor_sim.experts import EXPERTS, make_expert
 from hodor_sim.kitchen import ACTION_SPACES, ARM_DOF, OBS_ELEMENT_INDICES, TASKS, KitchenConfig, KitchenEnv
 from hodor_sim.furniture import LAYOUTS
@@ -44,11 +44,7 @@ def disturbance(env: KitchenEnv, start: np.ndarray) -> float:
 def run_episode(env: KitchenEnv, expert, seed: int) -> tuple[bool, int, float]:
     """(success, steps, disturbance) of one episode; its phase ends stay in `expert.phase_ends`."""
     env.reset(seed)
-    if isinstance(env, EndEffectorKitchen):
-        act = env.expert_action  # its script, which the reset moved to ready (`expert`)
-    else:
-        expert.reset()
-        act = expert.act  # the script reads the simulator, not the observation
+    act = expert_actions(env, expert)
     start = env.data.qpos.copy()
     success = False
     for _ in range(env.config.max_steps):

@@ -20,7 +20,7 @@ from hodor_pre.simulators import STATE_KEY
 from hodor_pre.viewers.video import write_mp4
 from hodor_schemas import HodorError, SlotTree
 
-from hodor_sim.end_effector import EndEffectorKitchen, make_kitchen
+from hodor_sim.end_effector import EndEffectorKitchen, expert_actions, make_kitchen
 from hodor_sim.experts import make_expert
 from hodor_sim.kitchen import KitchenConfig, KitchenEnv, task_success
 
@@ -51,19 +51,18 @@ class ExpertAgent:
     def __init__(self, task: str | None = None):
         self.task = task
         self.experts: dict[int, object] = {}
+        self._actions: dict[int, object] = {}  # slot -> its episode's next action (end_effector.expert_actions)
 
     def reset(self, slot, obs, env):
-        if isinstance(env, EndEffectorKitchen):
-            if self.task not in (None, env.task):
-                raise HodorError(f"the {self.task} expert cannot act in an end-effector {env.task} kitchen: its script is the kitchen's task's")
-            return
-        if slot not in self.experts:
+        end_effector = isinstance(env, EndEffectorKitchen)
+        if end_effector and self.task not in (None, env.task):
+            raise HodorError(f"the {self.task} expert cannot act in an end-effector {env.task} kitchen: its script is the kitchen's task's")
+        if not end_effector and slot not in self.experts:
             self.experts[slot] = make_expert(self.task or env.task, env)
-        self.experts[slot].reset()
+        self._actions[slot] = expert_actions(env, self.experts.get(slot))
 
     def act(self, slots, obs, envs):
-        return np.stack([env.expert_action() if isinstance(env, EndEffectorKitchen) else self.experts[slot].act(o)
-                         for slot, o, env in zip(slots, obs, envs)])
+        return np.stack([self._actions[slot]() for slot in slots])
 
 
 class PolicyAgent:

@@ -21,11 +21,13 @@ branch in 16 of 26 episodes.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import mujoco
 import numpy as np
 
 from .experts import make_expert
-from .experts.base import Command, JointCommand
+from .experts.base import Command, JointCommand, ScriptedExpert
 from .experts.controller import CartesianController, ControllerConfig, rotation_error
 from .kitchen import ACTION_DIM, KitchenConfig, KitchenEnv
 
@@ -109,6 +111,16 @@ class EndEffectorKitchen(KitchenEnv):
     def expert_action(self) -> np.ndarray:
         """(8,) the scripted expert's next action in this space (its script advanced by a step)."""
         return self.executor.label(self.script.next_command())
+
+
+def expert_actions(env: KitchenEnv, expert: ScriptedExpert | None) -> Callable[[], np.ndarray]:
+    """After `env.reset`: the scripted expert's next action, one call per step, in the kitchen's action space. An
+    end-effector kitchen's own script, which its reset moved to the ready pose, labels it (`expert` is unused); in
+    joint velocities `expert` starts its episode and acts itself (its script reads the simulator, not observations)."""
+    if isinstance(env, EndEffectorKitchen):
+        return env.expert_action
+    expert.reset()
+    return expert.act
 
 
 def make_kitchen(config: KitchenConfig) -> KitchenEnv:

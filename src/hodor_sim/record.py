@@ -35,7 +35,7 @@ from hodor_pre.simulators import PRIVILEGED_KEY, STATE_KEY
 from hodor_schemas import HodorError
 
 from . import SIM_META
-from .end_effector import EE_ACTION_NAMES, EndEffectorKitchen, make_kitchen
+from .end_effector import EE_ACTION_NAMES, EndEffectorKitchen, expert_actions, make_kitchen
 from .experts import make_expert
 from .kitchen import ACTION_DIM, ENV_ID, PRIVILEGED_SIZE, STATE_DIM, KitchenConfig, KitchenEnv
 from .objects import TASK_TEXT
@@ -161,11 +161,7 @@ def record(cfg: RecordConfig, out: str | Path, overwrite: bool = False, progress
 def _rollout(env: KitchenEnv, expert, seed: int) -> list[dict] | None:
     """One attempt; its frames if the task succeeded within the step cap, else None."""
     obs = env.reset(seed=seed)
-    if isinstance(env, EndEffectorKitchen):
-        act = env.expert_action  # the kitchen's script, which its reset already moved to the ready pose
-    else:
-        expert.reset()
-        act = expert.act  # the script reads the simulator, not the observation
+    act = expert_actions(env, expert)
     frames = []
     while True:
         # Everything the frame observes is read before the step: the privileged state too, as evaluation hands it.
