@@ -17,7 +17,7 @@ from hodor_train.policy import SlotTreePolicy
 
 from .evaluate import PolicyAgent
 from hodor_sim.end_effector import action_dim
-from hodor_sim.kitchen import PRIVILEGED_SIZE, KitchenConfig
+from hodor_sim.kitchen import PRIVILEGED_SIZE, KitchenConfig, recorded_action_space
 from hodor_sim.objects import TASK_TEXT
 
 
@@ -69,7 +69,7 @@ def load_policy(checkpoint: str | Path, device="cpu", encoder: OnlineEncoder | N
         raise HodorError(f"{checkpoint} is an oracle of a {policy.config.privileged_dim}-d privileged state, the kitchen's is "
                          f"{PRIVILEGED_SIZE}-d (the furniture offset and the target relative to the hand): record the dataset "
                          "again with `hodor sim record`, precompute it and train the oracle on that")
-    space = record.simulator.get("action_space", "joint")
+    space = recorded_action_space(record.simulator)
     if policy.config.action_dim != action_dim(space):
         raise HodorError(f"{checkpoint} acts in {policy.config.action_dim} dimensions, its recording's {space} action space "
                          f"takes {action_dim(space)}: the checkpoint and its encoder record come from different recordings")

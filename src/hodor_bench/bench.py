@@ -31,6 +31,7 @@ from hodor_schemas import HodorError, spec_from_cache
 from hodor_schemas.files import write_text_atomic
 from hodor_sim import SIM_META
 from hodor_sim.furniture import DEFAULT_RANGE
+from hodor_sim.kitchen import recorded_action_space
 from hodor_sim.record import RecordConfig, record
 from hodor_train.checkpoint import CONFIG_NAME
 from hodor_train.config import TrainConfig
@@ -270,7 +271,7 @@ def prepare_task(task: str, profile: Profile, out: Path, echo) -> tuple[Path, di
         if recorded[0] != profile.layout or (profile.layout == "random" and recorded[1] != profile.layout_range):
             raise HodorError(f"{data} was recorded in the {recorded[0]} layout (range {recorded[1]} m), this bench asks for "
                              f"{profile.layout} (range {profile.layout_range} m): use another `out` or the same `layout`")
-        space = meta.get("action_space", "joint")  # recordings made before action spaces hold joint velocities
+        space = recorded_action_space(meta)
         if space != profile.action_space_of(task):
             raise HodorError(f"{data} was recorded in the {space} action space, this bench records {task} in "
                              f"{profile.action_space_of(task)}: use another `out`, or move the task's data, cache and runs out of it")

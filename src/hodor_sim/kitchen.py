@@ -127,7 +127,7 @@ class KitchenConfig:
         written before layouts existed has none: the fixed layout; before action spaces, none: joint velocities)."""
         return cls(task=task, scene=scene, image_size=sim["image_size"], camera=CameraConfig.from_dict(sim["camera"]),
                    render=True, init_noise=sim["init_noise"], action_noise=0.0, layout=sim.get("layout", "fixed"),
-                   layout_range=sim.get("layout_range", DEFAULT_RANGE), action_space=sim.get("action_space", "joint"))
+                   layout_range=sim.get("layout_range", DEFAULT_RANGE), action_space=recorded_action_space(sim))
 
     def __post_init__(self) -> None:
         check_task(self.task)
@@ -147,6 +147,11 @@ class KitchenConfig:
             self.max_steps = DEFAULT_MAX_STEPS[self.task]
         if self.max_steps <= 0:
             raise HodorError(f"`max_steps` {self.max_steps} must be positive")
+
+
+def recorded_action_space(sim: dict) -> str:
+    """The action space of a recording's `simulator` record; one made before action spaces holds joint velocities."""
+    return sim.get("action_space", "joint")
 
 
 def episode_streams(seed: int) -> tuple[np.random.Generator, np.random.Generator, np.random.Generator]:
